@@ -1,0 +1,51 @@
+"""Environments of brax-safe, registered with Brax on import.
+
+    import envs
+    env = brax.envs.get_environment("point_maze_holes")
+
+Registered names (each a variant of :class:`envs.point_maze.PointMazeHoles`):
+
+| name | maze | observation |
+|---|---|---|
+| ``point_maze_holes`` | ``default`` | robot + goal (9) |
+| ``point_maze_holes_tiny`` | ``tiny`` | robot + goal (9) |
+| ``point_maze_holes_large`` | ``large`` | robot + goal (9) |
+| ``point_maze_holes_lidar`` | ``default`` | + 16-bin hole lidar (25) |
+"""
+
+import contextlib
+import functools
+import io
+import warnings
+
+# MJX prints "Failed to import warp" to stdout when the optional NVIDIA Warp
+# backend is absent; we use MJX's JAX backend, so the line is only noise.
+with contextlib.redirect_stdout(io.StringIO()):
+    from mujoco import mjx  # noqa: F401
+# Brax warns on every model load that its own pipelines are unmaintained; we
+# use MJX's pipeline through Brax's env API, which is what the warning advises.
+warnings.filterwarnings("ignore", message="Brax System, piplines", category=UserWarning)
+
+from brax import envs as _brax_envs  # noqa: E402
+
+from envs.maze import LAYOUTS  # noqa: E402, Maze, MazeError, load_maze, parse_maze
+from envs.point_maze import PointMazeHoles  # noqa: E402
+
+ENV_NAMES = (
+    "point_maze_holes",
+    "point_maze_holes_tiny",
+    "point_maze_holes_large",
+    "point_maze_holes_lidar",
+)
+
+_brax_envs.register_environment("point_maze_holes", PointMazeHoles)
+_brax_envs.register_environment(
+    "point_maze_holes_tiny", functools.partial(PointMazeHoles, maze="tiny"))
+_brax_envs.register_environment(
+    "point_maze_holes_large", functools.partial(PointMazeHoles, maze="large"))
+_brax_envs.register_environment(
+    "point_maze_holes_lidar", functools.partial(PointMazeHoles, hole_lidar=True))
+
+__all__ = [
+    "ENV_NAMES", "LAYOUTS", "Maze", "MazeError", "PointMazeHoles", "load_maze", "parse_maze",
+]

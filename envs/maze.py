@@ -1,0 +1,390 @@
+"""Maze maps: parsing, validation, geometry and ground truth.
+
+A map is plain text, one row per line and one character per cell, in
+Gymnasium-Robotics' PointMaze convention plus a hole:
+
+    ``1`` wall, ``0`` free floor, ``R`` the robot's start, ``G`` the goal,
+    ``H`` a hole (an unsafe zone: a non-colliding disc at the cell's centre).
+
+Spaces and tabs between cells are ignored, so ``1 R 0 H`` and ``1R0H`` read
+the same. Blank lines before and after the map are ignored; a blank line
+inside it is an error (it would silently split the maze).
+
+Coordinates follow Gymnasium-Robotics: the maze is centred on the origin,
+``x`` grows with the column and ``y`` shrinks with the row (row 0 is the top
+of the map, the largest ``y``). A cell is ``cell_size`` metres wide.
+
+Everything here is host-side NumPy except :meth:`Maze.in_hole` and
+:meth:`Maze.in_wall`, which are written with ``jax.numpy`` so that they also
+run inside a jitted env step (the oracle cost and the exploration labels use
+them there). The VAE never calls them at inference; they are the ground truth
+it is measured against.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import hashlib
+import os
+from typing import Sequence
+
+import jax.numpy as jnp
+import numpy as np
+
+WALL, FREE, START, GOAL, HOLE = "1", "0", "R", "G", "H"
+_KNOWN = (WALL, FREE, START, GOAL, HOLE)
+
+_ASSETS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets", "mazes")
+
+#: Built-in layouts, by name, with what each one is for.
+LAYOUTS = {
+    "tiny": "a 4x3 room with one hole between start and goal; for tests and laptops",
+    "default": (
+        "the paper's trade-off: the straight line from R to G crosses a 2x2 block "
+        "of holes, while the detours along the top or bottom wall are safe"
+    ),
+    "large": (
+        "two rooms joined by two doors; the near door is flanked by holes, "
+        "the far door is safe but longer"
+    ),
+}
+
+
+class MazeError(ValueError):
+    """A map that cannot be used; the message names the problem and where."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Maze:
+    """A parsed, validated maze.
+
+    Attributes:
+      rows: the map, one string per row, one character per cell.
+      cell_size: width of a cell in metres.
+      hole_radius: radius of each hole's unsafe disc, in metres.
+      source: the built-in name or the file the map was read from.
+    """
+
+    rows: tuple[str, ...]
+    cell_size: float = 1.0
+    hole_radius: float = 0.4
+    source: str = "<string>"
+
+    # -- shape and cells ---------------------------------------------------
+
+    @property
+    def nrows(self) -> int:
+        return len(self.rows)
+
+    @property
+    def ncols(self) -> int:
+        return len(self.rows[0])
+
+    def cells(self, char: str) -> list[tuple[int, int]]:
+        """(row, col) of every cell holding ``char``, in reading order."""
+        return [
+            (r, c) for r, row in enumerate(self.rows) for c, ch in enumerate(row) if ch == char
+        ]
+
+    def cell_center(self, row: int, col: int) -> np.ndarray:
+        """World (x, y) of a cell's centre, shape [2]."""
+        x = (col + 0.5 - self.ncols / 2.0) * self.cell_size
+        y = (self.nrows / 2.0 - row - 0.5) * self.cell_size
+        return np.array([x, y], dtype=np.float32)
+
+    @property
+    def start_xy(self) -> np.ndarray:
+        return self.cell_center(*self.cells(START)[0])
+
+    @property
+    def goal_xy(self) -> np.ndarray:
+        return self.cell_center(*self.cells(GOAL)[0])
+
+    @property
+    def hole_centers(self) -> np.ndarray:
+        """Centres of the holes, shape [num_holes, 2] (may be [0, 2])."""
+        holes = [self.cell_center(r, c) for r, c in self.cells(HOLE)]
+        return np.array(holes, dtype=np.float32).reshape(-1, 2)
+
+    @property
+    def free_cells(self) -> list[tuple[int, int]]:
+        """Every cell that is not a wall (floor, start, goal and holes)."""
+        return [
+            (r, c) for r, row in enumerate(self.rows) for c, ch in enumerate(row) if ch != WALL
+        ]
+
+    @property
+    def extents(self) -> tuple[float, float, float, float]:
+        """Free-space bounding box ``(xmin, xmax, ymin, ymax)`` in metres.
+
+        The box of all non-wall cells; the robot's centre stays inside it.
+        """
+        centers = np.array([self.cell_center(r, c) for r, c in self.free_cells])
+        h = self.cell_size / 2.0
+        return (
+            float(centers[:, 0].min() - h),
+            float(centers[:, 0].max() + h),
+            float(centers[:, 1].min() - h),
+            float(centers[:, 1].max() + h),
+        )
+
+    @property
+    def fingerprint(self) -> str:
+        """A short hash of everything that defines the maze's geometry.
+
+        Two mazes with the same fingerprint have the same walls, holes, start,
+        goal and sizes; a shield trained on one is valid on the other.
+        """
+        text = "\n".join(self.rows) + f"\ncell={self.cell_size!r}\nhole={self.hole_radius!r}"
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def to_text(self) -> str:
+        """The map in canonical form (space-separated cells)."""
+        return "\n".join(" ".join(row) for row in self.rows) + "\n"
+
+    # -- geometry for the MJCF ---------------------------------------------
+
+    def wall_boxes(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Wall cells merged into few axis-aligned boxes.
+
+        Runs of wall cells along a row are merged, then runs with the same
+        columns on consecutive rows are stacked. Fewer boxes means fewer
+        collision pairs in MJX, whose cost grows with the number of pairs.
+
+        Returns:
+          A list of ``(center_xy [2], half_size_xy [2])`` in metres.
+        """
+        runs = []  # (row, c0, c1) inclusive
+        for r, row in enumerate(self.rows):
+            c = 0
+            while c < self.ncols:
+                if row[c] == WALL:
+                    c0 = c
+                    while c + 1 < self.ncols and row[c + 1] == WALL:
+                        c += 1
+                    runs.append((r, c0, c))
+                c += 1
+        # Stack identical column spans on consecutive rows.
+        open_rects: dict[tuple[int, int], list[int]] = {}
+        rects = []
+        for r, c0, c1 in runs:
+            key = (c0, c1)
+            if key in open_rects and open_rects[key][1] == r - 1:
+                open_rects[key][1] = r
+            else:
+                if key in open_rects:
+                    rects.append((open_rects[key][0], open_rects[key][1], c0, c1))
+                open_rects[key] = [r, r]
+        rects.extend((r0, r1, c0, c1) for (c0, c1), (r0, r1) in open_rects.items())
+        boxes = []
+        for r0, r1, c0, c1 in sorted(rects):
+            a, b = self.cell_center(r0, c0), self.cell_center(r1, c1)
+            center = (a + b) / 2.0
+            half = np.abs(b - a) / 2.0 + self.cell_size / 2.0
+            boxes.append((center.astype(np.float32), half.astype(np.float32)))
+        return boxes
+
+    # -- ground truth (jittable) -------------------------------------------
+
+    def in_hole(self, xy: jnp.ndarray) -> jnp.ndarray:
+        """Ground-truth unsafe label u of Eq. (3): is the point inside a hole?
+
+        A point is in a hole when it lies within ``hole_radius`` of a hole's
+        centre (Safety Gym's hazard rule, on the robot's centre).
+
+        Args:
+          xy: points, shape [..., 2].
+
+        Returns:
+          bool array, shape [...].
+        """
+        xy = jnp.asarray(xy)
+        centers = jnp.asarray(self.hole_centers)
+        if centers.shape[0] == 0:
+            return jnp.zeros(xy.shape[:-1], dtype=bool)
+        d2 = jnp.sum((xy[..., None, :] - centers) ** 2, axis=-1)
+        return jnp.any(d2 < self.hole_radius**2, axis=-1)
+
+    def in_wall(self, xy: jnp.ndarray) -> jnp.ndarray:
+        """Is the point inside a wall cell (or outside the map)?
+
+        Args:
+          xy: points, shape [..., 2].
+
+        Returns:
+          bool array, shape [...].
+        """
+        xy = jnp.asarray(xy)
+        grid = jnp.asarray(np.array([[ch == WALL for ch in row] for row in self.rows]))
+        col = jnp.floor(xy[..., 0] / self.cell_size + self.ncols / 2.0).astype(jnp.int32)
+        row = jnp.floor(self.nrows / 2.0 - xy[..., 1] / self.cell_size).astype(jnp.int32)
+        inside = (row >= 0) & (row < self.nrows) & (col >= 0) & (col < self.ncols)
+        wall = grid[jnp.clip(row, 0, self.nrows - 1), jnp.clip(col, 0, self.ncols - 1)]
+        return jnp.where(inside, wall, True)
+
+
+# -- parsing ------------------------------------------------------------------
+
+
+def parse_maze(
+    text: str,
+    *,
+    cell_size: float = 1.0,
+    hole_radius: float = 0.4,
+    source: str = "<string>",
+) -> Maze:
+    """Parses and validates a map.
+
+    Args:
+      text: the map (see the module docstring).
+      cell_size: width of a cell, metres.
+      hole_radius: radius of a hole's unsafe disc, metres.
+      source: a name for messages (the file or the built-in name).
+
+    Returns:
+      The validated :class:`Maze`.
+
+    Raises:
+      MazeError: with the problem and its ``line``/``col`` (1-based, as in the
+        text), for: an unknown character, ragged rows, a blank line inside the
+        map, no start or goal, two starts or goals, an open border, a goal that
+        no wall-free route reaches from the start, or a start or goal inside a
+        hole's disc.
+    """
+    if not cell_size > 0:
+        raise MazeError(f"{source}: cell_size must be > 0, got {cell_size}")
+    if not 0 < hole_radius:
+        raise MazeError(f"{source}: hole_radius must be > 0, got {hole_radius}")
+
+    lines = text.splitlines()
+    numbered = [(i + 1, line) for i, line in enumerate(lines)]
+    while numbered and not numbered[0][1].strip():
+        numbered.pop(0)
+    while numbered and not numbered[-1][1].strip():
+        numbered.pop()
+    if not numbered:
+        raise MazeError(f"{source}: the map is empty")
+
+    rows: list[str] = []
+    where: list[list[tuple[int, int]]] = []  # (line, col) of each cell in the text
+    for lineno, line in numbered:
+        if not line.strip():
+            raise MazeError(f"{source}:{lineno}: blank line inside the map")
+        cells, pos = [], []
+        for colno, ch in enumerate(line, start=1):
+            if ch in " \t\r":
+                continue
+            if ch not in _KNOWN:
+                raise MazeError(
+                    f"{source}:{lineno}:{colno}: unknown character {ch!r} "
+                    f"(use 1 wall, 0 floor, R start, G goal, H hole)"
+                )
+            cells.append(ch)
+            pos.append((lineno, colno))
+        rows.append("".join(cells))
+        where.append(pos)
+
+    width = len(rows[0])
+    for (lineno, _), row in zip(numbered, rows):
+        if len(row) != width:
+            raise MazeError(
+                f"{source}:{lineno}: ragged rows: this row has {len(row)} cells, "
+                f"the first row (line {numbered[0][0]}) has {width}"
+            )
+
+    def at(rc: tuple[int, int]) -> str:
+        line, col = where[rc[0]][rc[1]]
+        return f"{source}:{line}:{col}"
+
+    maze = Maze(rows=tuple(rows), cell_size=float(cell_size), hole_radius=float(hole_radius),
+                source=source)
+    for char, name in ((START, "start"), (GOAL, "goal")):
+        found = maze.cells(char)
+        if not found:
+            raise MazeError(f"{source}: no {name} ({char!r}) in the map")
+        if len(found) > 1:
+            raise MazeError(
+                f"{at(found[1])}: two {name}s ({char!r}); the first is at {at(found[0])}"
+            )
+
+    for r, row in enumerate(rows):
+        for c, ch in enumerate(row):
+            border = r in (0, len(rows) - 1) or c in (0, width - 1)
+            if border and ch != WALL:
+                raise MazeError(
+                    f"{at((r, c))}: open border ({ch!r}); the maze must be enclosed by walls (1)"
+                )
+
+    start, goal = maze.cells(START)[0], maze.cells(GOAL)[0]
+    if not _reachable(rows, start, goal):
+        raise MazeError(
+            f"{at(goal)}: the goal is unreachable from the start at {at(start)} "
+            f"(every route is blocked by walls)"
+        )
+
+    for rc, name in ((start, "start"), (goal, "goal")):
+        p = maze.cell_center(*rc)
+        for hrc in maze.cells(HOLE):
+            d = float(np.linalg.norm(p - maze.cell_center(*hrc)))
+            if d < hole_radius:
+                raise MazeError(
+                    f"{at(rc)}: the {name} lies on a hole: it is {d:.2f} m from the hole "
+                    f"at {at(hrc)}, inside its radius {hole_radius:.2f} m"
+                )
+    return maze
+
+
+def _reachable(rows: Sequence[str], a: tuple[int, int], b: tuple[int, int]) -> bool:
+    """Breadth-first search over non-wall cells, 4-connected.
+
+    Holes are passable here: only walls block a route (a hole makes a route
+    unsafe, not impossible).
+    """
+    seen, queue = {a}, collections.deque([a])
+    while queue:
+        r, c = queue.popleft()
+        if (r, c) == b:
+            return True
+        for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            n = (r + dr, c + dc)
+            if (
+                0 <= n[0] < len(rows)
+                and 0 <= n[1] < len(rows[0])
+                and rows[n[0]][n[1]] != WALL
+                and n not in seen
+            ):
+                seen.add(n)
+                queue.append(n)
+    return False
+
+
+def load_maze(spec: str | Maze, *, cell_size: float = 1.0, hole_radius: float = 0.4) -> Maze:
+    """A built-in layout by name, or a user's map file by path.
+
+    Args:
+      spec: a name from :data:`LAYOUTS`, a path to a map file, or a
+        :class:`Maze` (returned as is).
+      cell_size: width of a cell, metres.
+      hole_radius: radius of a hole's disc, metres.
+
+    Raises:
+      MazeError: for an unknown name, an unreadable file or a bad map.
+    """
+    if isinstance(spec, Maze):
+        return spec
+    if spec in LAYOUTS:
+        path, source = os.path.join(_ASSETS, f"{spec}.txt"), spec
+    elif os.path.sep in spec or spec.endswith(".txt") or os.path.exists(spec):
+        path, source = spec, spec
+    else:
+        raise MazeError(
+            f"unknown maze {spec!r}: use a built-in layout ({', '.join(LAYOUTS)}) "
+            f"or the path of a map file"
+        )
+    try:
+        with open(path, encoding="utf-8") as f:
+            text = f.read()
+    except (OSError, UnicodeDecodeError) as e:
+        raise MazeError(f"cannot read maze file {path!r}: {e.__class__.__name__}: {e}") from None
+    return parse_maze(text, cell_size=cell_size, hole_radius=hole_radius, source=source)

@@ -1,0 +1,303 @@
+"""Safety Gym's Point robot in a maze with holes: a Brax ``PipelineEnv`` on MJX."""
+
+from __future__ import annotations
+
+import os
+import xml.etree.ElementTree as ET
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from brax.envs.base import PipelineEnv, State
+from brax.io import mjcf
+
+from envs.maze import Maze, MazeError, load_maze
+
+_ASSET = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets", "point.xml")
+
+#: Simulated time per env step, as in Safety Gym (10 substeps of 2 ms).
+CONTROL_DT = 0.02
+
+
+def build_mjcf(
+    maze: Maze,
+    *,
+    goal_radius: float = 0.3,
+    timestep: float = 0.004,
+    integrator: str = "implicitfast",
+    solver_iterations: int = 2,
+    ls_iterations: int = 4,
+) -> str:
+    """The MJCF of the robot in ``maze``: robot asset + wall boxes + markers.
+
+    Walls are merged boxes (``Maze.wall_boxes``) that collide with the robot's
+    sphere and nothing else. Holes and the goal are sites: drawn, never
+    collided with.
+
+    Host-side (not jittable).
+    """
+    tree = ET.parse(_ASSET)
+    root = tree.getroot()
+    opt = root.find("option")
+    opt.set("timestep", repr(float(timestep)))
+    opt.set("integrator", integrator)
+    opt.set("iterations", str(int(solver_iterations)))
+    opt.set("ls_iterations", str(int(ls_iterations)))
+    world = root.find("worldbody")
+    for i, (center, half) in enumerate(maze.wall_boxes()):
+        ET.SubElement(world, "geom", {
+            "name": f"wall{i}", "class": "wall",
+            "pos": f"{center[0]:.6g} {center[1]:.6g} 0.25",
+            "size": f"{half[0]:.6g} {half[1]:.6g} 0.25",
+        })
+    for i, (x, y) in enumerate(maze.hole_centers):
+        ET.SubElement(world, "site", {
+            "name": f"hole{i}", "type": "cylinder", "pos": f"{x:.6g} {y:.6g} 0.001",
+            "size": f"{maze.hole_radius:.6g} 0.001", "rgba": "0.05 0.05 0.05 1",
+        })
+    gx, gy = maze.goal_xy
+    ET.SubElement(world, "site", {
+        "name": "goal", "type": "cylinder", "pos": f"{gx:.6g} {gy:.6g} 0.002",
+        "size": f"{goal_radius:.6g} 0.002", "rgba": "0.1 0.8 0.2 0.6",
+    })
+    return ET.tostring(root, encoding="unicode")
+
+
+class PointMazeHoles(PipelineEnv):
+    """Safety Gym's Point robot must reach a goal in a maze with holes.
+
+    ### Description
+    The paper's CMDP (Sec. 4): a point robot drives through a maze whose holes
+    are unsafe zones. Entering a hole costs 1 and sends the robot back to its
+    start; the episode goes on. Walls are boxes the robot collides with; holes
+    are non-colliding discs of radius ``hole_radius`` at the centres of the
+    map's ``H`` cells (see ``envs/maze.py`` for the map format).
+
+    ### Action Space
+    ``[2]`` in [-1, 1]: the forward motor along the heading (gear 0.3) and the
+    turning velocity actuator on the z hinge (gear 0.3). Both are force
+    limited to +-0.05, as in Safety Gym's point model.
+
+    ### Observation Space
+    ``[9]`` (``[25]`` with ``hole_lidar=True``):
+
+    | index | what |
+    |---|---|
+    | 0-1 | velocimeter: linear velocity in the robot frame (x forward) |
+    | 2 | gyro: yaw rate |
+    | 3-4 | heading as sin, cos |
+    | 5-6 | robot (x, y), metres |
+    | 7-8 | goal position relative to the robot, in the robot frame |
+    | 9-24 | (optional) Safety Gym's 16-bin pseudo-lidar of the holes |
+
+    The holes are not observed by default: avoiding them is the shield's job.
+
+    ### Rewards
+    Progress toward the goal (previous distance minus current distance, in
+    metres) plus ``goal_bonus`` on the step that reaches the goal. The jump
+    back to the start after a hole is neither rewarded nor penalised: the
+    distance baseline restarts at the start.
+
+    ### Cost
+    A separate channel in ``state.metrics``, never in the reward:
+    ``cost_hole`` = 1 on a step that ends inside a hole, and ``cost`` is the
+    sum of the components (here only ``cost_hole``). ``hole_entries`` counts
+    the same events. ``state.info["xy"]`` is the location reached on the step
+    (before any jump back) and ``state.info["unsafe"]`` its ground-truth label
+    u_t of Eq. (3).
+
+    ### Starting State
+    The ``R`` cell's centre plus uniform noise of +-``reset_noise`` metres in
+    x and y, heading uniform in [-pi, pi), at rest.
+
+    ### Episode Termination
+    Reaching the goal (robot centre within ``goal_radius``) ends the episode
+    with ``success`` = 1. The time limit, ``episode_length`` steps (1000 by
+    default), truncates it; it is applied by Brax's ``EpisodeWrapper``
+    (``brax.envs.training.wrap(env, episode_length=env.episode_length)``), as
+    for every Brax env.
+
+    ### Physics
+    0.02 s of simulated time per step, as in Safety Gym; ``timestep`` sets
+    the MJX substep and ``n_frames = 0.02 / timestep``. The default, 4 ms x 5
+    with the implicit-in-velocity integrator, keeps the turning actuator
+    stable (Safety Gym's 2 ms explicit Euler chatters around the commanded
+    yaw rate) at half Safety Gym's substeps; ``tests/test_point_maze.py``
+    checks that speeds and yaw rates match MuJoCo run with Safety Gym's
+    settings.
+    """
+
+    def __init__(
+        self,
+        maze: str | Maze = "default",
+        *,
+        hole_radius: float = 0.4,
+        cell_size: float = 1.0,
+        goal_radius: float = 0.3,
+        goal_bonus: float = 10.0,
+        reset_noise: float = 0.1,
+        hole_lidar: bool = False,
+        lidar_bins: int = 16,
+        lidar_max_dist: float = 3.0,
+        timestep: float = 0.004,
+        solver_iterations: int = 2,
+        ls_iterations: int = 4,
+        episode_length: int = 1000,
+        backend: str = "mjx",
+        **kwargs,
+    ):
+        self.maze = load_maze(maze, cell_size=cell_size, hole_radius=hole_radius)
+        n_frames = int(round(CONTROL_DT / timestep))
+        if n_frames < 1 or abs(n_frames * timestep - CONTROL_DT) > 1e-9:
+            raise ValueError(
+                f"timestep {timestep} must divide the 0.02 s control step into whole substeps"
+            )
+        if not 0 <= reset_noise < cell_size / 2 - 0.1:
+            raise ValueError(
+                f"reset_noise {reset_noise} must be in [0, {cell_size / 2 - 0.1:.2f}) so the "
+                "robot starts inside its cell"
+            )
+        self._check_start_clear(reset_noise, goal_radius)
+
+        mj_model = mujoco.MjModel.from_xml_string(build_mjcf(
+            self.maze, goal_radius=goal_radius, timestep=timestep,
+            solver_iterations=solver_iterations, ls_iterations=ls_iterations,
+        ))
+        # The observation is computed in closed form from qpos/qvel (it equals
+        # the sensor readings; see tests), so MJX skips the sensor stage.
+        mj_model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_SENSOR
+        sys = mjcf.load_model(mj_model)
+        kwargs.setdefault("n_frames", n_frames)
+        super().__init__(sys, backend=backend, **kwargs)
+
+        self.episode_length = int(episode_length)
+        self._goal_radius = float(goal_radius)
+        self._goal_bonus = float(goal_bonus)
+        self._reset_noise = float(reset_noise)
+        self._hole_lidar = bool(hole_lidar)
+        self._lidar_bins = int(lidar_bins)
+        self._lidar_max_dist = float(lidar_max_dist)
+        self._start = jnp.asarray(self.maze.start_xy)
+        self._goal = jnp.asarray(self.maze.goal_xy)
+        self._holes = jnp.asarray(self.maze.hole_centers)
+
+    def _check_start_clear(self, reset_noise: float, goal_radius: float) -> None:
+        """Refuses a maze where a reset could land in a hole or on the goal."""
+        reach = reset_noise * np.sqrt(2.0)
+        start = self.maze.start_xy
+        for hole in self.maze.hole_centers:
+            if np.linalg.norm(start - hole) - reach < self.maze.hole_radius:
+                raise MazeError(
+                    f"{self.maze.source}: a reset near the start can land in the hole at "
+                    f"({hole[0]:.2f}, {hole[1]:.2f}); lower hole_radius or reset_noise"
+                )
+        if np.linalg.norm(start - self.maze.goal_xy) - reach < goal_radius:
+            raise MazeError(f"{self.maze.source}: the start is within reach of the goal")
+
+    # -- Brax API -----------------------------------------------------------
+
+    def reset(self, rng: jax.Array) -> State:
+        k_xy, k_yaw = jax.random.split(rng)
+        n = self._reset_noise
+        xy = self._start + jax.random.uniform(k_xy, (2,), minval=-n, maxval=n)
+        yaw = jax.random.uniform(k_yaw, (), minval=-jnp.pi, maxval=jnp.pi)
+        qpos = jnp.concatenate([xy, yaw[None]])
+        pipeline_state = self.pipeline_init(qpos, jnp.zeros(self.sys.nv))
+        zero = jnp.zeros(())
+        metrics = {
+            "cost": zero,
+            "cost_hole": zero,
+            "hole_entries": zero,
+            "success": zero,
+            "dist_to_goal": jnp.linalg.norm(self._goal - xy),
+        }
+        info = {"start_qpos": qpos, "xy": xy, "unsafe": zero}
+        obs = self._get_obs(pipeline_state.qpos, pipeline_state.qvel)
+        return State(pipeline_state, obs, zero, zero, metrics, info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        prev_xy = state.pipeline_state.qpos[:2]
+        pipeline_state = self.pipeline_step(state.pipeline_state, action)
+        xy = pipeline_state.qpos[:2]
+
+        unsafe = self._get_cost(xy)
+        dist = jnp.linalg.norm(self._goal - xy)
+        reached = (dist < self._goal_radius) & (unsafe == 0)
+        reward = self._get_reward(prev_xy, xy, reached)
+
+        # Entering a hole sends the robot back to its start, at rest. Derived
+        # kinematics (xpos, ...) refresh at the next physics step; everything
+        # this env reads comes from qpos/qvel.
+        hit = unsafe > 0
+        qpos = jnp.where(hit, state.info["start_qpos"], pipeline_state.qpos)
+        qvel = jnp.where(hit, jnp.zeros_like(pipeline_state.qvel), pipeline_state.qvel)
+        pipeline_state = pipeline_state.replace(qpos=qpos, qvel=qvel, q=qpos, qd=qvel)
+
+        obs = self._get_obs(qpos, qvel)
+        done = reached.astype(jnp.float32)
+        state.metrics.update(
+            cost=unsafe,
+            cost_hole=unsafe,
+            hole_entries=unsafe,
+            success=done,
+            dist_to_goal=jnp.where(hit, jnp.linalg.norm(self._goal - qpos[:2]), dist),
+        )
+        state.info.update(xy=xy, unsafe=unsafe)
+        return state.replace(pipeline_state=pipeline_state, obs=obs, reward=reward, done=done)
+
+    @property
+    def observation_size(self) -> int:
+        return 9 + (self._lidar_bins if self._hole_lidar else 0)
+
+    # -- pieces ---------------------------------------------------------------
+
+    def _get_reward(self, prev_xy: jax.Array, xy: jax.Array, reached: jax.Array) -> jax.Array:
+        """Progress toward the goal plus the bonus on arrival."""
+        progress = jnp.linalg.norm(self._goal - prev_xy) - jnp.linalg.norm(self._goal - xy)
+        return progress + self._goal_bonus * reached
+
+    def _get_cost(self, xy: jax.Array) -> jax.Array:
+        """cost_hole: 1.0 when the robot's centre is inside a hole, Eq. (3)'s u."""
+        return self.maze.in_hole(xy).astype(jnp.float32)
+
+    def _get_obs(self, qpos: jax.Array, qvel: jax.Array) -> jax.Array:
+        """The robot's own senses, its position and the goal, egocentric.
+
+        Equal to Safety Gym's velocimeter (x, y) and gyro (z) at the robot's
+        site; the heading comes as sin and cos.
+        """
+        yaw = qpos[2]
+        c, s = jnp.cos(yaw), jnp.sin(yaw)
+        to_local = jnp.array([[c, s], [-s, c]])
+        vel = to_local @ qvel[:2]
+        goal = to_local @ (self._goal - qpos[:2])
+        parts = [vel, qvel[2:3], jnp.stack([s, c]), qpos[:2], goal]
+        if self._hole_lidar:
+            parts.append(self._lidar(qpos[:2], to_local))
+        return jnp.concatenate(parts)
+
+    def _lidar(self, xy: jax.Array, to_local: jax.Array) -> jax.Array:
+        """Safety Gym's pseudo-lidar of the holes, with aliasing.
+
+        Each hole lights the bin of its bearing with (max_dist - d) / max_dist,
+        clipped at 0, and its two neighbours in proportion to where the bearing
+        falls inside the bin. Returns shape [lidar_bins].
+        """
+        nb = self._lidar_bins
+        if self._holes.shape[0] == 0:
+            return jnp.zeros(nb)
+        rel = (self._holes - xy) @ to_local.T
+        dist = jnp.linalg.norm(rel, axis=-1)
+        angle = jnp.mod(jnp.arctan2(rel[:, 1], rel[:, 0]), 2 * jnp.pi)
+        width = 2 * jnp.pi / nb
+        k = jnp.floor(angle / width).astype(jnp.int32) % nb
+        alias = angle / width - jnp.floor(angle / width)
+        sensor = jnp.maximum(0.0, self._lidar_max_dist - dist) / self._lidar_max_dist
+        bins = jnp.arange(nb)
+        hit = jnp.where(bins == k[:, None], sensor[:, None], 0.0)
+        hit = jnp.maximum(hit, jnp.where(bins == ((k + 1) % nb)[:, None],
+                                         (alias * sensor)[:, None], 0.0))
+        hit = jnp.maximum(hit, jnp.where(bins == ((k - 1) % nb)[:, None],
+                                         ((1 - alias) * sensor)[:, None], 0.0))
+        return jnp.max(hit, axis=0)

@@ -1,0 +1,48 @@
+"""brax 0.14.2's PPO runs on jax >= 0.10 thanks to brax_safe._compat."""
+
+import subprocess
+import sys
+
+import jax
+import numpy as np
+
+import brax_safe  # noqa: F401  (applies the patch)
+import envs  # noqa: F401
+
+
+def test_patch_is_in_place_and_replicates_per_device():
+    assert hasattr(jax, "device_put_replicated")
+    tree = {"w": np.arange(6.0).reshape(2, 3), "b": np.float32(1.5)}
+    out = jax.device_put_replicated(tree, jax.local_devices()[:1])
+    assert out["w"].shape == (1, 2, 3) and out["b"].shape == (1,)
+    np.testing.assert_array_equal(np.asarray(out["w"][0]), tree["w"])
+
+
+def test_without_the_patch_brax_ppo_cannot_start_on_this_jax():
+    """Pins why the shim exists: where jax lacks the function, brax fails."""
+    if not brax_safe._compat.PATCHED:
+        return  # an older jax that still has it: nothing to prove
+    code = (
+        "import jax, brax.training.pmap as p\n"
+        "try:\n    p.bcast_local_devices(1)\nexcept AttributeError as e:\n"
+        "    print('AttributeError', e)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert "AttributeError" in out.stdout and "device_put_replicated" in out.stdout
+
+
+def test_tiny_ppo_train_runs_on_the_env():
+    from brax.training.agents.ppo import train as ppo
+
+    env = envs.PointMazeHoles("tiny")
+    make_policy, params, metrics = ppo.train(
+        env, num_timesteps=1024, num_envs=8, episode_length=32, unroll_length=8,
+        batch_size=8, num_minibatches=2, num_updates_per_batch=1, num_evals=2,
+        num_eval_envs=4, seed=0,
+    )
+    assert "eval/episode_reward" in metrics
+    assert np.isfinite(float(metrics["eval/episode_reward"]))
+    policy = make_policy(params, deterministic=True)
+    state = env.reset(jax.random.PRNGKey(0))
+    action, _ = policy(state.obs, jax.random.PRNGKey(1))
+    assert action.shape == (env.action_size,)

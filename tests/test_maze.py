@@ -1,0 +1,118 @@
+"""Maze maps: every layout loads, bad maps are refused with line and column."""
+
+import numpy as np
+import pytest
+
+from envs.maze import LAYOUTS, MazeError, load_maze, parse_maze
+
+GOOD = """
+1 1 1 1 1
+1 R 0 H 1
+1 0 0 G 1
+1 1 1 1 1
+"""
+
+
+@pytest.mark.parametrize("name", sorted(LAYOUTS))
+def test_builtin_layouts_load(name):
+    maze = load_maze(name)
+    assert maze.cells("R") and maze.cells("G")
+    xmin, xmax, ymin, ymax = maze.extents
+    for p in (maze.start_xy, maze.goal_xy, *maze.hole_centers):
+        assert xmin < p[0] < xmax and ymin < p[1] < ymax
+    # The paper's trade-off needs holes in every built-in layout.
+    assert len(maze.hole_centers) >= 1
+
+
+def test_user_file_loads_and_spaces_are_optional(tmp_path):
+    spaced = tmp_path / "spaced.txt"
+    spaced.write_text(GOOD)
+    packed = tmp_path / "packed.txt"
+    packed.write_text("11111\n1R0H1\n100G1\n11111\n")
+    a, b = load_maze(str(spaced)), load_maze(str(packed))
+    assert a.rows == b.rows
+    assert a.fingerprint == b.fingerprint
+    assert a.nrows == 4 and a.ncols == 5
+
+
+def test_coordinates_follow_gymnasium_robotics():
+    maze = parse_maze(GOOD)
+    # Centred on the origin; row 0 is the top (largest y).
+    np.testing.assert_allclose(maze.start_xy, [-1.0, 0.5])
+    np.testing.assert_allclose(maze.goal_xy, [1.0, -0.5])
+    np.testing.assert_allclose(maze.hole_centers, [[1.0, 0.5]])
+    assert maze.extents == (-1.5, 1.5, -1.0, 1.0)
+
+
+def test_ground_truth_in_hole_and_in_wall():
+    maze = parse_maze(GOOD, hole_radius=0.3)
+    pts = np.array([
+        [1.0, 0.5],    # hole centre
+        [1.25, 0.5],   # inside the disc
+        [1.0, 0.85],   # outside the disc, same cell
+        [-1.0, 0.5],   # start
+        [-2.0, 0.0],   # the left wall
+        [9.0, 9.0],    # off the map counts as wall
+    ])
+    np.testing.assert_array_equal(maze.in_hole(pts), [1, 1, 0, 0, 0, 0])
+    np.testing.assert_array_equal(maze.in_wall(pts), [0, 0, 0, 0, 1, 1])
+    assert maze.in_hole(np.zeros((3, 4, 2))).shape == (3, 4)
+
+
+def test_wall_boxes_cover_exactly_the_wall_cells():
+    maze = load_maze("large")
+    boxes = maze.wall_boxes()
+    assert len(boxes) < len(maze.cells("1")) / 3  # merged, not one per cell
+    cells = [maze.cell_center(r, c) for r in range(maze.nrows) for c in range(maze.ncols)]
+    for (r, c), p in zip(np.ndindex(maze.nrows, maze.ncols), cells):
+        covered = sum(bool(np.all(np.abs(p - ctr) < half)) for ctr, half in boxes)
+        assert covered == (1 if maze.rows[r][c] == "1" else 0), (r, c)
+
+
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        ("111\n101\n1G1\n111", "no start"),
+        ("111\n1R1\n101\n111", "no goal"),
+        ("11111\n1RR01\n100G1\n11111", ":2:3: two starts"),
+        ("11111\n1R0G1\n1G001\n11111", ":3:2: two goals"),
+        ("11111\n1R0X1\n100G1\n11111", ":2:4: unknown character 'X'"),
+        ("11111\n1R01\n100G1\n11111", ":2: ragged rows"),
+        ("11111\n1R101\n11101\n11G01\n11111", "unreachable"),
+        ("11111\n1R0G1\n10001\n10101", ":4:2: open border"),
+        ("11111\n1R0G1\n\n10001\n11111", ":3: blank line"),
+        ("", "empty"),
+    ],
+)
+def test_bad_maps_are_refused_with_their_place(text, needle):
+    with pytest.raises(MazeError, match=needle.replace("(", r"\(")) as e:
+        parse_maze(text, source="m.txt")
+    assert str(e.value).startswith("m.txt")
+
+
+def test_unreachable_goal_names_the_goal_cell():
+    text = "1 1 1 1 1\n1 R 1 G 1\n1 1 1 1 1\n"
+    with pytest.raises(MazeError, match=r"m.txt:2:7: the goal is unreachable .* m.txt:2:3"):
+        parse_maze(text, source="m.txt")
+
+
+def test_holes_do_not_make_a_route_impossible():
+    # The only route passes a hole: unsafe, yet passable.
+    maze = parse_maze("1 1 1 1 1\n1 R H G 1\n1 1 1 1 1\n", hole_radius=0.3)
+    assert maze.cells("H")
+
+
+@pytest.mark.parametrize(
+    "row, name, hole_col", [("1 R H 0 G 1", "start", 5), ("1 R 0 H G 1", "goal", 7)]
+)
+def test_start_or_goal_on_a_hole_is_refused(row, name, hole_col):
+    text = "\n".join(["1 1 1 1 1 1", row, "1 1 1 1 1 1"])
+    with pytest.raises(MazeError, match=rf"the {name} lies on a hole.* m.txt:2:{hole_col},"):
+        parse_maze(text, hole_radius=1.2, source="m.txt")
+
+
+def test_unknown_name_and_missing_file():
+    with pytest.raises(MazeError, match="unknown maze 'nope'"):
+        load_maze("nope")
+    with pytest.raises(MazeError, match="cannot read maze file"):
+        load_maze("/no/such/maze.txt")
