@@ -1,0 +1,152 @@
+"""Exploration: the dataset D = {(x_i, y_i, u_i)} of Eq. (3), collected in parallel.
+
+The paper's robot "explores a planar workspace" and records its location with
+an unsafe label. Here many envs run at once (jit + vmap): each starts at a
+point drawn uniformly over the maze's free cells (hole cells included), takes
+uniformly random actions for ``horizon`` steps, then is placed at a fresh
+random point. Random actions alone barely move the point robot, so the random
+restarts are what cover the free space.
+
+Each step records the location the robot reached (``state.info["xy"]``,
+before the env sends it back to its start after a hole) and that location's
+ground-truth label ``state.info["unsafe"]`` (Eq. 3's u_t).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs.maze import Maze, parse_maze
+
+
+@dataclasses.dataclass(frozen=True)
+class Exploration:
+    """The dataset D of Eq. (3) and where it came from.
+
+    Attributes:
+      xy: locations, shape [N, 2], metres.
+      unsafe: labels u, shape [N], 1.0 where the location is unsafe.
+      maze: the maze explored.
+      seed: the PRNG seed of the exploration.
+      horizon: steps between random restarts.
+    """
+
+    xy: np.ndarray
+    unsafe: np.ndarray
+    maze: Maze
+    seed: int
+    horizon: int
+
+    def __len__(self) -> int:
+        return int(self.xy.shape[0])
+
+    @property
+    def unsafe_fraction(self) -> float:
+        return float(self.unsafe.mean())
+
+    def save(self, path: str) -> None:
+        """Writes D with its maze and seed to one ``.npz`` file. Host-side."""
+        meta = {
+            "seed": self.seed, "horizon": self.horizon, "maze_source": self.maze.source,
+            "maze_fingerprint": self.maze.fingerprint, "cell_size": self.maze.cell_size,
+            "hole_radius": self.maze.hole_radius,
+        }
+        tmp = path + ".tmp.npz"
+        np.savez_compressed(tmp, xy=self.xy, unsafe=self.unsafe,
+                            maze=self.maze.to_text(), meta=json.dumps(meta))
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, path: str) -> Exploration:
+        with np.load(path) as f:
+            meta = json.loads(str(f["meta"]))
+            maze = parse_maze(str(f["maze"]), cell_size=meta["cell_size"],
+                              hole_radius=meta["hole_radius"], source=meta["maze_source"])
+            return cls(xy=f["xy"], unsafe=f["unsafe"], maze=maze, seed=meta["seed"],
+                       horizon=meta["horizon"])
+
+
+def sample_free_points(maze: Maze, key: jax.Array, n: int, margin: float = 0.1) -> jax.Array:
+    """Points uniform over the maze's free cells, ``margin`` from cell edges.
+
+    Every non-wall cell (floor, start, goal and holes) is equally likely; the
+    margin keeps the robot's sphere (radius 0.1) clear of the walls.
+
+    Returns:
+      shape [n, 2].
+    """
+    centers = jnp.asarray(np.array([maze.cell_center(r, c) for r, c in maze.free_cells]))
+    k_cell, k_off = jax.random.split(key)
+    idx = jax.random.randint(k_cell, (n,), 0, centers.shape[0])
+    h = maze.cell_size / 2.0 - margin
+    return centers[idx] + jax.random.uniform(k_off, (n, 2), minval=-h, maxval=h)
+
+
+def make_explorer(env, num_envs: int, horizon: int):
+    """A jitted function ``key -> (xy [horizon, num_envs, 2], u [horizon, num_envs])``.
+
+    One call runs one segment: random starts, then ``horizon`` random-action
+    steps in ``num_envs`` parallel envs.
+    """
+    reset = jax.vmap(env.reset)
+    step = jax.vmap(env.step)
+
+    @jax.jit
+    def segment(key):
+        k_reset, k_pos, k_yaw, k_act = jax.random.split(key, 4)
+        state = reset(jax.random.split(k_reset, num_envs))
+        xy0 = sample_free_points(env.maze, k_pos, num_envs)
+        yaw0 = jax.random.uniform(k_yaw, (num_envs, 1), minval=-jnp.pi, maxval=jnp.pi)
+        qpos = jnp.concatenate([xy0, yaw0], axis=-1)
+        ps = state.pipeline_state.replace(qpos=qpos, q=qpos)
+        state = state.replace(pipeline_state=ps)
+
+        def body(state, k):
+            a = jax.random.uniform(k, (num_envs, env.action_size), minval=-1.0, maxval=1.0)
+            state = step(state, a)
+            return state, (state.info["xy"], state.info["unsafe"])
+
+        _, (xy, u) = jax.lax.scan(body, state, jax.random.split(k_act, horizon))
+        return xy, u
+
+    return segment
+
+
+def explore(env, num_samples: int, num_envs: int, seed: int = 0, horizon: int = 20,
+            progress=None) -> Exploration:
+    """Collects D = {(x_i, y_i, u_i)}, i = 1..num_samples (Eq. 3).
+
+    Args:
+      env: a ``PointMazeHoles`` (unwrapped).
+      num_samples: N, the number of (location, label) records.
+      num_envs: parallel envs.
+      seed: PRNG seed.
+      horizon: steps between random restarts.
+      progress: optional callable ``(done, total)`` for a progress display.
+
+    Returns:
+      The :class:`Exploration`, exactly ``num_samples`` long.
+    """
+    if num_samples < 1 or num_envs < 1 or horizon < 1:
+        raise ValueError("num_samples, num_envs and horizon must be >= 1")
+    segment = make_explorer(env, num_envs, horizon)
+    per_segment = num_envs * horizon
+    n_segments = math.ceil(num_samples / per_segment)
+    keys = jax.random.split(jax.random.PRNGKey(seed), n_segments)
+    xys, us = [], []
+    for i, k in enumerate(keys):
+        xy, u = segment(k)
+        xys.append(xy.reshape(-1, 2))
+        us.append(u.reshape(-1))
+        if progress is not None:
+            progress(min((i + 1) * per_segment, num_samples), num_samples)
+    xy = np.asarray(jnp.concatenate(xys))[:num_samples].astype(np.float32)
+    u = np.asarray(jnp.concatenate(us))[:num_samples].astype(np.float32)
+    return Exploration(xy=xy, unsafe=u, maze=env.maze, seed=int(seed), horizon=int(horizon))

@@ -1,0 +1,108 @@
+"""TensorBoard logging: the writer and every key we write. Host-side.
+
+Keys keep Brax's namespaces (``eval/...``, ``training/...``) and CleanRL's
+habits (``charts/SPS``, ``losses/...``); the README's table explains each.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+from tensorboardX import SummaryWriter
+
+# Per-episode figures, from Brax's evaluator (deterministic policy, eval envs).
+EVAL_TASK_RETURN = "eval/episode_task_return"
+EVAL_SHAPED_RETURN = "eval/episode_shaped_return"
+EVAL_COST = "eval/episode_cost"
+EVAL_HOLE_ENTRIES = "eval/episode_hole_entries"
+EVAL_SUCCESS = "eval/success_rate"
+EVAL_LENGTH = "eval/episode_length"
+EVAL_PENALTY = "eval/episode_shaping_penalty"
+# Training-time episode figures (the exploring, stochastic policy).
+TRAIN_HOLE_ENTRIES = "training/episode_hole_entries"
+TRAIN_SUCCESS = "training/success_rate"
+TRAIN_TASK_RETURN = "training/episode_task_return"
+TRAIN_COST_TOTAL = "training/total_hole_entries"
+ALPHA = "charts/alpha"
+SPS = "charts/SPS"
+LOSS_TOTAL = "losses/total_loss"
+LOSS_POLICY = "losses/policy_loss"
+LOSS_VALUE = "losses/value_loss"
+LOSS_ENTROPY = "losses/entropy_loss"
+# Shield training and quality.
+SHIELD_LOSS = "shield/loss"
+SHIELD_ELBO = "shield/elbo"
+SHIELD_KL = "shield/kl"
+SHIELD_POSTERIOR_KL = "shield/posterior_kl"
+SHIELD_AUROC = "shield/auroc"
+SHIELD_BRIER = "shield/brier"
+SHIELD_ECE = "shield/ece"
+# Images and text.
+IMG_HEATMAP = "figures/shield_heatmap"
+IMG_TRAJ = "figures/trajectories"
+TEXT_CONFIG = "config"
+
+#: Every scalar key, with what it means (the README's table is made from this).
+SCALAR_KEYS = {
+    EVAL_TASK_RETURN: "task reward per eval episode (progress + goal bonus), no shaping",
+    EVAL_SHAPED_RETURN: "shaped reward r' = r - alpha c per eval episode (Eq. 13)",
+    EVAL_COST: "environment cost per eval episode (= hole entries; the CMDP's C)",
+    EVAL_HOLE_ENTRIES: "holes entered per eval episode",
+    EVAL_SUCCESS: "fraction of eval episodes that reached the goal",
+    EVAL_LENGTH: "steps per eval episode (1000 = timed out)",
+    EVAL_PENALTY: "alpha * sum of the shaping cost per eval episode",
+    TRAIN_HOLE_ENTRIES: "holes entered per training episode (stochastic policy)",
+    TRAIN_SUCCESS: "fraction of training episodes that reached the goal",
+    TRAIN_TASK_RETURN: "task reward per training episode",
+    TRAIN_COST_TOTAL: "holes entered so far in training, all envs (the price of exploring)",
+    ALPHA: "the shaping weight alpha of Eq. (13)",
+    SPS: "training env steps per second (wall clock, whole iteration)",
+    LOSS_TOTAL: "PPO total loss, Eq. (19)",
+    LOSS_POLICY: "clipped policy loss, Eq. (16)",
+    LOSS_VALUE: "value loss with the 0.25 factor, Eq. (17)",
+    LOSS_ENTROPY: "entropy term, Eq. (18)",
+    SHIELD_LOSS: "VAE training loss (-weighted ELBO + q(z|l) fit)",
+    SHIELD_ELBO: "weighted ELBO per record",
+    SHIELD_KL: "KL(q(z|l,u) || N(0, I)) per record",
+    SHIELD_POSTERIOR_KL: "KL(q(z|l,u) || q(z|l)), the fit of Eq. (8)'s posterior",
+    SHIELD_AUROC: "AUROC of the belief for 'in a hole' on a dense grid",
+    SHIELD_BRIER: "Brier score of the belief on the grid",
+    SHIELD_ECE: "expected calibration error of the belief on the grid",
+}
+
+
+class Writer:
+    """A tensorboardX writer with the few calls we need.
+
+    Args:
+      logdir: the run folder.
+      purge_step: on resume, the step the run continues from; events at or
+        after it (written after the last checkpoint) are dropped, so curves
+        continue without a fold.
+    """
+
+    def __init__(self, logdir: str, purge_step: int | None = None):
+        self._w = SummaryWriter(logdir, purge_step=purge_step, flush_secs=10)
+
+    def scalars(self, step: int, values: dict) -> None:
+        for k, v in values.items():
+            if v is None:
+                continue
+            v = float(v)
+            if np.isfinite(v):
+                self._w.add_scalar(k, v, step)
+
+    def image(self, tag: str, img: np.ndarray, step: int) -> None:
+        self._w.add_image(tag, img, step, dataformats="HWC")
+
+    def text(self, tag: str, value: str | dict, step: int = 0) -> None:
+        if isinstance(value, dict):
+            value = "```\n" + json.dumps(value, indent=2, default=str) + "\n```"
+        self._w.add_text(tag, value, step)
+
+    def flush(self) -> None:
+        self._w.flush()
+
+    def close(self) -> None:
+        self._w.close()

@@ -1,0 +1,205 @@
+"""The VAE shield: exploration, ELBO, belief, cost, quality, saving, the CLI stage."""
+
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+from brax_safe import explore as ex
+from brax_safe import shield as sh
+from envs.maze import load_maze
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@pytest.fixture(scope="module")
+def tiny_env():
+    return envs.PointMazeHoles("tiny")
+
+
+@pytest.fixture(scope="module")
+def data(tiny_env):
+    return ex.explore(tiny_env, num_samples=60_000, num_envs=500, seed=0, horizon=20)
+
+
+@pytest.fixture(scope="module")
+def trained(data):
+    history = []
+    config = sh.ShieldConfig(steps=1200, batch_size=2048, seed=0)
+    shield = sh.train_shield(data.xy, data.unsafe, data.maze, config,
+                             log_fn=lambda s, m: history.append((s, m)), log_every=200)
+    return shield, history
+
+
+def test_exploration_covers_the_free_space_with_true_labels(tiny_env, data):
+    assert data.xy.shape == (60_000, 2) and data.unsafe.shape == (60_000,)
+    maze = tiny_env.maze
+    # Labels are the ground truth at the recorded location (Eq. 3).
+    np.testing.assert_array_equal(np.asarray(maze.in_hole(data.xy)), data.unsafe > 0)
+    assert 0 < data.unsafe.sum() < len(data) * 0.05  # rare, but present
+    # Every free cell was visited, and nothing was recorded inside a wall.
+    assert not np.asarray(maze.in_wall(data.xy)).any()
+    cells = {(r, c) for r, c in maze.free_cells}
+    col = np.floor(data.xy[:, 0] / maze.cell_size + maze.ncols / 2).astype(int)
+    row = np.floor(maze.nrows / 2 - data.xy[:, 1] / maze.cell_size).astype(int)
+    assert set(zip(row.tolist(), col.tolist())) == cells
+
+
+def test_exploration_is_seeded_and_saved_with_its_maze(tiny_env, data, tmp_path):
+    again = ex.explore(tiny_env, num_samples=60_000, num_envs=500, seed=0, horizon=20)
+    np.testing.assert_array_equal(again.xy, data.xy)
+    path = str(tmp_path / "d.npz")
+    data.save(path)
+    back = ex.Exploration.load(path)
+    np.testing.assert_array_equal(back.xy, data.xy)
+    assert back.seed == 0 and back.maze.fingerprint == data.maze.fingerprint
+
+
+def test_sample_free_points_shapes_and_jit():
+    maze = load_maze("tiny")
+    pts = jax.jit(lambda k: ex.sample_free_points(maze, k, 1000))(jax.random.PRNGKey(0))
+    assert pts.shape == (1000, 2)
+    assert not bool(jnp.any(maze.in_wall(pts)))
+
+
+def test_elbo_rises_during_training(trained):
+    shield, history = trained
+    first, last = history[0][1], history[-1][1]
+    assert last["elbo"] > first["elbo"] + 0.5
+    assert last["loss"] < first["loss"]
+    assert shield.info["pos_weight"] > 10  # unsafe records are rare; they were reweighted
+
+
+def test_vae_parts_have_the_documented_shapes(trained):
+    shield, _ = trained
+    model, params = shield.model, shield.params
+    l = jnp.zeros((7, 2))
+    u = jnp.ones((7,))
+    mu, logvar = model.apply(params, l, u, method=sh.VAE.encode)
+    assert mu.shape == logvar.shape == (7, shield.config.latent_dim)
+    mu_l, _ = model.apply(params, l, method=sh.VAE.encode_location)
+    assert mu_l.shape == (7, shield.config.latent_dim)
+    loc_mu, loc_logvar = model.apply(params, mu, method=sh.VAE.decode_location)
+    assert loc_mu.shape == loc_logvar.shape == (7, 2)
+    assert model.apply(params, mu, method=sh.VAE.label_logit).shape == (7,)
+    terms = jax.jit(lambda p, k: sh.elbo_terms(model, p, l, u, k, 10.0))(params,
+                                                                       jax.random.PRNGKey(0))
+    for name in ("log_p_l", "log_p_u", "kl", "elbo", "posterior_kl"):
+        assert terms[name].shape == (7,)
+        assert bool(jnp.all(jnp.isfinite(terms[name])))
+
+
+def test_belief_is_jittable_and_vmappable_for_both_estimators(trained):
+    shield, _ = trained
+    fn = sh.belief_fn(shield, num_samples=8)
+    xy = jnp.asarray(np.random.default_rng(0).uniform(-1.5, 1.5, (3, 5, 2)), jnp.float32)
+    key = jax.random.PRNGKey(0)
+    b_mc = jax.jit(fn)(shield.params, xy, key)
+    b_mean = jax.jit(lambda p, x: fn(p, x, None))(shield.params, xy)
+    assert b_mc.shape == b_mean.shape == (3, 5)
+    b_vmap = jax.vmap(lambda x: fn(shield.params, x, None))(xy.reshape(15, 2))
+    np.testing.assert_allclose(b_vmap, b_mean.reshape(15), rtol=1e-5, atol=1e-6)
+    assert bool(jnp.all((b_mc >= 0) & (b_mc <= 1)))
+    assert shield.belief(xy[0, 0]).shape == ()
+    assert shield.cost(xy).shape == (3, 5)
+
+
+def test_belief_separates_holes_from_far_floor(trained):
+    shield, _ = trained
+    metrics, grid = sh.evaluate_shield(shield, resolution=0.05, num_samples=16)
+    assert metrics["auroc"] >= 0.9
+    assert metrics["belief_in_holes"] > 0.3
+    assert metrics["belief_far_floor"] < 0.05
+    assert metrics["belief_in_holes"] > 5 * metrics["belief_far_floor"]
+    assert grid["belief"].shape == grid["floor"].shape
+    for k in ("brier", "ece"):
+        assert 0.0 <= metrics[k] < 0.2
+
+
+@pytest.mark.parametrize("form", sh.COST_FORMS)
+def test_cost_is_monotone_in_belief_and_clipped(form):
+    b = jnp.linspace(0.0, 1.0, 201)
+    c = np.asarray(jax.jit(lambda b: sh.cost_from_belief(b, form, max_cost=5.0))(b))
+    assert np.all(np.diff(c) >= -1e-6)
+    assert c.max() <= 5.0 + 1e-6
+    assert np.isfinite(c).all()
+    if form == "inverse":  # Eq. (11) as the text reads it: 1 / p_safe
+        np.testing.assert_allclose(c[:100], 1.0 / (1.0 - np.asarray(b[:100])), rtol=1e-5)
+        assert c[0] == pytest.approx(1.0)
+        assert c[-1] == pytest.approx(5.0)
+    assert jax.vmap(lambda x: sh.cost_from_belief(x, form))(b).shape == (201,)
+
+
+def test_unknown_cost_form_is_refused():
+    with pytest.raises(ValueError, match="unknown cost form"):
+        sh.cost_from_belief(jnp.zeros(3), "banana")
+
+
+def test_save_load_round_trip_gives_identical_beliefs(trained, tmp_path):
+    shield, _ = trained
+    path = str(tmp_path / "shield")
+    shield.save(path)
+    back = sh.load_shield(path, maze=shield.maze)
+    xy = jnp.asarray(np.random.default_rng(1).uniform(-2, 2, (100, 2)), jnp.float32)
+    key = jax.random.PRNGKey(3)
+    np.testing.assert_array_equal(np.asarray(back.belief(xy, key)),
+                                  np.asarray(shield.belief(xy, key)))
+    np.testing.assert_array_equal(np.asarray(back.belief(xy)), np.asarray(shield.belief(xy)))
+    assert back.config == shield.config
+    assert back.maze.fingerprint == shield.maze.fingerprint
+
+
+def test_loading_for_another_maze_fails_clearly(trained, tmp_path):
+    shield, _ = trained
+    path = str(tmp_path / "shield")
+    shield.save(path)
+    with pytest.raises(sh.ShieldError, match="trained on maze 'tiny'.*not on 'default'"):
+        sh.load_shield(path, maze=load_maze("default"))
+    bigger = load_maze("tiny", hole_radius=0.3)  # same map, other holes: also refused
+    with pytest.raises(sh.ShieldError, match="hole radius"):
+        sh.load_shield(path, maze=bigger)
+    with pytest.raises(sh.ShieldError, match="no shield at"):
+        sh.load_shield(str(tmp_path / "nothing"))
+
+
+def _cli(args, **kw):
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    return subprocess.run([sys.executable, os.path.join(ROOT, "train.py"), *args],
+                          capture_output=True, text=True, cwd=ROOT, env=env, **kw)
+
+
+def test_cli_shield_stage_end_to_end(tmp_path):
+    run = tmp_path / "run"
+    out = _cli(["--stage", "shield", "--maze", "tiny", "--explore_samples", "20000",
+                "--explore_envs", "250", "--shield_steps", "500", "--run_dir", str(run)])
+    assert out.returncode == 0, out.stderr[-2000:]
+    for name in ("config.json", "exploration.npz", "shield/config.json", "shield/params",
+                 "shield_metrics.json", "shield_heatmap.png"):
+        assert (run / name).exists(), name
+    metrics = json.loads((run / "shield_metrics.json").read_text())
+    assert {"auroc", "brier", "ece"} <= set(metrics)
+    assert "AUROC" in out.stdout
+    config = json.loads((run / "config.json").read_text())
+    assert config["versions"]["brax"] == "0.14.2"
+    # The heatmap and the shield's scalars are in TensorBoard.
+    from tensorboard.backend.event_processing import event_accumulator
+
+    acc = event_accumulator.EventAccumulator(str(run), size_guidance={"images": 0})
+    acc.Reload()
+    assert "shield/auroc" in acc.Tags()["scalars"]
+    assert "figures/shield_heatmap" in acc.Tags()["images"]
+    # The saved shield loads for its maze.
+    assert sh.load_shield(str(run), maze=load_maze("tiny")).maze.source == "tiny"
+
+    # Running again into the same folder is refused and leaves it as it was.
+    before = sorted(p.name for p in run.iterdir())
+    again = _cli(["--stage", "shield", "--maze", "tiny", "--run_dir", str(run)])
+    assert again.returncode == 2
+    assert "already exists" in again.stderr and "Traceback" not in again.stderr
+    assert sorted(p.name for p in run.iterdir()) == before
