@@ -46,7 +46,7 @@ class Progress:
     def update(self, done: int, **fields) -> None:
         elapsed = time.time() - self.t0
         rate = (done - self.start) / elapsed if elapsed > 0 and done > self.start else 0.0
-        eta = (self.total - done) / rate if rate > 0 else float("inf")
+        eta = max(self.total - done, 0) / rate if rate > 0 else float("inf")
         frac = min(max(done / self.total, 0.0), 1.0)
         fill = int(round(frac * self.width))
         bar = "#" * fill + "-" * (self.width - fill)

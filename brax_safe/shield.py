@@ -45,6 +45,7 @@ Choices the paper leaves open, and what we do:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import shutil
@@ -421,10 +422,10 @@ def train_shield(
         updates, opt_state = optimizer.update(grads, opt_state)
         return (optax.apply_updates(params, updates), opt_state), {"loss": loss, **aux}
 
-    @jax.jit
-    def chunk(params, opt_state, key):
+    @functools.partial(jax.jit, static_argnums=3)
+    def chunk(params, opt_state, key, length):
         (params, opt_state), m = jax.lax.scan(
-            one_step, (params, opt_state), jax.random.split(key, log_every))
+            one_step, (params, opt_state), jax.random.split(key, length))
         return params, opt_state, jax.tree_util.tree_map(jnp.mean, m)
 
     t0 = time.time()
@@ -432,8 +433,9 @@ def train_shield(
     done = 0
     while done < config.steps:
         key, k = jax.random.split(key)
-        params, opt_state, m = chunk(params, opt_state, k)
-        done += log_every
+        length = min(log_every, config.steps - done)
+        params, opt_state, m = chunk(params, opt_state, k, length)
+        done += length
         m = {k: float(v) for k, v in m.items()}
         history.append((done, m))
         if log_fn is not None:

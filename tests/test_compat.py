@@ -1,4 +1,8 @@
-"""brax 0.14.2's PPO runs on jax >= 0.10 thanks to brax_safe._compat."""
+"""brax 0.14.2's PPO runs on jax >= 0.10 thanks to brax_safe._compat.
+
+The tiny ``ppo.train`` runs on the env live in ``tests/test_appo.py`` (they
+share their compile with the trainer's tests); this file pins the patch.
+"""
 
 import subprocess
 import sys
@@ -29,20 +33,3 @@ def test_without_the_patch_brax_ppo_cannot_start_on_this_jax():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert "AttributeError" in out.stdout and "device_put_replicated" in out.stdout
-
-
-def test_tiny_ppo_train_runs_on_the_env():
-    from brax.training.agents.ppo import train as ppo
-
-    env = envs.PointMazeHoles("tiny")
-    make_policy, params, metrics = ppo.train(
-        env, num_timesteps=1024, num_envs=8, episode_length=32, unroll_length=8,
-        batch_size=8, num_minibatches=2, num_updates_per_batch=1, num_evals=2,
-        num_eval_envs=4, seed=0,
-    )
-    assert "eval/episode_reward" in metrics
-    assert np.isfinite(float(metrics["eval/episode_reward"]))
-    policy = make_policy(params, deterministic=True)
-    state = env.reset(jax.random.PRNGKey(0))
-    action, _ = policy(state.obs, jax.random.PRNGKey(1))
-    assert action.shape == (env.action_size,)

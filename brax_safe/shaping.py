@@ -1,0 +1,141 @@
+"""Reward shaping, Eq. (13): r' = r - alpha * c, as a Brax env wrapper.
+
+The shaping is a pure function (:func:`shaped_reward`); the wrapper only wires
+it into Brax. The cost comes from a *hook*, any function of the transition
+``(state, action, next_state) -> cost [B]``; :func:`location_hook` turns a
+cost over locations ``c(xy [B, 2]) -> [B]`` into one, evaluated at the
+location the step reached, l_{t+1} (``next_state.info["xy"]``, taken before
+the env sends a robot that fell into a hole back to its start, so the step
+that enters a hole pays for it). Three hooks come ready:
+
+- ``vae``: the shield's cost, Eq. (11), from the posterior-mean belief by
+  default (deterministic and cheap: one small MLP call per step, batched over
+  all envs);
+- ``oracle``: the same cost form applied to the ground-truth label (belief 0
+  or 1), an upper bound on what a perfect shield could give;
+- ``none``: no shaping (plain PPO, the paper's Fig. 3).
+
+The wrapper sits outside Brax's ``VmapWrapper``, so the hook sees the whole
+batch at once: one batched VAE call per env step, inside the jitted rollout.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+from brax.envs.base import State, Wrapper
+from brax.envs.wrappers import training as brax_training
+
+from brax_safe import shield as sh
+
+Hook = Callable[[State, jax.Array, State], jax.Array]
+SHAPINGS = ("vae", "oracle", "none")
+
+
+def shaped_reward(reward: jax.Array, cost: jax.Array, alpha: float) -> jax.Array:
+    """Eq. (13): r'(s, a) = r(s, a) - alpha * c(s). Shapes [...] -> [...]."""
+    return reward - alpha * cost
+
+
+def location_hook(cost_fn: Callable[[jax.Array], jax.Array]) -> Hook:
+    """A hook that charges ``cost_fn`` at the location each step reached, l_{t+1}."""
+
+    def hook(state: State, action: jax.Array, next_state: State) -> jax.Array:
+        del state, action
+        return cost_fn(next_state.info["xy"])
+
+    return hook
+
+
+def vae_hook(shield: sh.Shield, form: sh.CostForm = "inverse", max_cost: float = 10.0,
+             belief_samples: int = 0) -> Hook:
+    """The shield's cost, Eq. (11), at l_{t+1}.
+
+    Args:
+      belief_samples: 0 for the posterior-mean belief sigmoid(g(mu(l)));
+        K > 0 for a K-sample Monte-Carlo belief with a key drawn from the
+        transition (the step count and location), which is K times the work.
+    """
+    belief = sh.belief_fn(shield, num_samples=max(belief_samples, 1))
+    params = shield.params
+
+    def cost_fn(xy):
+        if belief_samples > 0:
+            seed = jnp.sum(jax.lax.bitcast_convert_type(xy, jnp.int32))
+            b = belief(params, xy, jax.random.PRNGKey(seed))
+        else:
+            b = belief(params, xy, None)
+        return sh.cost_from_belief(b, form, max_cost)
+
+    return location_hook(cost_fn)
+
+
+def oracle_hook(maze, form: sh.CostForm = "inverse", max_cost: float = 10.0) -> Hook:
+    """The cost form applied to the ground truth: belief = 1 inside a hole, else 0."""
+
+    def cost_fn(xy):
+        return sh.cost_from_belief(maze.in_hole(xy).astype(jnp.float32), form, max_cost)
+
+    return location_hook(cost_fn)
+
+
+def no_hook() -> Hook:
+    """No shaping: plain PPO."""
+
+    def hook(state, action, next_state):
+        del state, action
+        return jnp.zeros_like(next_state.reward)
+
+    return hook
+
+
+class ShapingWrapper(Wrapper):
+    """Replaces the reward by r' = r - alpha * hook(transition), Eq. (13).
+
+    The task reward and the cost stay visible: ``metrics["task_reward"]`` is r,
+    ``metrics["shaping_cost"]`` is c and ``metrics["shaping_penalty"]`` is
+    alpha * c. The env's own cost channel (``metrics["cost"]``) is untouched.
+    """
+
+    def __init__(self, env, hook: Hook, alpha: float):
+        super().__init__(env)
+        if not alpha >= 0:
+            raise ValueError(f"alpha must be >= 0, got {alpha}")
+        self._hook = hook
+        self._alpha = float(alpha)
+
+    def reset(self, rng: jax.Array) -> State:
+        state = self.env.reset(rng)
+        zero = jnp.zeros_like(state.reward)
+        state.metrics.update(task_reward=zero, shaping_cost=zero, shaping_penalty=zero)
+        return state
+
+    def step(self, state: State, action: jax.Array) -> State:
+        next_state = self.env.step(state, action)
+        cost = self._hook(state, action, next_state)
+        reward = shaped_reward(next_state.reward, cost, self._alpha)
+        next_state.metrics.update(task_reward=next_state.reward, shaping_cost=cost,
+                                  shaping_penalty=self._alpha * cost)
+        return next_state.replace(reward=reward)
+
+
+def make_wrap_env_fn(hook: Hook, alpha: float):
+    """A ``wrap_env_fn`` for ``ppo.train``: Vmap -> Shaping -> Episode -> AutoReset.
+
+    Brax's own ``envs.training.wrap`` with the shaping layer put right after
+    the vmap, so the hook runs once per step on the whole batch.
+    """
+
+    def wrap(env, episode_length: int = 1000, action_repeat: int = 1,
+             randomization_fn=None):
+        if randomization_fn is None:
+            env = brax_training.VmapWrapper(env)
+        else:
+            env = brax_training.DomainRandomizationVmapWrapper(env, randomization_fn)
+        env = ShapingWrapper(env, hook, alpha)
+        env = brax_training.EpisodeWrapper(env, episode_length, action_repeat)
+        return brax_training.AutoResetWrapper(env)
+
+    return wrap

@@ -1,0 +1,191 @@
+"""APPO end to end: the CLI as a user runs it, TensorBoard, checkpoints, resume, bad input.
+
+Runs are tiny (tiny maze, 8 envs, one PPO iteration between evals) and share
+the persistent compilation cache (tests/conftest.py): the resume test reuses
+the first run's shield so that its training program is the same one.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from brax_safe import appo
+from brax_safe import tensorboard as tb
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ITER = 16 * 8 * 4  # batch_size x unroll_length x num_minibatches
+TINY = ["--maze", "tiny", "--num_envs", "8", "--batch_size", "16", "--num_minibatches", "4",
+        "--unroll_length", "8", "--num_updates_per_batch", "1", "--num_eval_envs", "4",
+        "--eval_episodes", "4", "--episode_length", "100", "--explore_samples", "20000",
+        "--explore_envs", "250", "--shield_steps", "300", "--metric_samples", "8"]
+
+
+def cli(args, **kw):
+    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1")
+    return subprocess.run([sys.executable, os.path.join(ROOT, "train.py"), *args],
+                          capture_output=True, text=True, cwd=ROOT, env=env, **kw)
+
+
+@pytest.fixture(scope="module")
+def run1(tmp_path_factory):
+    run = tmp_path_factory.mktemp("appo") / "run1"
+    out = cli([*TINY, "--num_timesteps", str(2 * ITER), "--num_evals", "3",
+               "--run_dir", str(run)])
+    assert out.returncode == 0, out.stderr[-3000:]
+    return run, out
+
+
+def test_cli_run_folder_holds_what_the_readme_promises(run1):
+    run, out = run1
+    for name in ("config.json", "exploration.npz", "shield/config.json", "shield_metrics.json",
+                 "shield_heatmap.png", "summary.json", "metrics.jsonl", "trajectories.png",
+                 "curve_success.png", "curve_holes.png"):
+        assert (run / name).exists(), name
+    assert list(run.glob("events.out.tfevents.*"))
+    config = json.loads((run / "config.json").read_text())
+    assert config["args"]["alpha"] == 0.05 and config["args"]["shaping"] == "vae"
+    assert {"jax", "brax", "mujoco"} <= set(config["versions"])
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["final_step"] == 2 * ITER
+    for k in ("success_rate", "hole_entries_per_episode", "task_return", "steps_to_goal"):
+        assert k in summary["eval"]
+    assert "hole_entries_total" in summary["training"]
+    assert "success rate" in out.stdout  # the summary table
+    steps = [s for s, _ in appo.list_checkpoints(str(run / "checkpoints"))]
+    assert steps == [ITER, 2 * ITER]
+
+
+def test_tensorboard_shows_the_documented_keys(run1):
+    from tensorboard.backend.event_processing import event_accumulator
+
+    run, _ = run1
+    acc = event_accumulator.EventAccumulator(str(run), size_guidance={"images": 0,
+                                                                     "scalars": 0})
+    acc.Reload()
+    scalars = set(acc.Tags()["scalars"])
+    expected = {tb.EVAL_TASK_RETURN, tb.EVAL_SHAPED_RETURN, tb.EVAL_COST, tb.EVAL_HOLE_ENTRIES,
+                tb.EVAL_SUCCESS, tb.EVAL_LENGTH, tb.EVAL_PENALTY, tb.ALPHA, tb.SPS,
+                tb.LOSS_TOTAL, tb.LOSS_POLICY, tb.LOSS_VALUE, tb.LOSS_ENTROPY,
+                tb.TRAIN_COST_TOTAL, tb.SHIELD_AUROC}
+    assert expected <= scalars, expected - scalars
+    assert {tb.IMG_HEATMAP, tb.IMG_TRAJ} <= set(acc.Tags()["images"])
+    assert acc.Tags()["tensors"]  # the config as text
+    assert [e.step for e in acc.Scalars(tb.EVAL_SUCCESS)] == [0, ITER, 2 * ITER]
+    # Every key we write is explained (the README's table is made from this).
+    assert scalars <= set(tb.SCALAR_KEYS)
+
+
+def test_readme_explains_every_tensorboard_key():
+    readme = open(os.path.join(ROOT, "README.md")).read()
+    for key in tb.SCALAR_KEYS:
+        assert f"`{key}`" in readme, key
+
+
+def test_eval_only_loads_the_saved_policy(run1):
+    run, _ = run1
+    out = cli(["--eval_only", "--run_dir", str(run)])
+    assert out.returncode == 0, out.stderr[-3000:]
+    ev = json.loads((run / f"eval-{2 * ITER}.json").read_text())
+    assert ev["step"] == 2 * ITER and 0.0 <= ev["success_rate"] <= 1.0
+    assert (run / f"trajectories_eval-{2 * ITER}.png").exists()
+
+
+def _wait_for_checkpoints(run, n, proc, timeout=600):
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        if len(appo.list_checkpoints(str(run / "checkpoints"))) >= n:
+            return True
+        if proc.poll() is not None:
+            return False
+        time.sleep(0.5)
+    return False
+
+
+def test_killed_run_resumes_and_continues_its_step_count(run1, tmp_path):
+    from tensorboard.backend.event_processing import event_accumulator
+
+    shield_run, _ = run1
+    run = tmp_path / "killed"
+    args = [*TINY, "--num_timesteps", str(8 * ITER), "--num_evals", "9",
+            "--shield_path", str(shield_run), "--run_dir", str(run)]
+    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, os.path.join(ROOT, "train.py"), *args], cwd=ROOT,
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        assert _wait_for_checkpoints(run, 3, proc), "no checkpoints before the kill"
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait()
+    before = appo.list_checkpoints(str(run / "checkpoints"))
+    killed_at = before[-1][0]
+    assert killed_at < 8 * ITER
+
+    out = cli(["--resume", "--run_dir", str(run)])
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert f"step {killed_at:,}" in out.stdout
+    after = appo.list_checkpoints(str(run / "checkpoints"))
+    steps = [s for s, _ in after]
+    assert steps[-1] == 8 * ITER
+    assert steps == sorted(set(steps)) and steps == [ITER * i for i in range(1, 9)]
+    # What was lost is at most one checkpoint interval; old checkpoints still load.
+    for s, p in before:
+        params, meta = appo.load_checkpoint(p)
+        assert meta["step"] == s and len(params) == 3
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["final_step"] == 8 * ITER
+    # TensorBoard's curve continues: one point per eval, no restart at 0.
+    acc = event_accumulator.EventAccumulator(str(run), size_guidance={"scalars": 0})
+    acc.Reload()
+    got = [e.step for e in acc.Scalars(tb.EVAL_SUCCESS)]
+    assert got == [0] + [ITER * i for i in range(1, 9)], got
+    history = appo.read_history(str(run))
+    assert [r["step"] for r in history] == got
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--num_envs", "24"], "must divide batch_size x num_minibatches"),
+        (["--alpha", "-1"], "--alpha must be >= 0"),
+        (["--shield_path", "/no/such/shield"], "no shield at"),
+        (["--maze", "nope"], "unknown maze 'nope'"),
+        (["--num_timesteps", "100"], "too small for one PPO iteration"),
+        (["--shaping", "magic"], "invalid choice"),
+        (["--resume"], "--resume needs --run_dir"),
+    ],
+)
+def test_bad_input_exits_with_one_line_and_writes_nothing(tmp_path, extra, message):
+    run = tmp_path / "never"
+    args = [*TINY, "--run_dir", str(run)]
+    if extra == ["--resume"]:
+        args = ["--resume"]
+    out = cli([*args, *extra])
+    assert out.returncode == 2
+    assert message in out.stderr, out.stderr
+    assert "Traceback" not in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1
+    assert not run.exists()
+
+
+def test_shield_for_another_maze_is_refused(run1, tmp_path):
+    shield_run, _ = run1
+    run = tmp_path / "never"
+    out = cli([*TINY, "--maze", "default", "--shield_path", str(shield_run),
+               "--run_dir", str(run)])
+    assert out.returncode == 2
+    assert "trained on maze 'tiny'" in out.stderr and "Traceback" not in out.stderr
+    assert not run.exists()
+
+
+def test_existing_run_folder_is_never_overwritten(run1):
+    run, _ = run1
+    before = {p: p.stat().st_mtime for p in run.rglob("*") if p.is_file()}
+    out = cli([*TINY, "--run_dir", str(run)])
+    assert out.returncode == 2 and "already exists" in out.stderr
+    after = {p: p.stat().st_mtime for p in run.rglob("*") if p.is_file()}
+    assert before == after
