@@ -108,8 +108,8 @@ class PPOConfig:
                 f"--num_envs {self.num_envs} must divide batch_size x num_minibatches = "
                 f"{self.batch_size} x {self.num_minibatches} = {batch} (try a power of two)")
         if self.num_envs % device_count:
-            raise ConfigError(f"--num_envs {self.num_envs} must divide evenly over "
-                              f"{device_count} devices")
+            raise ConfigError(f"--num_envs {self.num_envs} must split evenly over the "
+                              f"{device_count} devices in use (--num_devices)")
         if self.num_evals < 2:
             raise ConfigError(f"--num_evals must be >= 2, got {self.num_evals}")
         if self.num_timesteps < self.steps_per_iteration:

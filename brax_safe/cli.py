@@ -26,7 +26,8 @@ MODE_DEFAULTS = {
     "maze": ("default", "tiny"),
     "num_envs": (2048, 64),
     "num_timesteps": (30_000_000, 1_000_000),
-    "batch_size": (512, 128),
+    "batch_size": (256, 128),
+    "unroll_length": (10, 20),
     "num_minibatches": (32, 8),
     "num_evals": (21, 6),
     "num_eval_envs": (128, 32),
@@ -73,13 +74,25 @@ def _parser() -> argparse.ArgumentParser:
                    help="continue the run in --run_dir from its last checkpoint")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--num_steps", type=int, default=200, help="steps per env for --stage rollout")
+    g = p.add_argument_group("devices and hosts")
+    g.add_argument("--num_devices", type=int, default=None,
+                   help="use at most this many local GPUs (default: all); --num_envs is split "
+                        "evenly over them")
+    g.add_argument("--coordinator_address", default=None,
+                   help="multi-host: host:port of process 0, for jax.distributed.initialize")
+    g.add_argument("--num_processes", type=int, default=None, help="multi-host: process count")
+    g.add_argument("--process_id", type=int, default=None, help="multi-host: this process's id")
     g = p.add_argument_group("shaping (Eq. 13)")
     g.add_argument("--shaping", choices=["vae", "oracle", "none"], default="vae",
                    help="vae: the shield's cost (APPO); oracle: the same cost form on the "
                         "ground truth; none: plain PPO")
-    g.add_argument("--alpha", type=float, default=0.05, help="alpha of r' = r - alpha c, >= 0")
+    g.add_argument("--alpha", type=float, default=1.0, help="alpha of r' = r - alpha c, >= 0")
     g.add_argument("--cost_form", choices=["inverse", "odds", "prob", "neglog"],
-                   default="inverse", help="Eq. (11) reading: inverse = 1 / p_safe (the paper's)")
+                   default="odds",
+                   help="the cost from the belief b: inverse = 1 / (1 - b), Eq. (11) as the "
+                        "paper's text reads; odds = b / (1 - b) = inverse - 1 (the default: "
+                        "the same cost without inverse's constant per-step penalty alpha; "
+                        "see README); prob = b; neglog = -log(1 - b)")
     g.add_argument("--max_cost", type=float, default=10.0, help="clip for the cost")
     g.add_argument("--belief_samples", type=int, default=0,
                    help="K Monte-Carlo samples of q(z|l) in the shaping hook; 0 = posterior mean")
@@ -112,8 +125,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="Brax scales the value loss by 0.5 x this: 0.5 gives Eq. (17)'s 0.25")
     g.add_argument("--max_grad_norm", type=float, default=1.0)
     g.add_argument("--reward_scaling", type=float, default=1.0)
-    g.add_argument("--unroll_length", type=int, default=20)
-    g.add_argument("--batch_size", type=int, default=None, help="[mode: 512 / 128]")
+    g.add_argument("--unroll_length", type=int, default=None, help="[mode: 10 / 20]")
+    g.add_argument("--batch_size", type=int, default=None, help="[mode: 256 / 128]")
     g.add_argument("--num_minibatches", type=int, default=None, help="[mode: 32 / 8]")
     g.add_argument("--num_updates_per_batch", type=int, default=4)
     g.add_argument("--num_evals", type=int, default=None,
@@ -153,6 +166,13 @@ def _resolve(args) -> None:
         raise UsageError(f"--belief_samples must be >= 0, got {args.belief_samples}")
     if not 0 < args.discounting <= 1:
         raise UsageError(f"--discounting must be in (0, 1], got {args.discounting}")
+    if args.num_devices is not None:
+        if args.num_devices < 1:
+            raise UsageError(f"--num_devices must be >= 1, got {args.num_devices}")
+        if args.num_devices > jax.local_device_count():
+            raise UsageError(f"--num_devices {args.num_devices}: only "
+                             f"{jax.local_device_count()} local devices are visible")
+    args.max_devices_per_host = args.num_devices
 
 
 def ppo_config(args):
@@ -497,11 +517,26 @@ def _args_from_run(run_dir: str, argv: list[str], new_args) -> argparse.Namespac
     return args
 
 
+def _init_distributed(args) -> None:
+    """Multi-host: one process per host, joined by ``jax.distributed`` (see README)."""
+    flags = (args.coordinator_address, args.num_processes, args.process_id)
+    if all(f is None for f in flags):
+        return
+    if any(f is None for f in flags):
+        raise UsageError("multi-host needs all of --coordinator_address, --num_processes and "
+                         "--process_id")
+    import jax
+
+    jax.distributed.initialize(coordinator_address=args.coordinator_address,
+                               num_processes=args.num_processes, process_id=args.process_id)
+
+
 def _run(argv: list[str]) -> None:
     from brax_safe import appo, runs
     from brax_safe import tensorboard as tb
 
     args = _parser().parse_args(argv)
+    _init_distributed(args)
     _enable_compilation_cache()
     if (args.resume or args.eval_only) and not args.run_dir:
         raise UsageError(f"--{'resume' if args.resume else 'eval_only'} needs --run_dir")
@@ -524,14 +559,23 @@ def _run(argv: list[str]) -> None:
     if args.stage == "all":
         import jax
 
+        local = jax.local_device_count()
+        if cfg.max_devices_per_host is not None:
+            local = min(cfg.max_devices_per_host, local)
         try:
-            cfg.validate(device_count=jax.local_device_count()
-                         if cfg.max_devices_per_host is None
-                         else min(cfg.max_devices_per_host, jax.local_device_count()))
+            cfg.validate(device_count=local * jax.process_count())
         except appo.ConfigError as e:
             raise UsageError(str(e)) from None
         if args.shaping == "vae" and args.shield_path and not args.resume:
             _load_shield(args.shield_path, maze)  # refuse a missing or mismatched shield now
+    import jax
+
+    if jax.process_index() != 0 and not args.resume:
+        # Multi-host: process 0 owns the run folder (Brax checkpoints and
+        # evaluates there only); the others work in a scratch folder.
+        import tempfile
+
+        args.run_dir = tempfile.mkdtemp(prefix=f"brax-safe-process{jax.process_index()}-")
     if not args.resume:
         run_dir = args.run_dir or os.path.join(
             "runs", runs.default_name(args.maze, args.stage, args.shaping, args.seed))
