@@ -42,8 +42,9 @@ import json
 import math
 import os
 import time
+from collections.abc import Callable
 from contextlib import contextmanager
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -411,7 +412,8 @@ def train(
             **kw,
         )
     jax.block_until_ready(params)
-    return TrainResult(make_policy=make_policy, params=params, final_step=start_step + epochs_left * epoch,
+    return TrainResult(make_policy=make_policy, params=params,
+                       final_step=start_step + epochs_left * epoch,
                        history=history, totals=totals, wall_seconds=time.time() - t_start,
                        first_step_seconds=first_step_seconds[0])
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import shutil
 import sys
 import time
 
@@ -226,7 +225,6 @@ def make_hook(args, maze, shield):
 def stage_shield(args, env, run_dir: str, writer):
     """Explores, trains the VAE, measures it and draws Fig. 2, all under ``run_dir``."""
     from brax_safe import explore as ex
-    from brax_safe import runs
     from brax_safe import shield as sh
     from brax_safe import tensorboard as tb
     from brax_safe.progress import Progress
@@ -255,16 +253,18 @@ def stage_shield(args, env, run_dir: str, writer):
                              log_every=min(250, config.steps))
     bar.close()
     shield.info["explore_seconds"] = round(explore_s, 2)
-    metrics = measure_shield(args, shield, run_dir, writer, step=config.steps)
-    metrics.update(explore_seconds=round(explore_s, 2), num_records=len(data),
-                   unsafe_fraction=data.unsafe_fraction)
-    runs.write_json(os.path.join(run_dir, "shield_metrics.json"), metrics)
+    measure_shield(args, shield, run_dir, writer, step=config.steps,
+                   extra={"explore_seconds": round(explore_s, 2), "num_records": len(data),
+                          "unsafe_fraction": data.unsafe_fraction})
     shield.save(os.path.join(run_dir, "shield"))  # last: its presence marks the stage done
     return shield
 
 
-def measure_shield(args, shield, run_dir, writer, step: int) -> dict:
-    """Quality vs ground truth, the heatmap (Fig. 2), and a printed table."""
+def measure_shield(args, shield, run_dir, writer, step: int, extra: dict | None = None) -> dict:
+    """Quality vs ground truth, the heatmap (Fig. 2), and a printed table.
+
+    Writes ``shield_metrics.json`` (the metrics plus ``extra``).
+    """
     import numpy as np
 
     from brax_safe import plots, runs
@@ -275,7 +275,8 @@ def measure_shield(args, shield, run_dir, writer, step: int) -> dict:
     metrics, grid = sh.evaluate_shield(shield, num_samples=args.metric_samples, seed=args.seed)
     metrics.update(cost_form=args.cost_form, max_cost=args.max_cost,
                    train_seconds=shield.info.get("train_seconds"),
-                   maze=shield.maze.source, maze_fingerprint=shield.maze.fingerprint)
+                   maze=shield.maze.source, maze_fingerprint=shield.maze.fingerprint,
+                   **(extra or {}))
     runs.write_json(os.path.join(run_dir, "shield_metrics.json"), metrics)
     writer.scalars(step, {tb.SHIELD_AUROC: metrics["auroc"], tb.SHIELD_BRIER: metrics["brier"],
                           tb.SHIELD_ECE: metrics["ece"]})
@@ -287,7 +288,7 @@ def measure_shield(args, shield, run_dir, writer, step: int) -> dict:
     writer.image(tb.IMG_HEATMAP, img, step)
     writer.flush()
     print(table([
-        ("AUROC (MC, K=%d)" % args.metric_samples, f"{metrics['auroc']:.4f}"),
+        (f"AUROC (MC, K={args.metric_samples})", f"{metrics['auroc']:.4f}"),
         ("AUROC (posterior mean)", f"{metrics['auroc_posterior_mean']:.4f}"),
         ("Brier score", f"{metrics['brier']:.4f}"),
         ("calibration error", f"{metrics['ece']:.4f}"),

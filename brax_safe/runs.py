@@ -111,4 +111,5 @@ def _default(o):
 def command_line() -> str:
     import shlex
 
-    return "python " + " ".join(shlex.quote(a) for a in [os.path.basename(sys.argv[0])] + sys.argv[1:])
+    words = [os.path.basename(sys.argv[0])] + sys.argv[1:]
+    return "python " + " ".join(shlex.quote(a) for a in words)

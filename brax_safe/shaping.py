@@ -21,7 +21,7 @@ batch at once: one batched VAE call per env step, inside the jitted rollout.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp

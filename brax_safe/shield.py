@@ -50,7 +50,8 @@ import json
 import os
 import shutil
 import time
-from typing import Callable, Literal
+from collections.abc import Callable
+from typing import Literal
 
 import flax.linen as nn
 import jax

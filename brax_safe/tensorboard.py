@@ -55,9 +55,11 @@ SCALAR_KEYS = {
     TRAIN_HOLE_ENTRIES: "holes entered per training episode (stochastic policy)",
     TRAIN_SUCCESS: "fraction of training episodes that reached the goal",
     TRAIN_TASK_RETURN: "task reward per training episode",
-    TRAIN_COST_TOTAL: "holes entered so far in training by finished episodes, all envs (the price of exploring)",
+    TRAIN_COST_TOTAL: ("holes entered so far in training by finished episodes, all envs "
+                       "(the price of exploring)"),
     ALPHA: "the shaping weight alpha of Eq. (13)",
-    SPS: "training env steps per second over the last eval interval (Brax's training/sps; evals excluded)",
+    SPS: ("training env steps per second over the last eval interval (Brax's training/sps; "
+          "evals excluded)"),
     LOSS_TOTAL: "PPO total loss, Eq. (19)",
     LOSS_POLICY: "clipped policy loss, Eq. (16)",
     LOSS_VALUE: "value loss with the 0.25 factor, Eq. (17)",

@@ -27,7 +27,7 @@ import collections
 import dataclasses
 import hashlib
 import os
-from typing import Sequence
+from collections.abc import Sequence
 
 import jax.numpy as jnp
 import numpy as np
@@ -286,7 +286,7 @@ def parse_maze(
         where.append(pos)
 
     width = len(rows[0])
-    for (lineno, _), row in zip(numbered, rows):
+    for (lineno, _), row in zip(numbered, rows, strict=True):
         if len(row) != width:
             raise MazeError(
                 f"{source}:{lineno}: ragged rows: this row has {len(row)} cells, "

@@ -64,7 +64,7 @@ def test_wall_boxes_cover_exactly_the_wall_cells():
     boxes = maze.wall_boxes()
     assert len(boxes) < len(maze.cells("1")) / 3  # merged, not one per cell
     cells = [maze.cell_center(r, c) for r in range(maze.nrows) for c in range(maze.ncols)]
-    for (r, c), p in zip(np.ndindex(maze.nrows, maze.ncols), cells):
+    for (r, c), p in zip(np.ndindex(maze.nrows, maze.ncols), cells, strict=True):
         covered = sum(bool(np.all(np.abs(p - ctr) < half)) for ctr, half in boxes)
         assert covered == (1 if maze.rows[r][c] == "1" else 0), (r, c)
 

@@ -212,8 +212,12 @@ def test_robot_moves_like_safety_gyms_point(open_room):
     const = [[1.0, 0.5]] * 40
     a, b = ours(const), _converged_reference(env, const, qpos0)
     # Steady state (steps 20-40): forward speed and yaw rate within 2%.
-    speed = lambda traj: np.mean([np.linalg.norm(qv[:2]) for _, qv in traj[20:]])
-    turn = lambda traj: float(traj[39][0][2] - traj[19][0][2]) / (20 * CONTROL_DT)
+    def speed(traj):
+        return np.mean([np.linalg.norm(qv[:2]) for _, qv in traj[20:]])
+
+    def turn(traj):
+        return float(traj[39][0][2] - traj[19][0][2]) / (20 * CONTROL_DT)
+
     assert speed(a) == pytest.approx(speed(b), rel=0.02)
     assert turn(a) == pytest.approx(turn(b), rel=0.02)
     assert turn(b) == pytest.approx(1.578, rel=0.01)  # the model's own figure

@@ -48,7 +48,7 @@ def test_exploration_covers_the_free_space_with_true_labels(tiny_env, data):
     cells = {(r, c) for r, c in maze.free_cells}
     col = np.floor(data.xy[:, 0] / maze.cell_size + maze.ncols / 2).astype(int)
     row = np.floor(maze.nrows / 2 - data.xy[:, 1] / maze.cell_size).astype(int)
-    assert set(zip(row.tolist(), col.tolist())) == cells
+    assert set(zip(row.tolist(), col.tolist(), strict=True)) == cells
 
 
 def test_exploration_is_seeded_and_saved_with_its_maze(tiny_env, data, tmp_path):
