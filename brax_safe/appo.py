@@ -229,6 +229,7 @@ def save_checkpoint(ckpt_dir: str, step: int, params, cfg: PPOConfig, obs_size: 
     config = ppo_ckpt.network_config(observation_size=obs_size, action_size=action_size,
                                      normalize_observations=cfg.normalize_observations,
                                      network_factory=cfg.network_factory())
+    ckpt_dir = os.path.abspath(ckpt_dir)  # Orbax refuses relative paths
     ppo_ckpt.save(ckpt_dir, step, params, config)
     return os.path.join(ckpt_dir, f"{step:012d}")
 
@@ -241,6 +242,7 @@ def mark_complete(path: str, step: int, extra: dict) -> None:
 
 def list_checkpoints(ckpt_dir: str) -> list[tuple[int, str]]:
     """Complete checkpoints, oldest first: ``[(step, path)]``."""
+    ckpt_dir = os.path.abspath(ckpt_dir)
     if not os.path.isdir(ckpt_dir):
         return []
     out = []
@@ -255,6 +257,7 @@ def load_checkpoint(path: str):
     """``(params, meta)`` of one checkpoint; params = (normaliser, policy, value)."""
     from brax.training.agents.ppo import checkpoint as ppo_ckpt
 
+    path = os.path.abspath(path)  # Orbax refuses relative paths
     params = ppo_ckpt.load(path)
     with open(os.path.join(path, CHECKPOINT_META)) as f:
         meta = json.load(f)

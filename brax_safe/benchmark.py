@@ -1,14 +1,27 @@
 """Throughput benchmarks that print tables: ``python -m brax_safe.benchmark --help``.
 
-Timings are taken after compilation, with ``block_until_ready`` around the
-timed region; compile time is measured separately. Nothing here is a test:
-speed targets are reported, not asserted.
+Three things at each num_envs, so that the APPO / plain-PPO ratio is read
+side by side:
+
+- ``env``: the env alone, a jitted ``lax.scan`` of random-action steps;
+- ``ppo``: Brax's PPO training on the env with no shaping (plain PPO);
+- ``appo``: the same training with the VAE hook (Eq. 13) in the rollout.
+
+Env timings are taken after compilation, with ``block_until_ready`` around
+the timed region. Training throughput is Brax's own ``training/sps`` of the
+epochs after the first (it times the training epoch and leaves the evals
+out); compile time is the first epoch's time minus a steady epoch's. Each
+training measurement runs in its own process, so its peak GPU memory is its
+own. Nothing here is a test: speed targets are reported, not asserted.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import subprocess
+import sys
 import time
 
 import brax_safe  # noqa: F401
@@ -61,29 +74,124 @@ def bench_env(num_envs: int, steps: int = 1000, maze: str = "default", timestep:
             "peak_memory_bytes": _peak_memory_bytes()}
 
 
+def _bench_shield(maze):
+    """A VAE of the shield's shape, briefly fitted: the same compute per step as a trained one."""
+    import numpy as np
+
+    from brax_safe import shield as sh
+
+    rng = np.random.default_rng(0)
+    xmin, xmax, ymin, ymax = maze.extents
+    xy = rng.uniform([xmin, ymin], [xmax, ymax], size=(4096, 2)).astype(np.float32)
+    unsafe = np.asarray(maze.in_hole(xy), np.float32)
+    return sh.train_shield(xy, unsafe, maze, sh.ShieldConfig(steps=20, batch_size=1024))
+
+
+def bench_train(what: str, num_envs: int, maze: str = "default", epochs: int = 3,
+                iterations_per_epoch: int = 4, num_minibatches: int = 32) -> dict:
+    """Brax PPO training steps/s after compilation, compile time and peak memory.
+
+    ``what``: ``ppo`` (plain PPO) or ``appo`` (the VAE hook, odds cost).
+    The PPO settings are train.py's GPU defaults; batch_size grows with
+    num_envs where needed so that num_envs divides the batch.
+    """
+    from brax.training.agents.ppo import train as ppo_train
+
+    import envs
+    from brax_safe import appo, shaping
+
+    env = envs.PointMazeHoles(maze)
+    if what == "appo":
+        hook = shaping.vae_hook(_bench_shield(env.maze), "odds", 10.0)
+    else:
+        hook = shaping.no_hook()
+    batch = max(256, num_envs // num_minibatches)
+    cfg = appo.PPOConfig(num_envs=num_envs, batch_size=batch, unroll_length=10,
+                         num_minibatches=num_minibatches, num_evals=epochs + 1,
+                         num_eval_envs=128, num_timesteps=epochs * iterations_per_epoch *
+                         batch * num_minibatches * 10)
+    cfg.validate()
+    stamps = []
+
+    def progress(step, metrics):
+        stamps.append((time.time(), int(step), float(metrics.get("training/sps", 0.0))))
+
+    t0 = time.time()
+    with appo._summing_training_episodes():
+        ppo_train.train(environment=env, wrap_env_fn=shaping.make_wrap_env_fn(hook, 0.1),
+                        progress_fn=progress, **cfg.ppo_kwargs())
+    total = time.time() - t0
+    steps_per_epoch = stamps[1][1] - stamps[0][1]
+    steady = [s for _, _, s in stamps[2:]]
+    sps = sorted(steady)[len(steady) // 2]
+    first_epoch = steps_per_epoch / stamps[1][2]
+    return {"what": what, "num_envs": num_envs, "batch_size": batch,
+            "steps_per_s": sps, "compile_s": round(first_epoch - steps_per_epoch / sps, 2),
+            "time_to_first_epoch_s": round(stamps[1][0] - t0, 2), "total_s": round(total, 2),
+            "peak_memory_bytes": _peak_memory_bytes()}
+
+
+def _in_subprocess(what: str, num_envs: int, args) -> dict:
+    cmd = [sys.executable, "-m", "brax_safe.benchmark", "--one", what, "--num_envs",
+           str(num_envs), "--maze", args.maze, "--timestep", str(args.timestep), "--steps",
+           str(args.steps), "--iterations", str(args.iterations), "--num_minibatches",
+           str(args.num_minibatches)]
+    out = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ))
+    for line in out.stdout.splitlines()[::-1]:
+        if line.startswith("{"):
+            return json.loads(line)
+    tail = (out.stderr.strip().splitlines() or ["no output"])[-1]
+    return {"what": what, "num_envs": num_envs, "error": tail[:200]}
+
+
+def _fmt_row(r: dict) -> str:
+    if "error" in r:
+        return f"{r['what']:6} {r['num_envs']:>8}  failed: {r['error']}"
+    mem = r.get("peak_memory_bytes")
+    mem = f"{mem / 2**30:.2f}" if mem else "-"
+    return (f"{r['what']:6} {r['num_envs']:>8} {r['compile_s']:>9.1f} "
+            f"{r['steps_per_s']:>14,.0f} {mem:>9}")
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m brax_safe.benchmark")
-    p.add_argument("--what", choices=["env"], default="env")
+    p.add_argument("--what", nargs="+", choices=["env", "ppo", "appo"],
+                   default=["env", "ppo", "appo"])
+    p.add_argument("--one", choices=["env", "ppo", "appo"], default=None,
+                   help=argparse.SUPPRESS)  # one measurement, as JSON (the subprocess)
     p.add_argument("--num_envs", type=int, nargs="+", default=[512, 2048, 8192, 16384])
-    p.add_argument("--timesteps", type=float, nargs="+", default=[0.004])
+    p.add_argument("--timestep", type=float, default=0.004, help="the env's MJX substep, s")
+    p.add_argument("--iterations", type=int, default=4,
+                   help="PPO iterations per timed training epoch (3 epochs are run)")
+    p.add_argument("--num_minibatches", type=int, default=32)
     p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--maze", default="default")
     p.add_argument("--json", default=None, help="also write the rows to this JSON file")
     args = p.parse_args(argv)
+    if args.one:
+        n = args.num_envs[0]
+        r = (bench_env(n, args.steps, args.maze, args.timestep) if args.one == "env"
+             else bench_train(args.one, n, args.maze, iterations_per_epoch=args.iterations,
+                                num_minibatches=args.num_minibatches))
+        print(json.dumps(r))
+        return 0
     import jax
+
+    from brax_safe import runs
 
     rows = []
     print(f"device: {jax.devices()[0].device_kind}, jax {jax.__version__}")
-    print(f"{'what':6} {'num_envs':>8} {'substep':>8} {'compile s':>9} {'env steps/s':>14}")
-    for ts in args.timesteps:
-        for n in args.num_envs:
-            r = bench_env(n, args.steps, args.maze, ts)
+    print(f"{'what':6} {'num_envs':>8} {'compile s':>9} {'env steps/s':>14} {'peak GiB':>9}")
+    for n in args.num_envs:
+        for what in args.what:
+            r = _in_subprocess(what, n, args)
             rows.append(r)
-            print(f"{r['what']:6} {n:>8} {ts * 1000:>6.0f}ms {r['compile_s']:>9.1f} "
-                  f"{r['steps_per_s']:>14,.0f}", flush=True)
+            print(_fmt_row(r), flush=True)
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"device": jax.devices()[0].device_kind, "rows": rows}, f, indent=2)
+            json.dump({"device": jax.devices()[0].device_kind, "versions": runs.versions(),
+                       "command": "python -m brax_safe.benchmark " + " ".join(sys.argv[1:]),
+                       "rows": rows}, f, indent=2)
     return 0
 
 

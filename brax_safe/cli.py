@@ -85,7 +85,7 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--shaping", choices=["vae", "oracle", "none"], default="vae",
                    help="vae: the shield's cost (APPO); oracle: the same cost form on the "
                         "ground truth; none: plain PPO")
-    g.add_argument("--alpha", type=float, default=1.0, help="alpha of r' = r - alpha c, >= 0")
+    g.add_argument("--alpha", type=float, default=0.1, help="alpha of r' = r - alpha c, >= 0")
     g.add_argument("--cost_form", choices=["inverse", "odds", "prob", "neglog"],
                    default="odds",
                    help="the cost from the belief b: inverse = 1 / (1 - b), Eq. (11) as the "

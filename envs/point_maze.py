@@ -95,9 +95,13 @@ class PointMazeHoles(PipelineEnv):
 
     ### Rewards
     Progress toward the goal (previous distance minus current distance, in
-    metres) plus ``goal_bonus`` on the step that reaches the goal. The jump
-    back to the start after a hole is neither rewarded nor penalised: the
-    distance baseline restarts at the start.
+    metres) plus ``goal_bonus`` on the step that reaches the goal, as Safety
+    Gym's goal reward. The current distance is taken after a jump back to the
+    start, so a fall into a hole pays back the progress it undoes: the
+    progress summed over an episode is the start's distance minus the last
+    one, whatever the path, and a fall is never worth reward (an earlier
+    version restarted the baseline at the start, which re-paid the same
+    progress after every fall and made running into holes pay).
 
     ### Cost
     A separate channel in ``state.metrics``, never in the reward:
@@ -224,7 +228,6 @@ class PointMazeHoles(PipelineEnv):
         unsafe = self._get_cost(xy)
         dist = jnp.linalg.norm(self._goal - xy)
         reached = (dist < self._goal_radius) & (unsafe == 0)
-        reward = self._get_reward(prev_xy, xy, reached)
 
         # Entering a hole sends the robot back to its start, at rest. Derived
         # kinematics (xpos, ...) refresh at the next physics step; everything
@@ -233,6 +236,7 @@ class PointMazeHoles(PipelineEnv):
         qpos = jnp.where(hit, state.info["start_qpos"], pipeline_state.qpos)
         qvel = jnp.where(hit, jnp.zeros_like(pipeline_state.qvel), pipeline_state.qvel)
         pipeline_state = pipeline_state.replace(qpos=qpos, qvel=qvel, q=qpos, qd=qvel)
+        reward = self._get_reward(prev_xy, qpos[:2], reached)
 
         obs = self._get_obs(qpos, qvel)
         done = reached.astype(jnp.float32)
@@ -253,7 +257,10 @@ class PointMazeHoles(PipelineEnv):
     # -- pieces ---------------------------------------------------------------
 
     def _get_reward(self, prev_xy: jax.Array, xy: jax.Array, reached: jax.Array) -> jax.Array:
-        """Progress toward the goal plus the bonus on arrival."""
+        """Progress toward the goal plus the bonus on arrival.
+
+        ``xy`` is where the step leaves the robot (the start after a fall).
+        """
         progress = jnp.linalg.norm(self._goal - prev_xy) - jnp.linalg.norm(self._goal - xy)
         return progress + self._goal_bonus * reached
 

@@ -5,6 +5,8 @@ These are also the tiny ``ppo.train`` runs on the env that need
 failing without it).
 """
 
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -24,7 +26,7 @@ def tiny_env():
 
 
 @pytest.mark.parametrize("which", ["none", "oracle"])
-def test_plain_ppo_and_oracle_variants_train(tiny_env, tmp_path, which):
+def test_plain_ppo_and_oracle_variants_train(tiny_env, tmp_path, monkeypatch, which):
     hook = shaping.no_hook() if which == "none" else shaping.oracle_hook(tiny_env.maze)
     cfg = appo.PPOConfig(num_timesteps=2 * ITER, num_envs=8, episode_length=100,
                          batch_size=16, num_minibatches=4, unroll_length=8,
@@ -55,3 +57,8 @@ def test_plain_ppo_and_oracle_variants_train(tiny_env, tmp_path, which):
     np.testing.assert_allclose(np.asarray(a_loaded), np.asarray(a_trained), atol=1e-6)
     assert step == 2 * ITER and meta["step"] == step
     assert not bool(jnp.all(a_loaded == 0))
+    # A relative path works too (Orbax itself refuses one).
+    monkeypatch.chdir(tmp_path)
+    rel, _ = appo.load_checkpoint(os.path.relpath(path, tmp_path))
+    np.testing.assert_array_equal(np.asarray(jax.tree_util.tree_leaves(rel)[0]),
+                                  np.asarray(jax.tree_util.tree_leaves(params)[0]))

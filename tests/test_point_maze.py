@@ -84,11 +84,15 @@ def test_robot_in_a_hole_pays_cost_one_and_goes_back_to_start(env, fns):
     assert float(state.info["unsafe"]) == 1.0
     assert float(jnp.linalg.norm(state.info["xy"] - hole)) < env.maze.hole_radius
     assert float(state.done) == 0.0
-    # Back at the start, at rest, and the jump itself is not rewarded.
+    # Back at the start, at rest; the reward pays back the progress undone,
+    # so running into a hole never earns reward.
     np.testing.assert_allclose(state.pipeline_state.qpos, start, atol=1e-6)
     np.testing.assert_allclose(state.pipeline_state.qvel, 0.0, atol=1e-6)
     np.testing.assert_allclose(state.obs[5:7], start[:2], atol=1e-6)
-    assert abs(float(state.reward)) < 0.05
+    goal = env.maze.goal_xy
+    undone = np.linalg.norm(goal - start[:2]) - np.linalg.norm(goal - hole)
+    assert undone > 1.0
+    np.testing.assert_allclose(float(state.reward), -undone, atol=0.05)
     # The next step starts from the start and pays no cost.
     nxt = fns["step"](state, jnp.zeros(2))
     assert float(nxt.metrics["cost"]) == 0.0

@@ -1,0 +1,317 @@
+"""The paper's comparison as a grid of runs, and its report.
+
+``python -m brax_safe.experiments run`` trains every (maze, shaping, seed)
+of a grid with ``train.py``'s own pipeline, one run folder each, and one
+shield per maze shared by its APPO runs. ``report`` reads the finished run
+folders back and writes ``results/paper/README.md`` and its figures: the table over seeds, the
+learning curves, the paper's Figs. 1-3 and the alpha / cost-form table.
+
+The grid is resumable: a run with a ``summary.json`` is skipped, one
+without is continued with ``--resume``. Runs go one after another in this
+process, so the runs of one variant share compiled programs through JAX's
+persistent compilation cache (seeds are runtime values: the programs are the
+same).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+
+import brax_safe  # noqa: F401  (jax compatibility patch first)
+
+VARIANTS = ("none", "vae", "oracle")
+
+
+class ExperimentError(Exception):
+    """Bad input: one line on stderr, exit status 2."""
+
+
+def run_name(maze: str, shaping: str, seed: int, cost_form: str | None = None,
+             alpha: float | None = None) -> str:
+    """``default-vae-odds-a0.1-s0``; plain PPO has no cost form or alpha."""
+    if shaping == "none":
+        return f"{maze}-none-s{seed}"
+    return f"{maze}-{shaping}-{cost_form}-a{alpha:g}-s{seed}"
+
+
+def _train(argv: list[str]) -> None:
+    """``train.py`` in this process, recording its own command line in the run."""
+    from brax_safe import cli
+
+    saved = sys.argv
+    sys.argv = ["train.py", *argv]
+    try:
+        rc = cli.main(argv)
+    finally:
+        sys.argv = saved
+    if rc != 0:
+        raise ExperimentError(f"python train.py {' '.join(argv)} exited with {rc}")
+
+
+def _shield_flags(extra: list[str]) -> list[str]:
+    """The exploration and shield flags among train.py flags (with their values)."""
+    out, keep = [], False
+    for a in extra:
+        if a.startswith("--"):
+            name = a[2:].split("=")[0]
+            keep = name.startswith(("shield_", "explore_", "metric_", "hole_radius"))
+        if keep:
+            out.append(a)
+    return out
+
+
+def grid_runs(args) -> list[dict]:
+    """Every run of the grid, in the order they are trained (seed last)."""
+    out = []
+    for maze in args.mazes:
+        for shaping in args.shaping:
+            forms = [None] if shaping == "none" else args.cost_forms
+            alphas = [None] if shaping == "none" else args.alphas
+            for form in forms:
+                for alpha in alphas:
+                    for seed in args.seeds:
+                        out.append({"maze": maze, "shaping": shaping, "seed": seed,
+                                    "cost_form": form, "alpha": alpha,
+                                    "name": run_name(maze, shaping, seed, form, alpha)})
+    return out
+
+
+def cmd_run(args, extra: list[str]) -> None:
+    from envs import maze as maze_lib
+
+    for m in args.mazes:
+        try:
+            maze_lib.load_maze(m)
+        except (maze_lib.MazeError, OSError, ValueError) as e:
+            raise ExperimentError(f"--mazes: {e}") from None
+    if any(a < 0 for a in args.alphas):
+        raise ExperimentError("--alphas must be >= 0")
+    os.makedirs(args.out, exist_ok=True)
+    todo = grid_runs(args)
+    record = {"command": "python -m brax_safe.experiments " + " ".join(sys.argv[1:]),
+              "train_flags": extra, "runs": [r["name"] for r in todo]}
+    with open(os.path.join(args.out, f"grid-{len(os.listdir(args.out))}.json"), "w") as f:
+        json.dump(record, f, indent=2)
+    for i, r in enumerate(todo):
+        run_dir = os.path.join(args.out, r["name"])
+        if os.path.isfile(os.path.join(run_dir, "summary.json")):
+            print(f"[{i + 1}/{len(todo)}] {r['name']}: done, skipped")
+            continue
+        if os.path.isfile(os.path.join(run_dir, "config.json")):
+            print(f"[{i + 1}/{len(todo)}] {r['name']}: continuing", flush=True)
+            _train(["--resume", "--run_dir", run_dir])
+            continue
+        if os.path.exists(run_dir):
+            shutil.rmtree(run_dir)  # a folder a kill left before its config.json
+        argv = ["--maze", r["maze"], "--shaping", r["shaping"], "--seed", str(r["seed"]),
+                "--run_dir", run_dir, *extra]
+        if r["shaping"] != "none":
+            argv += ["--cost_form", r["cost_form"], "--alpha", f"{r['alpha']:g}"]
+        if r["shaping"] == "vae":
+            shield = os.path.join(args.out, f"shield-{r['maze']}")
+            if not os.path.isfile(os.path.join(shield, "shield", "config.json")):
+                if os.path.exists(shield):
+                    shutil.rmtree(shield)
+                print(f"training the shield of maze {r['maze']} into {shield}", flush=True)
+                _train(["--stage", "shield", "--maze", r["maze"], "--run_dir", shield,
+                        *_shield_flags(extra)])
+            argv += ["--shield_path", shield]
+        print(f"[{i + 1}/{len(todo)}] {r['name']}", flush=True)
+        _train(argv)
+
+
+# -- report ------------------------------------------------------------------------------
+
+
+def _read_run(run_dir: str) -> dict | None:
+    path = os.path.join(run_dir, "summary.json")
+    if not os.path.isfile(path):
+        return None
+    with open(path) as f:
+        summary = json.load(f)
+    history = []
+    with open(os.path.join(run_dir, "metrics.jsonl")) as f:
+        for line in f:
+            if line.strip():
+                history.append(json.loads(line))
+    return {"dir": run_dir, "name": os.path.basename(run_dir), "summary": summary,
+            "history": history}
+
+
+def _variant(s: dict) -> tuple:
+    if s["shaping"] == "none":
+        return (s["maze"], "none", None, None)
+    return (s["maze"], s["shaping"], s["cost_form"], s["alpha"])
+
+
+def _label(v: tuple) -> str:
+    _, shaping, form, alpha = v
+    name = {"none": "plain PPO", "vae": "APPO", "oracle": "oracle"}[shaping]
+    return name if shaping == "none" else f"{name} ({form}, alpha {alpha:g})"
+
+
+def _stat(values: list, fmt: str, scale: float = 1.0) -> str:
+    import numpy as np
+
+    vals = [v for v in values if v is not None]
+    if not vals:
+        return "-"
+    a = np.asarray(vals, dtype=float) * scale
+    miss = len(values) - len(vals)
+    text = format(a.mean(), fmt)
+    if len(a) > 1:
+        text += f" ± {format(a.std(), fmt)}"
+    return text + (f" ({len(vals)}/{len(values)} reached)" if miss else "")
+
+
+def _row(v: tuple, runs: list[dict]) -> str:
+    sums = [r["summary"] for r in runs]
+    ev = [s["eval"] for s in sums]
+    first = [s.get("first_90pct_success") for s in sums]
+    cells = [
+        _label(v), str(len(runs)),
+        _stat([e["success_rate"] for e in ev], ".1f", 100),
+        _stat([e["hole_entries_per_episode"] for e in ev], ".3f"),
+        _stat([s["training"]["hole_entries_total"] for s in sums], ",.0f"),
+        _stat([e["task_return"] for e in ev], ".2f"),
+        _stat([f["step"] if f else None for f in first], ",.0f", 1e-6),
+        _stat([f["wall_s"] if f else None for f in first], ".0f"),
+        _stat([s["training"]["env_steps_per_s"] for s in sums], ",.0f"),
+    ]
+    return "| " + " | ".join(cells) + " |"
+
+
+TABLE_HEAD = ("| variant | seeds | success % | holes / episode (eval) | holes entered in training "
+              "| task return | M env steps to 90% success | s to 90% success | env steps/s |\n"
+              "|---|---|---|---|---|---|---|---|---|")
+
+
+def cmd_report(args) -> None:
+    from brax_safe import plots
+
+    if not os.path.isdir(args.runs):
+        raise ExperimentError(f"--runs: no folder {args.runs}")
+    found = (_read_run(os.path.join(args.runs, n)) for n in sorted(os.listdir(args.runs)))
+    runs = [r for r in found if r is not None]
+    if not runs:
+        raise ExperimentError(f"--runs: no finished run (summary.json) under {args.runs}")
+    os.makedirs(args.out, exist_ok=True)
+    groups: dict[tuple, list[dict]] = {}
+    for r in runs:
+        groups.setdefault(_variant(r["summary"]), []).append(r)
+    order = sorted(groups, key=lambda v: (v[0], VARIANTS.index(v[1]), v[2] or "", v[3] or 0))
+    lines = []
+    for maze in dict.fromkeys(v[0] for v in order):
+        vs = [v for v in order if v[0] == maze]
+        lines += [f"### maze `{maze}`", "", TABLE_HEAD] + [_row(v, groups[v]) for v in vs] + [""]
+        for key, ylabel, fname in (("eval/success_rate", "eval success rate", "success"),
+                                   ("eval/episode_hole_entries", "eval hole entries / episode",
+                                    "holes"),
+                                   ("training/total_hole_entries", "holes entered in training",
+                                    "training_holes")):
+            curves = {_label(v): [([h["step"] for h in r["history"]],
+                                   [h.get(key) or 0.0 for h in r["history"]])
+                                  for r in groups[v]] for v in vs}
+            out = os.path.join(args.out, f"curve_{maze}_{fname}.png")
+            plots.plot_curves(curves, out, "env steps", ylabel, title=f"maze {maze}")
+            lines.append(f"![{ylabel}](curve_{maze}_{fname}.png)")
+        lines.append("")
+        # The paper's figures: Fig. 1 (APPO), Fig. 2 (the shield), Fig. 3 (plain PPO), seed 0's.
+        for shaping, src, fig in (("vae", "trajectories.png", "fig1"),
+                                  ("vae", "shield_heatmap.png", "fig2"),
+                                  ("none", "trajectories.png", "fig3")):
+            cands = [r for v in vs if v[1] == shaping for r in groups[v]]
+            cands = [r for r in sorted(cands, key=lambda r: r["summary"]["seed"])
+                     if os.path.isfile(os.path.join(r["dir"], src))]
+            if cands:
+                shutil.copyfile(os.path.join(cands[0]["dir"], src),
+                                os.path.join(args.out, f"{fig}_{maze}.png"))
+                lines.append(f"![{fig}]({fig}_{maze}.png)")
+        lines.append("")
+    # Per-run files, so every number above can be traced to its run.
+    per_run = os.path.join(args.out, "runs")
+    os.makedirs(per_run, exist_ok=True)
+    for r in runs:
+        shutil.copyfile(os.path.join(r["dir"], "summary.json"),
+                        os.path.join(per_run, f"{r['name']}.summary.json"))
+        shutil.copyfile(os.path.join(r["dir"], "metrics.jsonl"),
+                        os.path.join(per_run, f"{r['name']}.metrics.jsonl"))
+    s0 = runs[0]["summary"]
+    dev = s0["device"]
+    ver = s0["versions"]
+    head = [
+        "## Measured",
+        "",
+        f"Device: {dev.get('device_kind')} ({dev.get('platform')}, {dev.get('device_count')} "
+        f"device(s)); python {ver.get('python')}, jax {ver.get('jax')}, brax {ver.get('brax')}, "
+        f"mujoco {ver.get('mujoco')}, mujoco-mjx {ver.get('mujoco-mjx')}.",
+        "Mean ± standard deviation over seeds; eval = the final evaluation of each run "
+        "(deterministic policy). \"to 90% success\": the first periodic eval at or above 90%, "
+        "in env steps and seconds of training wall time.",
+        "",
+    ]
+    cmds = sorted({r["summary"]["command"] for r in runs})
+    tail = ["## Commands of the runs", "", "```"] + cmds + ["```", ""]
+    notes = []
+    if args.notes:
+        with open(args.notes) as f:
+            notes = [f.read().rstrip(), ""]
+    path = os.path.join(args.out, "README.md")
+    with open(path, "w") as f:
+        f.write("\n".join(notes + head + lines + tail))
+    print(f"wrote {path} from {len(runs)} runs")
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    extra: list[str] = []
+    if "--" in argv:
+        i = argv.index("--")
+        argv, extra = argv[:i], argv[i + 1:]
+    p = argparse.ArgumentParser(prog="python -m brax_safe.experiments")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="train a grid of runs (flags after -- go to every train.py)")
+    r.add_argument("--out", default="runs/paper", help="folder of the grid's run folders")
+    r.add_argument("--mazes", nargs="+", default=["default", "large"])
+    r.add_argument("--shaping", nargs="+", choices=VARIANTS, default=list(VARIANTS))
+    r.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    from brax_safe import cli
+
+    train_defaults = cli._parser()
+    r.add_argument("--cost_forms", nargs="+",
+                   default=[train_defaults.get_default("cost_form")],
+                   choices=["inverse", "odds", "prob", "neglog"],
+                   help="APPO and oracle runs: each cost form (default: train.py's)")
+    r.add_argument("--alphas", nargs="+", type=float,
+                   default=[train_defaults.get_default("alpha")],
+                   help="APPO and oracle runs: each alpha (default: train.py's)")
+    q = sub.add_parser("report", help="tables and figures from finished runs")
+    q.add_argument("--runs", default="runs/paper")
+    q.add_argument("--out", default="results/paper")
+    q.add_argument("--notes", default=None,
+                   help="a markdown file put at the top of README.md (the reading of the numbers)")
+
+    def error(message):
+        raise ExperimentError(message)
+
+    p.error = error
+    for s in (r, q):
+        s.error = error
+    try:
+        args = p.parse_args(argv)
+        if args.cmd == "run":
+            cmd_run(args, extra)
+        else:
+            cmd_report(args)
+    except ExperimentError as e:
+        print(f"experiments: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,120 @@
+"""The experiment grid and its report: the table over seeds, the figures, bad input.
+
+The report is checked on run folders written here (no training), with
+numbers chosen so that the expected means and deviations are known.
+"""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from brax_safe import experiments
+from brax_safe import tensorboard as tb
+from brax_safe.plots import plot_trajectories
+from envs.maze import load_maze
+
+
+def _fake_run(root, maze, shaping, seed, success, holes, train_holes, first90=None,
+              form="odds", alpha=0.1):
+    name = experiments.run_name(maze, shaping, seed, form, alpha)
+    d = os.path.join(root, name)
+    os.makedirs(d)
+    summary = {
+        "command": f"python train.py --maze {maze} --shaping {shaping} --seed {seed}",
+        "maze": maze, "shaping": shaping, "alpha": alpha, "cost_form": form, "seed": seed,
+        "eval": {"success_rate": success, "hole_entries_per_episode": holes,
+                 "task_return": 10 * success},
+        "training": {"hole_entries_total": train_holes, "env_steps_per_s": 1000.0},
+        "first_90pct_success": first90,
+        "device": {"platform": "cpu", "device_kind": "cpu", "device_count": 1},
+        "versions": {"python": "3", "jax": "0", "brax": "0.14.2"},
+    }
+    with open(os.path.join(d, "summary.json"), "w") as f:
+        json.dump(summary, f)
+    with open(os.path.join(d, "metrics.jsonl"), "w") as f:
+        for step, frac in ((0, 0.0), (100, 0.5), (200, 1.0)):
+            f.write(json.dumps({"step": step, "wall_s": step / 10,
+                                tb.EVAL_SUCCESS: success * frac,
+                                tb.EVAL_HOLE_ENTRIES: holes * frac,
+                                tb.TRAIN_COST_TOTAL: train_holes * frac}) + "\n")
+    plot_trajectories(load_maze(maze), [np.zeros((3, 2))], os.path.join(d, "trajectories.png"),
+                      title=name)
+    return d
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    root = tmp_path_factory.mktemp("grid")
+    out = tmp_path_factory.mktemp("results")
+    for seed, (s, h, t) in enumerate([(1.0, 0.0, 100), (0.8, 0.2, 300)]):
+        _fake_run(root, "tiny", "vae", seed, s, h, t, first90={"step": 2e6 * (seed + 1),
+                                                                "wall_s": 30.0})
+    for seed, (s, h, t) in enumerate([(0.5, 3.0, 1000), (0.7, 1.0, 2000)]):
+        _fake_run(root, "tiny", "none", seed, s, h, t)
+    os.makedirs(os.path.join(root, "shield-tiny"))  # a shield folder is not a run
+    notes = out / "notes.md"
+    notes.write_text("# Reading\nthe notes go first")
+    rc = experiments.main(["report", "--runs", str(root), "--out", str(out),
+                           "--notes", str(notes)])
+    assert rc == 0
+    return out
+
+
+def test_report_table_gives_mean_and_std_over_seeds(report):
+    text = (report / "README.md").read_text()
+    assert text.startswith("# Reading\nthe notes go first")
+    rows = {line.split(" | ")[0].strip("| "): line.split(" | ")
+            for line in text.splitlines() if line.startswith("| ") and "seeds" not in line}
+    appo = rows["APPO (odds, alpha 0.1)"]
+    plain = rows["plain PPO"]
+    assert appo[1] == "2" and plain[1] == "2"
+    assert appo[2] == "90.0 ± 10.0"          # success %: mean 0.9, std 0.1
+    assert appo[3] == "0.100 ± 0.100"        # eval holes per episode
+    assert appo[4] == "200 ± 100"            # holes entered in training
+    assert appo[6] == "3 ± 1"                # M env steps to 90%: 2M and 4M
+    assert plain[2] == "60.0 ± 10.0"
+    assert plain[4] == "1,500 ± 500"
+    assert plain[6] == "-"                   # never reached 90%
+    assert "python train.py --maze tiny --shaping none --seed 1" in text
+
+
+def test_report_draws_curves_and_the_papers_figures(report):
+    for name in ("curve_tiny_success.png", "curve_tiny_holes.png",
+                 "curve_tiny_training_holes.png", "fig1_tiny.png", "fig3_tiny.png"):
+        assert (report / name).stat().st_size > 1000, name
+        assert f"({name})" in (report / "README.md").read_text()
+    assert (report / "runs" / "tiny-none-s1.summary.json").is_file()
+    assert (report / "runs" / "tiny-vae-odds-a0.1-s0.metrics.jsonl").is_file()
+
+
+def test_grid_lists_every_run_once_and_plain_ppo_has_no_alpha():
+    args = type("A", (), dict(mazes=["default", "large"], shaping=["none", "vae"],
+                              seeds=[0, 1], cost_forms=["odds", "inverse"],
+                              alphas=[0.1, 1.0]))
+    names = [r["name"] for r in experiments.grid_runs(args)]
+    assert len(names) == len(set(names)) == 2 * (2 + 2 * 2 * 2)
+    assert "default-none-s1" in names and "large-vae-inverse-a1-s0" in names
+
+
+def test_finished_runs_are_skipped_not_retrained(tmp_path, capsys):
+    _fake_run(tmp_path, "tiny", "none", 0, 1.0, 0.0, 10)
+    rc = experiments.main(["run", "--out", str(tmp_path), "--mazes", "tiny", "--shaping",
+                           "none", "--seeds", "0"])
+    assert rc == 0
+    assert "tiny-none-s0: done, skipped" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["run", "--mazes", "nosuchmaze"], "--mazes"),
+    (["run", "--alphas", "-1"], "--alphas must be >= 0"),
+    (["report", "--runs", "/nonexistent/grid"], "no folder"),
+    (["run", "--shaping", "ppo"], "invalid choice"),
+])
+def test_bad_input_is_one_line_and_exit_2(argv, message, capsys, tmp_path):
+    rc = experiments.main(argv + (["--out", str(tmp_path / "o")] if argv[0] == "run" else []))
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert message in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "o").exists()
