@@ -97,7 +97,7 @@ def test_robot_in_a_hole_pays_cost_one_and_goes_back_to_start(env, fns):
     nxt = fns["step"](state, jnp.zeros(2))
     assert float(nxt.metrics["cost"]) == 0.0
     assert float(jnp.linalg.norm(nxt.pipeline_state.qpos[:2] - start[:2])) < 0.01
-    # The reward baseline restarted at the start: standing still earns ~0.
+    # The next step measures progress from the start: standing still earns ~0.
     assert abs(float(nxt.reward)) < 1e-3
 
 
