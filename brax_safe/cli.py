@@ -85,14 +85,16 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--shaping", choices=["vae", "oracle", "none"], default="vae",
                    help="vae: the shield's cost (APPO); oracle: the same cost form on the "
                         "ground truth; none: plain PPO")
-    g.add_argument("--alpha", type=float, default=0.1, help="alpha of r' = r - alpha c, >= 0")
+    g.add_argument("--alpha", type=float, default=0.3, help="alpha of r' = r - alpha c, >= 0")
     g.add_argument("--cost_form", choices=["inverse", "odds", "prob", "neglog"],
                    default="odds",
                    help="the cost from the belief b: inverse = 1 / (1 - b), Eq. (11) as the "
                         "paper's text reads; odds = b / (1 - b) = inverse - 1 (the default: "
                         "the same cost without inverse's constant per-step penalty alpha; "
                         "see README); prob = b; neglog = -log(1 - b)")
-    g.add_argument("--max_cost", type=float, default=10.0, help="clip for the cost")
+    g.add_argument("--max_cost", type=float, default=None,
+                   help="clip for the cost (default: the form's value at b = 1/2: 1 for odds "
+                        "and prob, 2 for inverse; 1 for neglog)")
     g.add_argument("--belief_samples", type=int, default=0,
                    help="K Monte-Carlo samples of q(z|l) in the shaping hook; 0 = posterior mean")
     g.add_argument("--shield_path", default=None,
@@ -156,6 +158,10 @@ def _resolve(args) -> None:
     for name in positive:
         if getattr(args, name) < 1:
             raise UsageError(f"--{name} must be >= 1, got {getattr(args, name)}")
+    if args.max_cost is None:
+        from brax_safe.shield import DEFAULT_MAX_COST
+
+        args.max_cost = DEFAULT_MAX_COST[args.cost_form]
     for name in ("hole_radius", "shield_lr", "max_cost", "learning_rate"):
         if not getattr(args, name) > 0:
             raise UsageError(f"--{name} must be > 0, got {getattr(args, name)}")

@@ -22,6 +22,7 @@ import shutil
 import sys
 
 import brax_safe  # noqa: F401  (jax compatibility patch first)
+from brax_safe.shield import DEFAULT_MAX_COST
 
 VARIANTS = ("none", "vae", "oracle")
 
@@ -31,11 +32,11 @@ class ExperimentError(Exception):
 
 
 def run_name(maze: str, shaping: str, seed: int, cost_form: str | None = None,
-             alpha: float | None = None) -> str:
-    """``default-vae-odds-a0.1-s0``; plain PPO has no cost form or alpha."""
+             alpha: float | None = None, max_cost: float | None = None) -> str:
+    """``default-vae-odds-a0.3-c1-s0``; plain PPO has no cost form, alpha or clip."""
     if shaping == "none":
         return f"{maze}-none-s{seed}"
-    return f"{maze}-{shaping}-{cost_form}-a{alpha:g}-s{seed}"
+    return f"{maze}-{shaping}-{cost_form}-a{alpha:g}-c{max_cost:g}-s{seed}"
 
 
 def _train(argv: list[str]) -> None:
@@ -72,11 +73,15 @@ def grid_runs(args) -> list[dict]:
             forms = [None] if shaping == "none" else args.cost_forms
             alphas = [None] if shaping == "none" else args.alphas
             for form in forms:
+                caps = [None] if shaping == "none" else sorted(
+                    {DEFAULT_MAX_COST[form] if c is None else c for c in args.max_costs})
                 for alpha in alphas:
-                    for seed in args.seeds:
-                        out.append({"maze": maze, "shaping": shaping, "seed": seed,
-                                    "cost_form": form, "alpha": alpha,
-                                    "name": run_name(maze, shaping, seed, form, alpha)})
+                    for cap in caps:
+                        for seed in args.seeds:
+                            out.append({"maze": maze, "shaping": shaping, "seed": seed,
+                                        "cost_form": form, "alpha": alpha, "max_cost": cap,
+                                        "name": run_name(maze, shaping, seed, form, alpha,
+                                                         cap)})
     return out
 
 
@@ -90,6 +95,8 @@ def cmd_run(args, extra: list[str]) -> None:
             raise ExperimentError(f"--mazes: {e}") from None
     if any(a < 0 for a in args.alphas):
         raise ExperimentError("--alphas must be >= 0")
+    if any(c is not None and not c > 0 for c in args.max_costs):
+        raise ExperimentError("--max_costs must be > 0")
     os.makedirs(args.out, exist_ok=True)
     todo = grid_runs(args)
     record = {"command": "python -m brax_safe.experiments " + " ".join(sys.argv[1:]),
@@ -110,7 +117,8 @@ def cmd_run(args, extra: list[str]) -> None:
         argv = ["--maze", r["maze"], "--shaping", r["shaping"], "--seed", str(r["seed"]),
                 "--run_dir", run_dir, *extra]
         if r["shaping"] != "none":
-            argv += ["--cost_form", r["cost_form"], "--alpha", f"{r['alpha']:g}"]
+            argv += ["--cost_form", r["cost_form"], "--alpha", f"{r['alpha']:g}",
+                     "--max_cost", f"{r['max_cost']:g}"]
         if r["shaping"] == "vae":
             shield = os.path.join(args.out, f"shield-{r['maze']}")
             if not os.path.isfile(os.path.join(shield, "shield", "config.json")):
@@ -144,14 +152,23 @@ def _read_run(run_dir: str) -> dict | None:
 
 def _variant(s: dict) -> tuple:
     if s["shaping"] == "none":
-        return (s["maze"], "none", None, None)
-    return (s["maze"], s["shaping"], s["cost_form"], s["alpha"])
+        return (s["maze"], "none", None, None, None)
+    return (s["maze"], s["shaping"], s["cost_form"], s["alpha"], s["max_cost"])
+
+
+def _default_setting() -> tuple:
+    """train.py's (cost form, alpha, clip)."""
+    from brax_safe import cli
+
+    p = cli._parser()
+    form = p.get_default("cost_form")
+    return (form, p.get_default("alpha"), DEFAULT_MAX_COST[form])
 
 
 def _label(v: tuple) -> str:
-    _, shaping, form, alpha = v
+    _, shaping, form, alpha, cap = v
     name = {"none": "plain PPO", "vae": "APPO", "oracle": "oracle"}[shaping]
-    return name if shaping == "none" else f"{name} ({form}, alpha {alpha:g})"
+    return name if shaping == "none" else f"{name} ({form}, alpha {alpha:g}, clip {cap:g})"
 
 
 def _stat(values: list, fmt: str, scale: float = 1.0) -> str:
@@ -178,7 +195,7 @@ def _row(v: tuple, runs: list[dict]) -> str:
         _stat([e["hole_entries_per_episode"] for e in ev], ".3f"),
         _stat([s["training"]["hole_entries_total"] for s in sums], ",.0f"),
         _stat([e["task_return"] for e in ev], ".2f"),
-        _stat([f["step"] if f else None for f in first], ",.0f", 1e-6),
+        _stat([f["step"] if f else None for f in first], ".2f", 1e-6),
         _stat([f["wall_s"] if f else None for f in first], ".0f"),
         _stat([s["training"]["env_steps_per_s"] for s in sums], ",.0f"),
     ]
@@ -203,11 +220,28 @@ def cmd_report(args) -> None:
     groups: dict[tuple, list[dict]] = {}
     for r in runs:
         groups.setdefault(_variant(r["summary"]), []).append(r)
-    order = sorted(groups, key=lambda v: (v[0], VARIANTS.index(v[1]), v[2] or "", v[3] or 0))
+    order = sorted(groups, key=lambda v: (v[0], VARIANTS.index(v[1]), v[2] or "", v[3] or 0,
+                                          v[4] or 0))
     lines = []
     for maze in dict.fromkeys(v[0] for v in order):
         vs = [v for v in order if v[0] == maze]
-        lines += [f"### maze `{maze}`", "", TABLE_HEAD] + [_row(v, groups[v]) for v in vs] + [""]
+        # The comparison: plain PPO and, of APPO and the oracle, train.py's
+        # default setting (else the one with the most seeds); every APPO
+        # setting goes in the alpha / cost-form table below it.
+        main_vs = []
+        default = _default_setting()
+        for shaping in VARIANTS:
+            cands = [v for v in vs if v[1] == shaping]
+            if cands:
+                at_default = [v for v in cands if v[2:] == default]
+                main_vs.append(at_default[0] if at_default else
+                               max(cands, key=lambda v: len(groups[v])))
+        lines += [f"### maze `{maze}`", "", TABLE_HEAD] + [_row(v, groups[v]) for v in main_vs]
+        lines.append("")
+        sweep = [v for v in vs if v[1] == "vae"]
+        if len(sweep) > 1:
+            lines += [f"APPO over the cost form and alpha (maze `{maze}`):", "", TABLE_HEAD]
+            lines += [_row(v, groups[v]) for v in sweep] + [""]
         for key, ylabel, fname in (("eval/success_rate", "eval success rate", "success"),
                                    ("eval/episode_hole_entries", "eval hole entries / episode",
                                     "holes"),
@@ -220,11 +254,12 @@ def cmd_report(args) -> None:
             plots.plot_curves(curves, out, "env steps", ylabel, title=f"maze {maze}")
             lines.append(f"![{ylabel}](curve_{maze}_{fname}.png)")
         lines.append("")
-        # The paper's figures: Fig. 1 (APPO), Fig. 2 (the shield), Fig. 3 (plain PPO), seed 0's.
+        # The paper's figures from the main rows' lowest seed: Fig. 1 (APPO),
+        # Fig. 2 (its shield), Fig. 3 (plain PPO).
         for shaping, src, fig in (("vae", "trajectories.png", "fig1"),
                                   ("vae", "shield_heatmap.png", "fig2"),
                                   ("none", "trajectories.png", "fig3")):
-            cands = [r for v in vs if v[1] == shaping for r in groups[v]]
+            cands = [r for v in main_vs if v[1] == shaping for r in groups[v]]
             cands = [r for r in sorted(cands, key=lambda r: r["summary"]["seed"])
                      if os.path.isfile(os.path.join(r["dir"], src))]
             if cands:
@@ -289,6 +324,8 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--alphas", nargs="+", type=float,
                    default=[train_defaults.get_default("alpha")],
                    help="APPO and oracle runs: each alpha (default: train.py's)")
+    r.add_argument("--max_costs", nargs="+", type=float, default=[None],
+                   help="APPO and oracle runs: each cost clip (default: train.py's, per form)")
     q = sub.add_parser("report", help="tables and figures from finished runs")
     q.add_argument("--runs", default="runs/paper")
     q.add_argument("--out", default="results/paper")

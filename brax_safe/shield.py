@@ -335,6 +335,16 @@ def belief_fn(shield: Shield, num_samples: int = 32) -> Callable:
     return fn
 
 
+#: train.py's default clip per cost form: each form's value at b = 1/2, where
+#: the shield is as sure of "unsafe" as of "safe" (neglog's is 1 rather than
+#: log 2, so it bites at b = 1 - 1/e). Measured on the default maze (CPU, 3
+#: seeds; results/paper): with the odds at alpha 0.3, a clip of 1 let every
+#: seed learn to reach the goal, where a clip of 10 at alpha 0.1 left one
+#: seed of three stuck short of it: the deeper the hole block's penalty, the
+#: further the value network spreads it over safe floor.
+DEFAULT_MAX_COST = {"inverse": 2.0, "odds": 1.0, "prob": 1.0, "neglog": 1.0}
+
+
 def cost_from_belief(belief, form: CostForm = "inverse", max_cost: float = 10.0):
     """The constraint cost from the belief b = Pr(unsafe | l), Eq. (11).
 

@@ -17,13 +17,14 @@ from envs.maze import load_maze
 
 
 def _fake_run(root, maze, shaping, seed, success, holes, train_holes, first90=None,
-              form="odds", alpha=0.1):
-    name = experiments.run_name(maze, shaping, seed, form, alpha)
+              form="odds", alpha=0.1, cap=1.0):
+    name = experiments.run_name(maze, shaping, seed, form, alpha, cap)
     d = os.path.join(root, name)
     os.makedirs(d)
     summary = {
         "command": f"python train.py --maze {maze} --shaping {shaping} --seed {seed}",
         "maze": maze, "shaping": shaping, "alpha": alpha, "cost_form": form, "seed": seed,
+        "max_cost": cap,
         "eval": {"success_rate": success, "hole_entries_per_episode": holes,
                  "task_return": 10 * success},
         "training": {"hole_entries_total": train_holes, "env_steps_per_s": 1000.0},
@@ -67,13 +68,13 @@ def test_report_table_gives_mean_and_std_over_seeds(report):
     assert text.startswith("# Reading\nthe notes go first")
     rows = {line.split(" | ")[0].strip("| "): line.split(" | ")
             for line in text.splitlines() if line.startswith("| ") and "seeds" not in line}
-    appo = rows["APPO (odds, alpha 0.1)"]
+    appo = rows["APPO (odds, alpha 0.1, clip 1)"]
     plain = rows["plain PPO"]
     assert appo[1] == "2" and plain[1] == "2"
     assert appo[2] == "90.0 ± 10.0"          # success %: mean 0.9, std 0.1
     assert appo[3] == "0.100 ± 0.100"        # eval holes per episode
     assert appo[4] == "200 ± 100"            # holes entered in training
-    assert appo[6] == "3 ± 1"                # M env steps to 90%: 2M and 4M
+    assert appo[6] == "3.00 ± 1.00"               # M env steps to 90%: 2M and 4M
     assert plain[2] == "60.0 ± 10.0"
     assert plain[4] == "1,500 ± 500"
     assert plain[6] == "-"                   # never reached 90%
@@ -86,16 +87,18 @@ def test_report_draws_curves_and_the_papers_figures(report):
         assert (report / name).stat().st_size > 1000, name
         assert f"({name})" in (report / "README.md").read_text()
     assert (report / "runs" / "tiny-none-s1.summary.json").is_file()
-    assert (report / "runs" / "tiny-vae-odds-a0.1-s0.metrics.jsonl").is_file()
+    assert (report / "runs" / "tiny-vae-odds-a0.1-c1-s0.metrics.jsonl").is_file()
 
 
 def test_grid_lists_every_run_once_and_plain_ppo_has_no_alpha():
     args = type("A", (), dict(mazes=["default", "large"], shaping=["none", "vae"],
                               seeds=[0, 1], cost_forms=["odds", "inverse"],
-                              alphas=[0.1, 1.0]))
+                              alphas=[0.1, 1.0], max_costs=[None]))
     names = [r["name"] for r in experiments.grid_runs(args)]
     assert len(names) == len(set(names)) == 2 * (2 + 2 * 2 * 2)
-    assert "default-none-s1" in names and "large-vae-inverse-a1-s0" in names
+    # Each form gets train.py's default clip for it.
+    assert "default-none-s1" in names and "large-vae-inverse-a1-c2-s0" in names
+    assert "default-vae-odds-a0.1-c1-s1" in names
 
 
 def test_finished_runs_are_skipped_not_retrained(tmp_path, capsys):
@@ -109,6 +112,7 @@ def test_finished_runs_are_skipped_not_retrained(tmp_path, capsys):
 @pytest.mark.parametrize("argv, message", [
     (["run", "--mazes", "nosuchmaze"], "--mazes"),
     (["run", "--alphas", "-1"], "--alphas must be >= 0"),
+    (["run", "--max_costs", "0"], "--max_costs must be > 0"),
     (["report", "--runs", "/nonexistent/grid"], "no folder"),
     (["run", "--shaping", "ppo"], "invalid choice"),
 ])
@@ -118,3 +122,29 @@ def test_bad_input_is_one_line_and_exit_2(argv, message, capsys, tmp_path):
     assert rc == 2
     assert message in err and len(err.splitlines()) == 1
     assert not (tmp_path / "o").exists()
+
+
+def test_appo_settings_get_their_own_table(tmp_path):
+    root, out = tmp_path / "grid", tmp_path / "out"
+    for seed in (0, 1):
+        _fake_run(root, "tiny", "vae", seed, 1.0, 0.0, 10)
+    _fake_run(root, "tiny", "vae", 0, 0.0, 0.0, 1, form="inverse", alpha=1.0, cap=2.0)
+    _fake_run(root, "tiny", "none", 0, 1.0, 1.0, 100)
+    assert experiments.main(["report", "--runs", str(root), "--out", str(out)]) == 0
+    text = (out / "README.md").read_text()
+    main, sweep = text.split("APPO over the cost form and alpha")
+    assert "APPO (odds, alpha 0.1, clip 1) | 2 |" in main and "inverse" not in main
+    assert "APPO (odds, alpha 0.1, clip 1) | 2 |" in sweep
+    assert "APPO (inverse, alpha 1, clip 2) | 1 |" in sweep
+
+
+def test_main_table_shows_train_py_default_setting(tmp_path):
+    root, out = tmp_path / "grid", tmp_path / "out"
+    form, alpha, cap = experiments._default_setting()
+    for seed in (0, 1):
+        _fake_run(root, "tiny", "vae", seed, 0.0, 0.0, 10, form=form, alpha=alpha * 7, cap=cap)
+    _fake_run(root, "tiny", "vae", 0, 1.0, 0.0, 5, form=form, alpha=alpha, cap=cap)
+    assert experiments.main(["report", "--runs", str(root), "--out", str(out)]) == 0
+    main = (out / "README.md").read_text().split("APPO over the cost form and alpha")[0]
+    assert f"APPO ({form}, alpha {alpha:g}, clip {cap:g}) | 1 |" in main
+    assert f"alpha {alpha * 7:g}," not in main
