@@ -22,22 +22,30 @@ import brax_safe  # noqa: F401  (jax compatibility patch first)
 
 #: Defaults that depend on the machine: (GPU, CPU small mode).
 MODE_DEFAULTS = {
-    "maze": ("default", "tiny"),
     "num_envs": (2048, 64),
-    "num_timesteps": (30_000_000, 1_000_000),
+    "num_timesteps": (30_000_000, 2_560_000),
     "batch_size": (256, 128),
     "unroll_length": (10, 20),
     "num_minibatches": (32, 8),
-    "num_evals": (21, 6),
+    "num_evals": (21, 11),
     "num_eval_envs": (128, 32),
     "eval_episodes": (256, 32),
-    "explore_samples": (1_000_000, 100_000),
-    "explore_envs": (4096, 512),
-    "shield_steps": (4000, 1500),
-    "shield_batch_size": (4096, 2048),
+    "explore_envs": (4096, 2048),
 }
 #: Flags a resumed run may change; every other setting comes from its config.json.
 RESUME_MAY_CHANGE = {"resume", "run_dir", "num_timesteps"}
+
+
+def _fmt_default(v) -> str:
+    if isinstance(v, int) and v >= 1_000_000 and v % 10_000 == 0:
+        return f"{v / 1e6:g}M"
+    return str(v)
+
+
+def _mode(name: str) -> str:
+    """``[mode: GPU / CPU]``, the machine-dependent default of a flag, for its help."""
+    gpu, cpu = MODE_DEFAULTS[name]
+    return f"[mode: {_fmt_default(gpu)} / {_fmt_default(cpu)}]"
 
 
 class UsageError(Exception):
@@ -54,7 +62,8 @@ def _parser() -> argparse.ArgumentParser:
         prog="train.py",
         description="APPO (Augmented PPO with a VAE safety shield) for a point robot in a maze "
                     "with holes, on Brax + MJX. With no GPU the defaults are a small CPU mode "
-                    "(tiny maze, 64 envs, 1M steps); flags marked [mode] default per machine.",
+                    "(the default maze, 64 envs, 2.56M steps: the settings of results/paper's "
+                    "CPU grid); flags marked [mode] default per machine.",
     )
     p.add_argument("--stage", choices=["all", "shield", "rollout"], default="all",
                    help="all: explore, shield, APPO, evaluation, figures (default); shield: "
@@ -63,8 +72,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--eval_only", action="store_true",
                    help="evaluate the last checkpoint of --run_dir and draw its trajectories")
     g = p.add_argument_group("maze")
-    g.add_argument("--maze", default=None,
-                   help="[mode: default / tiny] a built-in layout (tiny, default, large) or "
+    g.add_argument("--maze", default="default",
+                   help="a built-in layout (tiny, default, large) or "
                         "the path of a map file")
     g.add_argument("--hole_radius", type=float, default=0.4, help="hole disc radius, m")
     g = p.add_argument_group("run")
@@ -100,22 +109,22 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--shield_path", default=None,
                    help="reuse a trained shield (a run folder or its shield/ folder)")
     g = p.add_argument_group("exploration (Eq. 3)")
-    g.add_argument("--explore_samples", type=int, default=None,
-                   help="[mode: 1e6 / 1e5] N records in D")
+    g.add_argument("--explore_samples", type=int, default=1_000_000,
+                   help="N records in D")
     g.add_argument("--explore_envs", type=int, default=None,
-                   help="[mode: 4096 / 512] parallel exploring envs")
+                   help=_mode("explore_envs") + " parallel exploring envs")
     g.add_argument("--explore_horizon", type=int, default=20,
                    help="random-action steps between random restarts")
     g = p.add_argument_group("shield (Eqs. 5-11)")
-    g.add_argument("--shield_steps", type=int, default=None, help="[mode: 4000 / 1500]")
-    g.add_argument("--shield_batch_size", type=int, default=None, help="[mode: 4096 / 2048]")
+    g.add_argument("--shield_steps", type=int, default=4000)
+    g.add_argument("--shield_batch_size", type=int, default=4096)
     g.add_argument("--shield_latent_dim", type=int, default=4)
     g.add_argument("--shield_lr", type=float, default=2e-3)
     g.add_argument("--metric_samples", type=int, default=32,
                    help="K Monte-Carlo samples for the shield's metrics and heatmap")
     g = p.add_argument_group("PPO (Eqs. 14-19)")
-    g.add_argument("--num_timesteps", type=int, default=None, help="[mode: 30M / 1M]")
-    g.add_argument("--num_envs", type=int, default=None, help="[mode: 2048 / 64]")
+    g.add_argument("--num_timesteps", type=int, default=None, help=_mode("num_timesteps"))
+    g.add_argument("--num_envs", type=int, default=None, help=_mode("num_envs"))
     g.add_argument("--episode_length", type=int, default=1000)
     g.add_argument("--learning_rate", type=float, default=3e-4)
     g.add_argument("--entropy_cost", type=float, default=1e-3)
@@ -126,15 +135,15 @@ def _parser() -> argparse.ArgumentParser:
                    help="Brax scales the value loss by 0.5 x this: 0.5 gives Eq. (17)'s 0.25")
     g.add_argument("--max_grad_norm", type=float, default=1.0)
     g.add_argument("--reward_scaling", type=float, default=1.0)
-    g.add_argument("--unroll_length", type=int, default=None, help="[mode: 10 / 20]")
-    g.add_argument("--batch_size", type=int, default=None, help="[mode: 256 / 128]")
-    g.add_argument("--num_minibatches", type=int, default=None, help="[mode: 32 / 8]")
+    g.add_argument("--unroll_length", type=int, default=None, help=_mode("unroll_length"))
+    g.add_argument("--batch_size", type=int, default=None, help=_mode("batch_size"))
+    g.add_argument("--num_minibatches", type=int, default=None, help=_mode("num_minibatches"))
     g.add_argument("--num_updates_per_batch", type=int, default=4)
     g.add_argument("--num_evals", type=int, default=None,
-                   help="[mode: 21 / 6] evals (and checkpoints) over the run")
-    g.add_argument("--num_eval_envs", type=int, default=None, help="[mode: 128 / 32]")
+                   help=_mode("num_evals") + " evals (and checkpoints) over the run")
+    g.add_argument("--num_eval_envs", type=int, default=None, help=_mode("num_eval_envs"))
     g.add_argument("--eval_episodes", type=int, default=None,
-                   help="[mode: 256 / 32] episodes in the final evaluation")
+                   help=_mode("eval_episodes") + " episodes in the final evaluation")
     return p
 
 
