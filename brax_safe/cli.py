@@ -366,7 +366,9 @@ def stage_evaluate(args, env, hook, make_policy, params, run_dir, writer, step: 
     fig = ("Fig. 1: with the probabilistic shield" if args.shaping == "vae" else
            "Fig. 3: without the shield (plain PPO)" if args.shaping == "none" else
            "with the ground-truth cost (oracle)")
-    title = (f"{fig}\n{args.shaping}, alpha={args.alpha:g}, step {step:,}: success "
+    setting = ("no shaping" if args.shaping == "none" else
+               f"{args.shaping}, {args.cost_form}, alpha={args.alpha:g}, clip {args.max_cost:g}")
+    title = (f"{fig}\n{setting}, step {step:,}: success "
              f"{res['success_rate']:.0%}, {res['hole_entries_per_episode']:.2f} holes/episode")
     img = plots.plot_trajectories(env.maze, res.pop("paths"),
                                   os.path.join(run_dir, f"trajectories{tag}.png"), title,
