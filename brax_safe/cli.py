@@ -608,17 +608,7 @@ def _run(argv: list[str]) -> None:
                   "versions": runs.versions(), "device": runs.device_description(),
                   "maze_text": maze.to_text(), "maze_fingerprint": maze.fingerprint}
         runs.write_json(os.path.join(run_dir, "config.json"), config)
-    purge = None
-    if args.resume:
-        # Drop TensorBoard events logged after the last checkpoint: the resumed
-        # run logs them again. Its first event is the checkpoint's own eval
-        # when the killed run did not get to log it.
-        ckpts = appo.list_checkpoints(os.path.join(run_dir, "checkpoints"))
-        if ckpts:
-            last = ckpts[-1][0]
-            logged = {r["step"] for r in appo.read_history(run_dir)}
-            purge = last + 1 if last in logged else last
-    writer = tb.Writer(run_dir, purge_step=purge)
+    writer = open_writer(run_dir, resume=args.resume)
     writer.text(tb.TEXT_CONFIG, runs.read_json(os.path.join(run_dir, "config.json")))
     print(f"run folder: {run_dir}  (tensorboard --logdir {os.path.dirname(run_dir)})")
     try:
@@ -628,6 +618,31 @@ def _run(argv: list[str]) -> None:
             run_pipeline(args, run_dir, writer, maze, env)
     finally:
         writer.close()
+
+
+def open_writer(run_dir: str, resume: bool):
+    """The run's TensorBoard writer; on resume, its curves continue from the last checkpoint.
+
+    Events at and after the last checkpoint's step are dropped (the resumed
+    run logs the later ones again). The checkpoint's own eval is written again
+    from metrics.jsonl, because a kill can land before tensorboardX's worker
+    thread puts it on disk: its flush() does not drain the queue. When the
+    killed run did not get to write that row either, the resumed run's first
+    eval logs it.
+    """
+    from brax_safe import appo
+    from brax_safe import tensorboard as tb
+
+    purge, relog = None, None
+    if resume:
+        ckpts = appo.list_checkpoints(os.path.join(run_dir, "checkpoints"))
+        if ckpts:
+            purge = ckpts[-1][0]
+            relog = next((r for r in appo.read_history(run_dir) if r["step"] == purge), None)
+    writer = tb.Writer(run_dir, purge_step=purge)
+    if relog is not None:
+        writer.scalars(purge, {k: v for k, v in relog.items() if k not in ("step", "wall_s")})
+    return writer
 
 
 def run_eval_only(args, argv) -> None:

@@ -7,6 +7,8 @@ habits (``charts/SPS``, ``losses/...``); the README's table explains each.
 from __future__ import annotations
 
 import json
+import os
+import time
 
 import numpy as np
 from tensorboardX import SummaryWriter
@@ -79,12 +81,18 @@ class Writer:
 
     Args:
       logdir: the run folder.
-      purge_step: on resume, the step the run continues from; events at or
-        after it (written after the last checkpoint) are dropped, so curves
-        continue without a fold.
+      purge_step: on resume, the last checkpoint's step; events at or after
+        it are dropped, so curves continue without a fold (the caller writes
+        the checkpoint's own eval again).
     """
 
     def __init__(self, logdir: str, purge_step: int | None = None):
+        # tensorboardX names event files by the second and opens them with
+        # "wb": a second writer in the same folder and second would truncate
+        # the first one's file, so wait for the next second.
+        stamp = lambda: f"events.out.tfevents.{str(time.time())[:10]}."  # noqa: E731
+        while os.path.isdir(logdir) and any(n.startswith(stamp()) for n in os.listdir(logdir)):
+            time.sleep(0.05)
         self._w = SummaryWriter(logdir, purge_step=purge_step, flush_secs=10)
 
     def scalars(self, step: int, values: dict) -> None:
@@ -104,6 +112,8 @@ class Writer:
         self._w.add_text(tag, value, step)
 
     def flush(self) -> None:
+        """Flushes what the writer thread has written so far. Events still in
+        tensorboardX's queue can miss a kill; resume re-logs from metrics.jsonl."""
         self._w.flush()
 
     def close(self) -> None:

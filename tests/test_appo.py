@@ -5,6 +5,7 @@ These are also the tiny ``ppo.train`` runs on the env that need
 failing without it).
 """
 
+import json
 import os
 
 import jax
@@ -62,3 +63,35 @@ def test_plain_ppo_and_oracle_variants_train(tiny_env, tmp_path, monkeypatch, wh
     rel, _ = appo.load_checkpoint(os.path.relpath(path, tmp_path))
     np.testing.assert_array_equal(np.asarray(jax.tree_util.tree_leaves(rel)[0]),
                                   np.asarray(jax.tree_util.tree_leaves(params)[0]))
+
+
+@pytest.mark.parametrize("row_written", [True, False])
+def test_resume_writer_restores_the_checkpoints_eval_that_tensorboard_lost(tmp_path, row_written):
+    """A kill can land after the checkpoint at step 1536 completed but before
+    tensorboardX's worker thread put that eval on disk. The resumed curve must
+    hold it once, and drop what the killed run logged after the checkpoint."""
+    from tensorboard.backend.event_processing import event_accumulator
+
+    from brax_safe import cli
+
+    run = tmp_path / "run"
+    w = tb.Writer(str(run))
+    for s in (0, 512, 1024, 2048):  # 1536 never reached the disk; 2048 came after it
+        w.scalars(s, {tb.EVAL_SUCCESS: s / 4096})
+    w.close()
+    with open(run / "metrics.jsonl", "w") as f:
+        for s in (0, 512, 1024, 1536) if row_written else (0, 512, 1024):
+            f.write(json.dumps({"step": s, "wall_s": 1.0, tb.EVAL_SUCCESS: s / 4096}) + "\n")
+    for s in (1024, 1536):
+        os.makedirs(run / "checkpoints" / f"{s:012d}")
+        appo.mark_complete(str(run / "checkpoints" / f"{s:012d}"), s, {})
+
+    cli.open_writer(str(run), resume=True).close()
+
+    acc = event_accumulator.EventAccumulator(str(run), size_guidance={"scalars": 0})
+    acc.Reload()
+    got = [(e.step, e.value) for e in acc.Scalars(tb.EVAL_SUCCESS)]
+    # Without the row in metrics.jsonl the resumed run's first eval logs 1536.
+    want = [0, 512, 1024, 1536] if row_written else [0, 512, 1024]
+    assert [s for s, _ in got] == want
+    assert got[-1][1] == pytest.approx(want[-1] / 4096)
