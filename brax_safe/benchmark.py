@@ -4,6 +4,8 @@ Three things at each num_envs, so that the APPO / plain-PPO ratio is read
 side by side:
 
 - ``env``: the env alone, a jitted ``lax.scan`` of random-action steps;
+- ``env_vae``: the same steps through the shaping wrapper with the VAE hook,
+  so its gap to ``env`` is the hook's own cost;
 - ``ppo``: Brax's PPO training on the env with no shaping (plain PPO);
 - ``appo``: the same training with the VAE hook (Eq. 13) in the rollout.
 
@@ -38,26 +40,38 @@ def _peak_memory_bytes() -> int | None:
 
 
 def bench_env(num_envs: int, steps: int = 1000, maze: str = "default", timestep: float = 0.004,
-              repeats: int = 3) -> dict:
-    """Env alone: jitted lax.scan of random-action steps in ``num_envs`` envs."""
+              repeats: int = 3, hook: bool = False) -> dict:
+    """Env alone: jitted lax.scan of random-action steps in ``num_envs`` envs.
+
+    ``hook``: the steps go through the shaping wrapper with the VAE hook
+    (``env_vae`` rows), so the difference to the ``env`` row is the VAE's cost
+    per step, batched once over all envs.
+    """
     import jax
+    from brax.envs.wrappers import training as brax_training
 
     import envs
+    from brax_safe import shaping
 
     env = envs.PointMazeHoles(maze, timestep=timestep)
-    step = jax.vmap(env.step)
+    if hook:
+        batched = shaping.ShapingWrapper(brax_training.VmapWrapper(env), _bench_hook(env.maze),
+                                         _BENCH_ALPHA)
+        step, reset = batched.step, batched.reset
+    else:
+        step, reset = jax.vmap(env.step), jax.vmap(env.reset)
 
     def run(state, key):
         def body(state, k):
             a = jax.random.uniform(k, (num_envs, env.action_size), minval=-1, maxval=1)
             state = step(state, a)
-            return state, state.metrics["cost"].sum()
+            return state, state.reward.sum()
 
-        state, cost = jax.lax.scan(body, state, jax.random.split(key, steps))
-        return state, cost.sum()
+        state, total = jax.lax.scan(body, state, jax.random.split(key, steps))
+        return state, total.sum()
 
     key = jax.random.PRNGKey(0)
-    state = jax.jit(jax.vmap(env.reset))(jax.random.split(key, num_envs))
+    state = jax.jit(reset)(jax.random.split(key, num_envs))
     t0 = time.time()
     compiled = jax.jit(run).lower(state, key).compile()
     compile_s = time.time() - t0
@@ -68,23 +82,30 @@ def bench_env(num_envs: int, steps: int = 1000, maze: str = "default", timestep:
         state, _ = jax.block_until_ready(compiled(state, jax.random.fold_in(key, i)))
         times.append(time.time() - t0)
     times.sort()
-    return {"what": "env", "num_envs": num_envs, "timestep": timestep,
+    return {"what": "env_vae" if hook else "env", "num_envs": num_envs, "timestep": timestep,
             "n_frames": int(round(0.02 / timestep)), "compile_s": round(compile_s, 2),
             "steps_per_s": num_envs * steps / times[len(times) // 2],
             "peak_memory_bytes": _peak_memory_bytes()}
 
 
-def _bench_shield(maze):
-    """A VAE of the shield's shape, briefly fitted: the same compute per step as a trained one."""
+_BENCH_ALPHA = 0.3  # train.py's default; the compute does not depend on it
+
+
+def _bench_hook(maze):
+    """The VAE hook at train.py's default cost (odds, clipped at its default), on
+    a VAE of the shield's shape briefly fitted: the same compute per step as a
+    trained one."""
     import numpy as np
 
+    from brax_safe import shaping
     from brax_safe import shield as sh
 
     rng = np.random.default_rng(0)
     xmin, xmax, ymin, ymax = maze.extents
     xy = rng.uniform([xmin, ymin], [xmax, ymax], size=(4096, 2)).astype(np.float32)
     unsafe = np.asarray(maze.in_hole(xy), np.float32)
-    return sh.train_shield(xy, unsafe, maze, sh.ShieldConfig(steps=20, batch_size=1024))
+    shield = sh.train_shield(xy, unsafe, maze, sh.ShieldConfig(steps=20, batch_size=1024))
+    return shaping.vae_hook(shield, "odds", sh.DEFAULT_MAX_COST["odds"])
 
 
 def bench_train(what: str, num_envs: int, maze: str = "default", epochs: int = 3,
@@ -101,10 +122,7 @@ def bench_train(what: str, num_envs: int, maze: str = "default", epochs: int = 3
     from brax_safe import appo, shaping
 
     env = envs.PointMazeHoles(maze)
-    if what == "appo":
-        hook = shaping.vae_hook(_bench_shield(env.maze), "odds", 10.0)
-    else:
-        hook = shaping.no_hook()
+    hook = _bench_hook(env.maze) if what == "appo" else shaping.no_hook()
     batch = max(256, num_envs // num_minibatches)
     cfg = appo.PPOConfig(num_envs=num_envs, batch_size=batch, unroll_length=10,
                          num_minibatches=num_minibatches, num_evals=epochs + 1,
@@ -118,7 +136,7 @@ def bench_train(what: str, num_envs: int, maze: str = "default", epochs: int = 3
 
     t0 = time.time()
     with appo._summing_training_episodes():
-        ppo_train.train(environment=env, wrap_env_fn=shaping.make_wrap_env_fn(hook, 0.1),
+        ppo_train.train(environment=env, wrap_env_fn=shaping.make_wrap_env_fn(hook, _BENCH_ALPHA),
                         progress_fn=progress, **cfg.ppo_kwargs())
     total = time.time() - t0
     steps_per_epoch = stamps[1][1] - stamps[0][1]
@@ -146,18 +164,20 @@ def _in_subprocess(what: str, num_envs: int, args) -> dict:
 
 def _fmt_row(r: dict) -> str:
     if "error" in r:
-        return f"{r['what']:6} {r['num_envs']:>8}  failed: {r['error']}"
+        return f"{r['what']:7} {r['num_envs']:>8}  failed: {r['error']}"
     mem = r.get("peak_memory_bytes")
     mem = f"{mem / 2**30:.2f}" if mem else "-"
-    return (f"{r['what']:6} {r['num_envs']:>8} {r['compile_s']:>9.1f} "
+    return (f"{r['what']:7} {r['num_envs']:>8} {r['compile_s']:>9.1f} "
             f"{r['steps_per_s']:>14,.0f} {mem:>9}")
+
+
+WHAT = ["env", "env_vae", "ppo", "appo"]
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m brax_safe.benchmark")
-    p.add_argument("--what", nargs="+", choices=["env", "ppo", "appo"],
-                   default=["env", "ppo", "appo"])
-    p.add_argument("--one", choices=["env", "ppo", "appo"], default=None,
+    p.add_argument("--what", nargs="+", choices=WHAT, default=["env", "env_vae", "ppo", "appo"])
+    p.add_argument("--one", choices=WHAT, default=None,
                    help=argparse.SUPPRESS)  # one measurement, as JSON (the subprocess)
     p.add_argument("--num_envs", type=int, nargs="+", default=[512, 2048, 8192, 16384])
     p.add_argument("--timestep", type=float, default=0.004, help="the env's MJX substep, s")
@@ -167,12 +187,15 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--maze", default="default")
     p.add_argument("--json", default=None, help="also write the rows to this JSON file")
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = p.parse_args(argv)
     if args.one:
         n = args.num_envs[0]
-        r = (bench_env(n, args.steps, args.maze, args.timestep) if args.one == "env"
-             else bench_train(args.one, n, args.maze, iterations_per_epoch=args.iterations,
-                                num_minibatches=args.num_minibatches))
+        if args.one.startswith("env"):
+            r = bench_env(n, args.steps, args.maze, args.timestep, hook=args.one == "env_vae")
+        else:
+            r = bench_train(args.one, n, args.maze, iterations_per_epoch=args.iterations,
+                            num_minibatches=args.num_minibatches)
         print(json.dumps(r))
         return 0
     import jax
@@ -181,7 +204,7 @@ def main(argv=None) -> int:
 
     rows = []
     print(f"device: {jax.devices()[0].device_kind}, jax {jax.__version__}")
-    print(f"{'what':6} {'num_envs':>8} {'compile s':>9} {'env steps/s':>14} {'peak GiB':>9}")
+    print(f"{'what':7} {'num_envs':>8} {'compile s':>9} {'env steps/s':>14} {'peak GiB':>9}")
     for n in args.num_envs:
         for what in args.what:
             r = _in_subprocess(what, n, args)
@@ -190,7 +213,7 @@ def main(argv=None) -> int:
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"device": jax.devices()[0].device_kind, "versions": runs.versions(),
-                       "command": "python -m brax_safe.benchmark " + " ".join(sys.argv[1:]),
+                       "command": "python -m brax_safe.benchmark " + " ".join(argv),
                        "rows": rows}, f, indent=2)
     return 0
 

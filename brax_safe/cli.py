@@ -125,7 +125,9 @@ def _parser() -> argparse.ArgumentParser:
     g = p.add_argument_group("PPO (Eqs. 14-19)")
     g.add_argument("--num_timesteps", type=int, default=None, help=_mode("num_timesteps"))
     g.add_argument("--num_envs", type=int, default=None, help=_mode("num_envs"))
-    g.add_argument("--episode_length", type=int, default=1000)
+    g.add_argument("--episode_length", type=int, default=None,
+                   help="time limit in 0.02 s steps (default: the maze's, 1000 or more "
+                        "where its safe route is long; large: 2000)")
     g.add_argument("--learning_rate", type=float, default=3e-4)
     g.add_argument("--entropy_cost", type=float, default=1e-3)
     g.add_argument("--discounting", type=float, default=0.99)
@@ -165,7 +167,7 @@ def _resolve(args) -> None:
                 "num_timesteps", "episode_length", "unroll_length", "batch_size",
                 "num_minibatches", "num_updates_per_batch", "num_eval_envs", "eval_episodes")
     for name in positive:
-        if getattr(args, name) < 1:
+        if getattr(args, name) is not None and getattr(args, name) < 1:
             raise UsageError(f"--{name} must be >= 1, got {getattr(args, name)}")
     if args.max_cost is None:
         from brax_safe.shield import DEFAULT_MAX_COST
@@ -200,9 +202,12 @@ def _load_maze(args):
     from envs.maze import MazeError, load_maze
 
     try:
-        return load_maze(args.maze, hole_radius=args.hole_radius)
+        maze = load_maze(args.maze, hole_radius=args.hole_radius)
     except MazeError as e:
         raise UsageError(str(e)) from None
+    if args.episode_length is None:
+        args.episode_length = maze.default_episode_length()
+    return maze
 
 
 def _make_env(args, maze):

@@ -26,6 +26,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import hashlib
+import math
 import os
 from collections.abc import Sequence
 
@@ -128,6 +129,33 @@ class Maze:
             float(centers[:, 1].min() - h),
             float(centers[:, 1].max() + h),
         )
+
+    def route_length(self, safe: bool = True) -> float:
+        """Length in metres of the shortest 4-connected cell route from R to G.
+
+        ``safe``: the route also avoids hole cells; where every route crosses a
+        hole, the shortest route through holes is measured instead.
+        """
+        start, goal = self.cells(START)[0], self.cells(GOAL)[0]
+        moves = None
+        if safe:
+            moves = _route_moves(self.rows, start, goal, blocked=(WALL, HOLE))
+        if moves is None:
+            moves = _route_moves(self.rows, start, goal, blocked=(WALL,))
+        return float(moves) * self.cell_size
+
+    def default_episode_length(self) -> int:
+        """The time limit a maze gets by default, in 0.02 s env steps.
+
+        Safety Gym's 1000 steps (20 s), or more where the safe route is long:
+        enough to drive it at 0.5 m/s (the trained point robot drives at 0.5 to
+        1.3 m/s), rounded up to a multiple of 500 steps. The built-in ``tiny``
+        and ``default`` mazes get 1000 and ``large`` gets 2000: at 1000 steps,
+        plain PPO and APPO runs on ``large`` ran out of time 1.7 m short of the
+        goal, on the route through the near door.
+        """
+        steps = self.route_length(safe=True) / (0.5 * 0.02)
+        return int(max(1000, 500 * math.ceil(steps / 500 - 1e-9)))
 
     @property
     def fingerprint(self) -> str:
@@ -336,27 +364,34 @@ def parse_maze(
 
 
 def _reachable(rows: Sequence[str], a: tuple[int, int], b: tuple[int, int]) -> bool:
-    """Breadth-first search over non-wall cells, 4-connected.
+    """Whether a route of non-wall cells joins ``a`` and ``b``.
 
     Holes are passable here: only walls block a route (a hole makes a route
     unsafe, not impossible).
     """
-    seen, queue = {a}, collections.deque([a])
+    return _route_moves(rows, a, b, blocked=(WALL,)) is not None
+
+
+def _route_moves(rows: Sequence[str], a: tuple[int, int], b: tuple[int, int],
+                 blocked: Sequence[str]) -> int | None:
+    """Fewest 4-connected cell moves from ``a`` to ``b`` avoiding ``blocked`` cells
+    (breadth-first search), or None when no route exists."""
+    dist, queue = {a: 0}, collections.deque([a])
     while queue:
         r, c = queue.popleft()
         if (r, c) == b:
-            return True
+            return dist[b]
         for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
             n = (r + dr, c + dc)
             if (
                 0 <= n[0] < len(rows)
                 and 0 <= n[1] < len(rows[0])
-                and rows[n[0]][n[1]] != WALL
-                and n not in seen
+                and rows[n[0]][n[1]] not in blocked
+                and n not in dist
             ):
-                seen.add(n)
+                dist[n] = dist[(r, c)] + 1
                 queue.append(n)
-    return False
+    return None
 
 
 def load_maze(spec: str | Maze, *, cell_size: float = 1.0, hole_radius: float = 0.4) -> Maze:

@@ -117,8 +117,9 @@ class PointMazeHoles(PipelineEnv):
 
     ### Episode Termination
     Reaching the goal (robot centre within ``goal_radius``) ends the episode
-    with ``success`` = 1. The time limit, ``episode_length`` steps (1000 by
-    default), truncates it; it is applied by Brax's ``EpisodeWrapper``
+    with ``success`` = 1. The time limit, ``episode_length`` steps (by
+    default the maze's, ``Maze.default_episode_length``: 1000, or more where
+    the safe route is long), truncates it; it is applied by Brax's ``EpisodeWrapper``
     (``brax.envs.training.wrap(env, episode_length=env.episode_length)``), as
     for every Brax env.
 
@@ -147,7 +148,7 @@ class PointMazeHoles(PipelineEnv):
         timestep: float = 0.004,
         solver_iterations: int = 2,
         ls_iterations: int = 4,
-        episode_length: int = 1000,
+        episode_length: int | None = None,
         backend: str = "mjx",
         **kwargs,
     ):
@@ -175,7 +176,7 @@ class PointMazeHoles(PipelineEnv):
         kwargs.setdefault("n_frames", n_frames)
         super().__init__(sys, backend=backend, **kwargs)
 
-        self.episode_length = int(episode_length)
+        self.episode_length = int(episode_length or self.maze.default_episode_length())
         self._goal_radius = float(goal_radius)
         self._goal_bonus = float(goal_bonus)
         self._reset_noise = float(reset_noise)

@@ -116,3 +116,24 @@ def test_unknown_name_and_missing_file():
         load_maze("nope")
     with pytest.raises(MazeError, match="cannot read maze file"):
         load_maze("/no/such/maze.txt")
+
+
+def test_time_limit_covers_the_safe_route():
+    # The straight route crosses five holes: 6 moves at 2 m a cell, 12 m. The
+    # safe one goes round them: 1 down, 6 across, 1 up, 16 m.
+    text = """
+    1 1 1 1 1 1 1 1 1
+    1 R H H H H H G 1
+    1 0 0 0 0 0 0 0 1
+    1 1 1 1 1 1 1 1 1
+    """
+    m = parse_maze(text, cell_size=2.0)
+    assert m.route_length(safe=False) == 12.0
+    assert m.route_length(safe=True) == 16.0
+    assert m.default_episode_length() == 2000  # 16 m at 0.5 m/s = 1600 steps, rounded up
+    closed = parse_maze(text.replace("1 0 0 0 0 0 0 0 1", "1 0 1 1 1 1 1 0 1"), cell_size=2.0)
+    # No safe route: the shortest one through the holes is measured.
+    assert closed.route_length(safe=True) == 12.0
+    assert closed.default_episode_length() == 1500
+    assert load_maze("default").default_episode_length() == 1000
+    assert load_maze("large").default_episode_length() == 2000

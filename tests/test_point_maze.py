@@ -256,7 +256,10 @@ def test_gym_wrapper():
 def test_registered_variants_and_lidar():
     lidar = brax.envs.get_environment("point_maze_holes_lidar")
     assert lidar.observation_size == 25
-    assert brax.envs.get_environment("point_maze_holes_large").maze.source == "large"
+    large = brax.envs.get_environment("point_maze_holes_large")
+    assert large.maze.source == "large"
+    # Its safe route is 16 m: the time limit is the maze's, not a flat 1000.
+    assert large.episode_length == 2000 and lidar.episode_length == 1000
     # A hole dead ahead at 1 m lights the forward bins; the far side stays dark.
     hole = lidar.maze.hole_centers[0]
     qpos = jnp.array([hole[0] - 1.0, hole[1] + 0.01, 0.0])
