@@ -88,13 +88,14 @@ def bench_env(num_envs: int, steps: int = 1000, maze: str = "default", timestep:
             "peak_memory_bytes": _peak_memory_bytes()}
 
 
-_BENCH_ALPHA = 0.3  # train.py's default; the compute does not depend on it
+_BENCH_ALPHA = 0.3  # the compute does not depend on alpha or the cost form
 
 
 def _bench_hook(maze):
-    """The VAE hook at train.py's default cost (odds, clipped at its default), on
-    a VAE of the shield's shape briefly fitted: the same compute per step as a
-    trained one."""
+    """The VAE hook with the odds cost clipped at 1 (train.py's default when
+    results/benchmarks.md was measured; every form is the same MLP call plus an
+    elementwise map), on a VAE of the shield's shape briefly fitted: the same
+    compute per step as a trained one."""
     import numpy as np
 
     from brax_safe import shaping

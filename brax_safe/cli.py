@@ -94,13 +94,14 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--shaping", choices=["vae", "oracle", "none"], default="vae",
                    help="vae: the shield's cost (APPO); oracle: the same cost form on the "
                         "ground truth; none: plain PPO")
-    g.add_argument("--alpha", type=float, default=0.3, help="alpha of r' = r - alpha c, >= 0")
+    g.add_argument("--alpha", type=float, default=0.1, help="alpha of r' = r - alpha c, >= 0")
     g.add_argument("--cost_form", choices=["inverse", "odds", "prob", "neglog"],
-                   default="odds",
+                   default="prob",
                    help="the cost from the belief b: inverse = 1 / (1 - b), Eq. (11) as the "
-                        "paper's text reads; odds = b / (1 - b) = inverse - 1 (the default: "
-                        "the same cost without inverse's constant per-step penalty alpha; "
-                        "see README); prob = b; neglog = -log(1 - b)")
+                        "paper's text reads; odds = b / (1 - b) = inverse - 1 (the same "
+                        "cost without inverse's constant per-step penalty alpha); prob = b "
+                        "(the default: the only setting that kept reaching the goal on every "
+                        "seed with longer training; see README); neglog = -log(1 - b)")
     g.add_argument("--max_cost", type=float, default=None,
                    help="clip for the cost (default: the form's value at b = 1/2: 1 for odds "
                         "and prob, 2 for inverse; 1 for neglog)")

@@ -33,7 +33,7 @@ class ExperimentError(Exception):
 
 def run_name(maze: str, shaping: str, seed: int, cost_form: str | None = None,
              alpha: float | None = None, max_cost: float | None = None) -> str:
-    """``default-vae-odds-a0.3-c1-s0``; plain PPO has no cost form, alpha or clip."""
+    """``default-vae-prob-a0.1-c1-s0``; plain PPO has no cost form, alpha or clip."""
     if shaping == "none":
         return f"{maze}-none-s{seed}"
     return f"{maze}-{shaping}-{cost_form}-a{alpha:g}-c{max_cost:g}-s{seed}"
@@ -153,7 +153,10 @@ def _read_run(run_dir: str) -> dict | None:
 def _variant(s: dict) -> tuple:
     if s["shaping"] == "none":
         return (s["maze"], "none", None, None, None)
-    return (s["maze"], s["shaping"], s["cost_form"], s["alpha"], s["max_cost"])
+    cap = s["max_cost"]
+    if s["cost_form"] == "prob":
+        cap = min(cap, 1.0)  # the belief never exceeds 1: any clip >= 1 is the same run
+    return (s["maze"], s["shaping"], s["cost_form"], s["alpha"], cap)
 
 
 def _default_setting() -> tuple:

@@ -48,9 +48,9 @@ def test_cli_run_folder_holds_what_the_readme_promises(run1):
         assert (run / name).exists(), name
     assert list(run.glob("events.out.tfevents.*"))
     config = json.loads((run / "config.json").read_text())
-    assert config["args"]["alpha"] == 0.3 and config["args"]["shaping"] == "vae"
+    assert config["args"]["alpha"] == 0.1 and config["args"]["shaping"] == "vae"
     # The clip resolves to the form's default and is saved, so a resume keeps it.
-    assert config["args"]["cost_form"] == "odds" and config["args"]["max_cost"] == 1.0
+    assert config["args"]["cost_form"] == "prob" and config["args"]["max_cost"] == 1.0
     assert {"jax", "brax", "mujoco"} <= set(config["versions"])
     summary = json.loads((run / "summary.json").read_text())
     assert summary["final_step"] == 2 * ITER

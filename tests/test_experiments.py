@@ -148,3 +148,13 @@ def test_main_table_shows_train_py_default_setting(tmp_path):
     main = (out / "README.md").read_text().split("APPO over the cost form and alpha")[0]
     assert f"APPO ({form}, alpha {alpha:g}, clip {cap:g}) | 1 |" in main
     assert f"alpha {alpha * 7:g}," not in main
+
+
+def test_prob_runs_at_any_clip_of_at_least_one_are_one_variant():
+    # b <= 1, so a clip of 10 changes nothing: the report must not split them.
+    s = {"maze": "default", "shaping": "vae", "cost_form": "prob", "alpha": 0.1}
+    assert experiments._variant({**s, "max_cost": 10.0}) == experiments._variant(
+        {**s, "max_cost": 1.0})
+    odds = {**s, "cost_form": "odds"}
+    assert experiments._variant({**odds, "max_cost": 10.0}) != experiments._variant(
+        {**odds, "max_cost": 1.0})
