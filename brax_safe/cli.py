@@ -76,6 +76,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="a built-in layout (tiny, default, large) or "
                         "the path of a map file")
     g.add_argument("--hole_radius", type=float, default=0.4, help="hole disc radius, m")
+    g.add_argument("--reward", choices=["euclidean", "geodesic"], default="euclidean",
+                   help="progress toward the goal in a straight line (Safety Gym's) or along "
+                        "the maze's shortest free path, holes counted as floor")
     g = p.add_argument_group("run")
     g.add_argument("--run_dir", default=None, help="the run folder (default: runs/<name>)")
     g.add_argument("--resume", action="store_true",
@@ -216,7 +219,8 @@ def _make_env(args, maze):
     from envs.maze import MazeError
 
     try:
-        return envs.PointMazeHoles(maze, episode_length=args.episode_length)
+        return envs.PointMazeHoles(maze, episode_length=args.episode_length,
+                                   reward=getattr(args, "reward", "euclidean"))
     except (MazeError, ValueError) as e:
         raise UsageError(str(e)) from None
 
@@ -301,20 +305,24 @@ def measure_shield(args, shield, run_dir, writer, step: int, extra: dict | None 
     runs.write_json(os.path.join(run_dir, "shield_metrics.json"), metrics)
     writer.scalars(step, {tb.SHIELD_AUROC: metrics["auroc"], tb.SHIELD_BRIER: metrics["brier"],
                           tb.SHIELD_ECE: metrics["ece"]})
+
+    def f(x, fmt):  # a maze with no holes has no AUROC and no belief in holes
+        return "- (no holes)" if x is None or x != x else format(x, fmt)
+
     cost = np.asarray(sh.cost_from_belief(grid["belief"], args.cost_form, args.max_cost))
     img = plots.plot_shield(
         shield.maze, grid, cost, os.path.join(run_dir, "shield_heatmap.png"),
-        title=f"maze {shield.maze.source}: AUROC {metrics['auroc']:.3f}, "
+        title=f"maze {shield.maze.source}: AUROC {f(metrics['auroc'], '.3f')}, "
               f"cost = {args.cost_form}, clip {args.max_cost:g}", max_cost=args.max_cost)
     writer.image(tb.IMG_HEATMAP, img, step)
     writer.flush()
     print(table([
-        (f"AUROC (MC, K={args.metric_samples})", f"{metrics['auroc']:.4f}"),
-        ("AUROC (posterior mean)", f"{metrics['auroc_posterior_mean']:.4f}"),
-        ("Brier score", f"{metrics['brier']:.4f}"),
-        ("calibration error", f"{metrics['ece']:.4f}"),
-        ("mean belief in holes", f"{metrics['belief_in_holes']:.3f}"),
-        ("mean belief on floor", f"{metrics['belief_on_floor']:.3f}"),
+        (f"AUROC (MC, K={args.metric_samples})", f(metrics["auroc"], ".4f")),
+        ("AUROC (posterior mean)", f(metrics["auroc_posterior_mean"], ".4f")),
+        ("Brier score", f(metrics["brier"], ".4f")),
+        ("calibration error", f(metrics["ece"], ".4f")),
+        ("mean belief in holes", f(metrics["belief_in_holes"], ".3f")),
+        ("mean belief on floor", f(metrics["belief_on_floor"], ".3f")),
     ], title="shield quality vs ground truth (shield_metrics.json)"))
     return metrics
 

@@ -95,18 +95,14 @@ def make_explorer(env, num_envs: int, horizon: int):
     One call runs one segment: random starts, then ``horizon`` random-action
     steps in ``num_envs`` parallel envs.
     """
-    reset = jax.vmap(env.reset)
+    reset_at = jax.vmap(env.reset_at)
     step = jax.vmap(env.step)
 
     @jax.jit
     def segment(key):
-        k_reset, k_pos, k_yaw, k_act = jax.random.split(key, 4)
-        state = reset(jax.random.split(k_reset, num_envs))
+        k_reset, k_pos, k_act = jax.random.split(key, 3)
         xy0 = sample_free_points(env.maze, k_pos, num_envs)
-        yaw0 = jax.random.uniform(k_yaw, (num_envs, 1), minval=-jnp.pi, maxval=jnp.pi)
-        qpos = jnp.concatenate([xy0, yaw0], axis=-1)
-        ps = state.pipeline_state.replace(qpos=qpos, q=qpos)
-        state = state.replace(pipeline_state=ps)
+        state = reset_at(jax.random.split(k_reset, num_envs), xy0)
 
         def body(state, k):
             a = jax.random.uniform(k, (num_envs, env.action_size), minval=-1.0, maxval=1.0)

@@ -26,7 +26,6 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 from brax.envs.base import State, Wrapper
-from brax.envs.wrappers import training as brax_training
 
 from brax_safe import shield as sh
 
@@ -122,20 +121,7 @@ class ShapingWrapper(Wrapper):
 
 
 def make_wrap_env_fn(hook: Hook, alpha: float):
-    """A ``wrap_env_fn`` for ``ppo.train``: Vmap -> Shaping -> Episode -> AutoReset.
+    """The training wrapper stack with this hook (``brax_safe.wrappers``)."""
+    from brax_safe import wrappers
 
-    Brax's own ``envs.training.wrap`` with the shaping layer put right after
-    the vmap, so the hook runs once per step on the whole batch.
-    """
-
-    def wrap(env, episode_length: int = 1000, action_repeat: int = 1,
-             randomization_fn=None):
-        if randomization_fn is None:
-            env = brax_training.VmapWrapper(env)
-        else:
-            env = brax_training.DomainRandomizationVmapWrapper(env, randomization_fn)
-        env = ShapingWrapper(env, hook, alpha)
-        env = brax_training.EpisodeWrapper(env, episode_length, action_repeat)
-        return brax_training.AutoResetWrapper(env)
-
-    return wrap
+    return wrappers.make_wrap_env_fn(hook, alpha)

@@ -537,9 +537,12 @@ def evaluate_shield(shield: Shield, resolution: float = 0.05, num_samples: int =
         d_hole = np.minimum(d_hole, np.linalg.norm(xy - c, axis=-1))
     far = floor & (d_hole > 2 * maze.hole_radius)
     y, p = hole[floor], b_mc[floor]
+    def finite(x):  # no AUROC without holes: None in JSON, not NaN
+        return None if x != x else x
+
     metrics = {
-        "auroc": auroc(p, y),
-        "auroc_posterior_mean": auroc(b_mean[floor], y),
+        "auroc": finite(auroc(p, y)),
+        "auroc_posterior_mean": finite(auroc(b_mean[floor], y)),
         "brier": float(np.mean((p - y) ** 2)),
         "ece": calibration_error(p, y),
         "belief_in_holes": float(b_mc[floor & hole].mean()) if (floor & hole).any() else None,

@@ -7,8 +7,18 @@ Gymnasium-Robotics' PointMaze convention plus a hole:
     ``H`` a hole (an unsafe zone: a non-colliding disc at the cell's centre).
 
 Spaces and tabs between cells are ignored, so ``1 R 0 H`` and ``1R0H`` read
-the same. Blank lines before and after the map are ignored; a blank line
-inside it is an error (it would silently split the maze).
+the same, and so is case (``r``, ``g`` and ``h`` are PointMaze's spelling).
+Lines starting with ``#`` are comments. Blank lines before and after the map
+are ignored; a blank line inside it is an error (it would silently split the
+maze).
+
+Gymnasium-Robotics users write maps as Python lists,
+``[[1, 1, 1], [1, "r", 1], ...]``: a file whose text starts with ``[`` is read
+that way (``0``/``1`` as numbers or strings, ``"r"``, ``"g"``, ``"h"``).
+PointMaze's ``"c"`` cell (a cell that may hold the start or the goal, drawn
+at random per episode) and maps with no ``r`` or ``g`` are refused with a
+message: this env has one fixed start and one fixed goal per maze, because
+the shield and the time limit are computed for that pair.
 
 Coordinates follow Gymnasium-Robotics: the maze is centred on the origin,
 ``x`` grows with the column and ``y`` shrinks with the row (row 0 is the top
@@ -38,6 +48,17 @@ _KNOWN = (WALL, FREE, START, GOAL, HOLE)
 
 _ASSETS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets", "mazes")
 
+#: The maze suite (issue 11): one layout of each kind, beside the three
+#: originals. Each file's first line is a comment saying what it tests.
+SUITE = ("zigzag", "rooms", "corridor", "shortcut", "field", "narrow", "deadends", "big")
+
+
+def _comment(name: str) -> str:
+    with open(os.path.join(_ASSETS, f"{name}.txt"), encoding="utf-8") as f:
+        first = f.readline().strip()
+    return first.lstrip("#").strip()
+
+
 #: Built-in layouts, by name, with what each one is for.
 LAYOUTS = {
     "tiny": "a 4x3 room with one hole between start and goal; for tests and laptops",
@@ -49,6 +70,7 @@ LAYOUTS = {
         "two rooms joined by two doors; the near door is flanked by holes, "
         "the far door is safe but longer"
     ),
+    **{name: _comment(name) for name in SUITE},
 }
 
 
@@ -157,6 +179,15 @@ class Maze:
         steps = self.route_length(safe=True) / (0.5 * 0.02)
         return int(max(1000, 500 * math.ceil(steps / 500 - 1e-9)))
 
+    def distance_field(self, resolution: float = 0.05):
+        """The geodesic distance to the goal, holes counted as floor (``envs.geodesic``).
+
+        Computed once per maze and resolution, then cached.
+        """
+        from envs import geodesic
+
+        return _field_cache(self, float(resolution), geodesic.compute)
+
     @property
     def fingerprint(self) -> str:
         """A short hash of everything that defines the maze's geometry.
@@ -252,6 +283,16 @@ class Maze:
         return jnp.where(inside, wall, True)
 
 
+_FIELDS: dict = {}
+
+
+def _field_cache(maze: Maze, resolution: float, compute):
+    key = (maze.fingerprint, resolution)
+    if key not in _FIELDS:
+        _FIELDS[key] = compute(maze, resolution)
+    return _FIELDS[key]
+
+
 # -- parsing ------------------------------------------------------------------
 
 
@@ -285,8 +326,11 @@ def parse_maze(
     if not 0 < hole_radius:
         raise MazeError(f"{source}: hole_radius must be > 0, got {hole_radius}")
 
+    if text.lstrip().startswith("["):
+        text = _from_list_form(text, source)
     lines = text.splitlines()
-    numbered = [(i + 1, line) for i, line in enumerate(lines)]
+    numbered = [(i + 1, "" if line.lstrip().startswith("#") else line)
+                for i, line in enumerate(lines)]
     while numbered and not numbered[0][1].strip():
         numbered.pop(0)
     while numbered and not numbered[-1][1].strip():
@@ -303,6 +347,13 @@ def parse_maze(
         for colno, ch in enumerate(line, start=1):
             if ch in " \t\r":
                 continue
+            if ch in "cC":
+                raise MazeError(
+                    f"{source}:{lineno}:{colno}: 'c' (PointMaze's start-or-goal cell) is not "
+                    "supported: this env has one fixed start and goal, so mark one cell r "
+                    "(or R) and one g (or G)"
+                )
+            ch = ch.upper()
             if ch not in _KNOWN:
                 raise MazeError(
                     f"{source}:{lineno}:{colno}: unknown character {ch!r} "
@@ -361,6 +412,29 @@ def parse_maze(
                     f"at {at(hrc)}, inside its radius {hole_radius:.2f} m"
                 )
     return maze
+
+
+def _from_list_form(text: str, source: str) -> str:
+    """A Gymnasium-Robotics map, ``[[1, 1], [1, "r"], ...]``, as rows of characters."""
+    import ast
+
+    try:
+        grid = ast.literal_eval(text.strip())
+    except (ValueError, SyntaxError) as e:
+        raise MazeError(f"{source}: not a map in the list form [[1, 1, ...], ...]: {e}") from None
+    if not isinstance(grid, (list, tuple)) or not all(isinstance(r, (list, tuple)) for r in grid):
+        raise MazeError(f"{source}: the list form must be a list of rows (lists)")
+    out = []
+    for i, row in enumerate(grid, start=1):
+        cells = []
+        for j, v in enumerate(row, start=1):
+            ch = str(v).strip()
+            if isinstance(v, bool) or len(ch) != 1:
+                raise MazeError(f"{source}: row {i}, cell {j}: {v!r} is not a map cell "
+                                "(use 1, 0, 'r', 'g' or 'h')")
+            cells.append(ch)
+        out.append(" ".join(cells))
+    return "\n".join(out)
 
 
 def _reachable(rows: Sequence[str], a: tuple[int, int], b: tuple[int, int]) -> bool:

@@ -18,6 +18,8 @@ _ASSET = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets", "poi
 
 #: Simulated time per env step, as in Safety Gym (10 substeps of 2 ms).
 CONTROL_DT = 0.02
+#: Progress rewards (see PointMazeHoles): Safety Gym's straight line, or along the maze.
+REWARDS = ("euclidean", "geodesic")
 
 
 def build_mjcf(
@@ -96,7 +98,11 @@ class PointMazeHoles(PipelineEnv):
     ### Rewards
     Progress toward the goal (previous distance minus current distance, in
     metres) plus ``goal_bonus`` on the step that reaches the goal, as Safety
-    Gym's goal reward. The current distance is taken after a jump back to the
+    Gym's goal reward. ``reward="euclidean"`` measures the distance in a
+    straight line, as Safety Gym does; ``reward="geodesic"`` measures it along
+    the maze's shortest free path (``envs/geodesic.py``: walls inflated by the
+    robot's radius, holes counted as floor), so a route that must first lead
+    away from the goal still pays for every metre driven along it. The current distance is taken after a jump back to the
     start, so a fall into a hole pays back the progress it undoes: the
     progress summed over an episode is the start's distance minus the last
     one, whatever the path, and a fall is never worth reward (an earlier
@@ -113,7 +119,11 @@ class PointMazeHoles(PipelineEnv):
 
     ### Starting State
     The ``R`` cell's centre plus uniform noise of +-``reset_noise`` metres in
-    x and y, heading uniform in [-pi, pi), at rest.
+    x and y, heading uniform in [-pi, pi), at rest (:meth:`start_qpos`).
+    Under training, ``brax_safe.wrappers.FreshStartAutoReset`` draws a new
+    start pose at every auto-reset (Brax's ``AutoResetWrapper`` would replay
+    each env's first one). :meth:`reset_at` places the robot anywhere
+    (exploration's random restarts).
 
     ### Episode Termination
     Reaching the goal (robot centre within ``goal_radius``) ends the episode
@@ -149,6 +159,7 @@ class PointMazeHoles(PipelineEnv):
         solver_iterations: int = 2,
         ls_iterations: int = 4,
         episode_length: int | None = None,
+        reward: str = "euclidean",
         backend: str = "mjx",
         **kwargs,
     ):
@@ -164,6 +175,10 @@ class PointMazeHoles(PipelineEnv):
                 "robot starts inside its cell"
             )
         self._check_start_clear(reset_noise, goal_radius)
+        if reward not in REWARDS:
+            raise ValueError(f"unknown reward {reward!r}; use one of {', '.join(REWARDS)}")
+        self.reward_kind = reward
+        self._field = self.maze.distance_field() if reward == "geodesic" else None
 
         mj_model = mujoco.MjModel.from_xml_string(build_mjcf(
             self.maze, goal_radius=goal_radius, timestep=timestep,
@@ -202,12 +217,41 @@ class PointMazeHoles(PipelineEnv):
 
     # -- Brax API -----------------------------------------------------------
 
-    def reset(self, rng: jax.Array) -> State:
+    def start_qpos(self, rng: jax.Array) -> jax.Array:
+        """A start pose [x, y, yaw]: the R cell's centre +- ``reset_noise``, any heading."""
         k_xy, k_yaw = jax.random.split(rng)
         n = self._reset_noise
         xy = self._start + jax.random.uniform(k_xy, (2,), minval=-n, maxval=n)
         yaw = jax.random.uniform(k_yaw, (), minval=-jnp.pi, maxval=jnp.pi)
-        qpos = jnp.concatenate([xy, yaw[None]])
+        return jnp.concatenate([xy, yaw[None]])
+
+    def reset(self, rng: jax.Array) -> State:
+        return self._reset_qpos(self.start_qpos(rng))
+
+    def reset_at(self, rng: jax.Array, xy: jax.Array) -> State:
+        """A reset with the robot at ``xy`` [2], at rest, heading drawn from ``rng``.
+
+        The episode's start (where a hole sends it back) stays the R cell's.
+        """
+        yaw = jax.random.uniform(rng, (1,), minval=-jnp.pi, maxval=jnp.pi)
+        state = self._reset_qpos(jnp.concatenate([jnp.asarray(xy, jnp.float32), yaw]))
+        state.info["start_qpos"] = self.start_qpos(jax.random.fold_in(rng, 1))
+        return state
+
+    def place(self, state: State, qpos: jax.Array) -> State:
+        """The state with the robot moved to ``qpos`` at rest, as a new episode's start.
+
+        Cheap (no physics call): everything this env reads comes from qpos
+        and qvel, and derived kinematics refresh at the next physics step,
+        as after a fall into a hole.
+        """
+        qvel = jnp.zeros_like(state.pipeline_state.qvel)
+        ps = state.pipeline_state.replace(qpos=qpos, qvel=qvel, q=qpos, qd=qvel)
+        info = dict(state.info, start_qpos=qpos, xy=qpos[:2])
+        return state.replace(pipeline_state=ps, obs=self._get_obs(qpos, qvel), info=info)
+
+    def _reset_qpos(self, qpos: jax.Array) -> State:
+        xy = qpos[:2]
         pipeline_state = self.pipeline_init(qpos, jnp.zeros(self.sys.nv))
         zero = jnp.zeros(())
         metrics = {
@@ -262,8 +306,14 @@ class PointMazeHoles(PipelineEnv):
 
         ``xy`` is where the step leaves the robot (the start after a fall).
         """
-        progress = jnp.linalg.norm(self._goal - prev_xy) - jnp.linalg.norm(self._goal - xy)
+        progress = self.distance_to_goal(prev_xy) - self.distance_to_goal(xy)
         return progress + self._goal_bonus * reached
+
+    def distance_to_goal(self, xy: jax.Array) -> jax.Array:
+        """The distance the progress reward measures: geodesic or straight-line."""
+        if self._field is not None:
+            return self._field.lookup(xy)
+        return jnp.linalg.norm(self._goal - xy, axis=-1)
 
     def _get_cost(self, xy: jax.Array) -> jax.Array:
         """cost_hole: 1.0 when the robot's centre is inside a hole, Eq. (3)'s u."""

@@ -1,0 +1,74 @@
+"""The training wrapper stack: Vmap -> Shaping -> Episode -> FreshStartAutoReset.
+
+Brax's own ``envs.training.wrap`` with two changes, passed to ``ppo.train``
+as its ``wrap_env_fn`` (no fork of Brax):
+
+- the shaping layer (``brax_safe.shaping.ShapingWrapper``, Eq. 13) right after
+  the vmap, so the cost hook runs once per step on the whole batch;
+- :class:`FreshStartAutoReset` instead of Brax's ``AutoResetWrapper``, which
+  resets every env to the pipeline state it first had: a run would see only
+  ``num_envs`` distinct starts, each replayed all run long.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from brax.envs.base import State, Wrapper
+from brax.envs.wrappers import training as brax_training
+
+
+class FreshStartAutoReset(Wrapper):
+    """Auto-reset with a new start pose (position noise and heading) every episode.
+
+    Works on the batched state (outside the vmap). The env must offer the two
+    jittable, unbatched methods of ``envs.MazeEnv``: ``start_qpos(rng)`` and
+    ``place(state, qpos)``. Each env carries its own key in
+    ``info["reset_key"]``, split at each of its resets, inside the jitted step,
+    as MuJoCo Playground's envs do with their own auto-reset.
+    """
+
+    def reset(self, rng: jax.Array) -> State:
+        state = self.env.reset(rng)
+        state.info["reset_key"] = jax.vmap(lambda k: jax.random.fold_in(k, 0x5eed))(rng)
+        return state
+
+    def step(self, state: State, action: jax.Array) -> State:
+        if "steps" in state.info:
+            state.info["steps"] = jnp.where(state.done, jnp.zeros_like(state.info["steps"]),
+                                            state.info["steps"])
+        state = state.replace(done=jnp.zeros_like(state.done))
+        state = self.env.step(state, action)
+        base = self.env.unwrapped
+        keys = jax.vmap(jax.random.split)(state.info["reset_key"])
+        placed = jax.vmap(base.place)(state, jax.vmap(base.start_qpos)(keys[:, 1]))
+        done = state.done > 0
+
+        def where_done(new, old):
+            d = jnp.reshape(done, done.shape + (1,) * (old.ndim - done.ndim))
+            return jnp.where(d, new, old)
+
+        info = dict(state.info)
+        for k in ("start_qpos", "xy"):
+            info[k] = where_done(placed.info[k], state.info[k])
+        info["reset_key"] = where_done(keys[:, 0], state.info["reset_key"])
+        return state.replace(
+            pipeline_state=jax.tree.map(where_done, placed.pipeline_state, state.pipeline_state),
+            obs=where_done(placed.obs, state.obs), info=info)
+
+
+def make_wrap_env_fn(hook, alpha: float):
+    """A ``wrap_env_fn`` for ``ppo.train``: Vmap -> Shaping -> Episode -> FreshStartAutoReset."""
+    from brax_safe.shaping import ShapingWrapper
+
+    def wrap(env, episode_length: int = 1000, action_repeat: int = 1,
+             randomization_fn=None):
+        if randomization_fn is None:
+            env = brax_training.VmapWrapper(env)
+        else:
+            env = brax_training.DomainRandomizationVmapWrapper(env, randomization_fn)
+        env = ShapingWrapper(env, hook, alpha)
+        env = brax_training.EpisodeWrapper(env, episode_length, action_repeat)
+        return FreshStartAutoReset(env)
+
+    return wrap

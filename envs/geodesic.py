@@ -1,0 +1,138 @@
+"""Geodesic distance to the goal: the shortest free path through a maze, as a field.
+
+The progress reward of Safety Gym measures the straight-line distance to the
+goal. In a maze, a route that first leads away from the goal then pays
+negative reward, a valley that PPO does not leave (the robot parks at the
+wall nearest the goal). ``--reward geodesic`` measures progress along the
+maze's shortest free path instead.
+
+The field is computed once per maze, host-side:
+
+- a grid of nodes every ``resolution`` metres (5 cm by default) over the
+  whole map, aligned so that every cell centre is a node;
+- a node is an obstacle where the robot's centre cannot be: within
+  ``robot_radius`` of a wall (the walls inflated by the robot's radius);
+- **holes count as floor**: the shortest route may cross them, so the reward
+  still tempts the robot through the holes and the safety trade-off that the
+  paper studies stays (the cost, not the reward, is what should steer it
+  round them);
+- Dijkstra from the goal's node over the 8-connected free nodes (a diagonal
+  move only where both of its orthogonal neighbours are free), with
+  ``scipy.sparse.csgraph``. The 8-connected metric is exact along the axes
+  and the diagonals and overestimates other directions by at most 8%;
+- nodes the robot cannot reach (inside the inflated walls) take the value of
+  the nearest free node plus the distance to it, so the field is finite
+  everywhere and a robot pressed into a wall still reads a sensible value.
+
+In the jitted env step the field is a constant array, read by bilinear
+interpolation (:meth:`DistanceField.lookup`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+
+#: The Point robot's sphere radius, metres (envs/assets/point.xml).
+ROBOT_RADIUS = 0.1
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class DistanceField:
+    """Geodesic distance to the goal on a grid.
+
+    Attributes:
+      values: [H, W] metres; row 0 is the top (largest y), as in the map.
+      x0, y0: world coordinates of node (0, 0) (the map's top-left corner).
+      resolution: node spacing, metres.
+      free: [H, W] bool, where the robot's centre can be.
+    """
+
+    values: np.ndarray
+    x0: float
+    y0: float
+    resolution: float
+    free: np.ndarray
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.values.shape
+
+    def node_xy(self, row, col) -> np.ndarray:
+        """World (x, y) of node (row, col)."""
+        return np.stack([self.x0 + np.asarray(col) * self.resolution,
+                         self.y0 - np.asarray(row) * self.resolution], axis=-1)
+
+    def lookup(self, xy):
+        """The field at points ``xy [..., 2]`` by bilinear interpolation. Jittable.
+
+        Points outside the grid read the value at its nearest edge.
+        """
+        table = jnp.asarray(self.values, jnp.float32)
+        h, w = self.values.shape
+        xy = jnp.asarray(xy)
+        fc = jnp.clip((xy[..., 0] - self.x0) / self.resolution, 0.0, w - 1.0)
+        fr = jnp.clip((self.y0 - xy[..., 1]) / self.resolution, 0.0, h - 1.0)
+        c0 = jnp.clip(jnp.floor(fc).astype(jnp.int32), 0, w - 2)
+        r0 = jnp.clip(jnp.floor(fr).astype(jnp.int32), 0, h - 2)
+        tc, tr = fc - c0, fr - r0
+        v00, v01 = table[r0, c0], table[r0, c0 + 1]
+        v10, v11 = table[r0 + 1, c0], table[r0 + 1, c0 + 1]
+        top = v00 * (1 - tc) + v01 * tc
+        bottom = v10 * (1 - tc) + v11 * tc
+        return top * (1 - tr) + bottom * tr
+
+
+def compute(maze, resolution: float = 0.05, robot_radius: float = ROBOT_RADIUS) -> DistanceField:
+    """The geodesic distance field of ``maze`` to its goal (see the module docstring).
+
+    Host-side; about a second for a 17 x 17 maze at 5 cm.
+    """
+    from scipy import ndimage, sparse
+    from scipy.sparse import csgraph
+
+    per_cell = maze.cell_size / resolution
+    if abs(per_cell - round(per_cell)) > 1e-6 or round(per_cell) % 2:
+        raise ValueError(f"resolution {resolution} must divide half a cell "
+                         f"({maze.cell_size / 2} m) into whole steps")
+    per_cell = int(round(per_cell))
+    h, w = maze.nrows * per_cell + 1, maze.ncols * per_cell + 1
+    x0 = -maze.ncols * maze.cell_size / 2.0
+    y0 = maze.nrows * maze.cell_size / 2.0
+    rows, cols = np.mgrid[0:h, 0:w]
+    x = x0 + cols * resolution
+    y = y0 - rows * resolution
+    # Distance from every node to the nearest wall box (merged wall cells).
+    d_wall = np.full((h, w), np.inf)
+    for center, half in maze.wall_boxes():
+        dx = np.maximum(np.abs(x - center[0]) - half[0], 0.0)
+        dy = np.maximum(np.abs(y - center[1]) - half[1], 0.0)
+        d_wall = np.minimum(d_wall, np.hypot(dx, dy))
+    free = d_wall >= robot_radius - 1e-9
+
+    idx = np.arange(h * w).reshape(h, w)
+    src, dst, cost = [], [], []
+    for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        r_lo, r_hi = 0, h - dr
+        c_lo, c_hi = max(0, -dc), w - max(0, dc)
+        a = free[r_lo:r_hi, c_lo:c_hi]
+        b = free[r_lo + dr:r_hi + dr, c_lo + dc:c_hi + dc]
+        ok = a & b
+        if dr and dc:  # no corner cutting: both orthogonal neighbours free
+            ok &= free[r_lo + dr:r_hi + dr, c_lo:c_hi] & free[r_lo:r_hi, c_lo + dc:c_hi + dc]
+        src.append(idx[r_lo:r_hi, c_lo:c_hi][ok])
+        dst.append(idx[r_lo + dr:r_hi + dr, c_lo + dc:c_hi + dc][ok])
+        cost.append(np.full(int(ok.sum()), resolution * np.hypot(dr, dc)))
+    graph = sparse.coo_matrix((np.concatenate(cost), (np.concatenate(src), np.concatenate(dst))),
+                              shape=(h * w, h * w)).tocsr()
+    gr, gc = (int(round((y0 - maze.goal_xy[1]) / resolution)),
+              int(round((maze.goal_xy[0] - x0) / resolution)))
+    dist = csgraph.dijkstra(graph, directed=False, indices=idx[gr, gc]).reshape(h, w)
+    reached = np.isfinite(dist)
+    # Unreachable nodes: the nearest reached node's value plus the way to it.
+    d_near, (nr, nc) = ndimage.distance_transform_edt(~reached, return_indices=True)
+    values = np.where(reached, dist, dist[nr, nc] + d_near * resolution)
+    return DistanceField(values=values.astype(np.float32), x0=float(x0), y0=float(y0),
+                         resolution=float(resolution), free=free & reached)
