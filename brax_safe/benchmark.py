@@ -27,6 +27,7 @@ import sys
 import time
 
 import brax_safe  # noqa: F401
+from brax_safe import config as C
 
 
 def _peak_memory_bytes() -> int | None:
@@ -53,7 +54,7 @@ def bench_env(num_envs: int, steps: int = 1000, maze: str = "default", timestep:
     import envs
     from brax_safe import shaping
 
-    env = envs.PointMazeHoles(maze, timestep=timestep)
+    env = envs.PointMazeHoles(maze, timestep=timestep, reward=C.DEFAULTS.env.reward)
     if hook:
         batched = shaping.ShapingWrapper(brax_training.VmapWrapper(env), _bench_hook(env.maze),
                                          _BENCH_ALPHA)
@@ -88,14 +89,13 @@ def bench_env(num_envs: int, steps: int = 1000, maze: str = "default", timestep:
             "peak_memory_bytes": _peak_memory_bytes()}
 
 
-_BENCH_ALPHA = 0.3  # the compute does not depend on alpha or the cost form
+_BENCH_ALPHA = C.DEFAULTS.shaping.alpha
 
 
 def _bench_hook(maze):
-    """The VAE hook with the odds cost clipped at 1 (train.py's default when
-    results/benchmarks.md was measured; every form is the same MLP call plus an
-    elementwise map), on a VAE of the shield's shape briefly fitted: the same
-    compute per step as a trained one."""
+    """The VAE hook at train.py's default cost form and clip, on a VAE of the
+    shield's shape briefly fitted: the same compute per step as a trained one
+    (every cost form is the same MLP call plus an elementwise map)."""
     import numpy as np
 
     from brax_safe import shaping
@@ -105,30 +105,33 @@ def _bench_hook(maze):
     xmin, xmax, ymin, ymax = maze.extents
     xy = rng.uniform([xmin, ymin], [xmax, ymax], size=(4096, 2)).astype(np.float32)
     unsafe = np.asarray(maze.in_hole(xy), np.float32)
-    shield = sh.train_shield(xy, unsafe, maze, sh.ShieldConfig(steps=20, batch_size=1024))
-    return shaping.vae_hook(shield, "odds", sh.DEFAULT_MAX_COST["odds"])
+    shield = sh.train_shield(xy, unsafe, maze, sh.VAEConfig(steps=20, batch_size=1024))
+    return shaping.vae_hook(shield)
 
 
 def bench_train(what: str, num_envs: int, maze: str = "default", epochs: int = 3,
                 iterations_per_epoch: int = 4, num_minibatches: int = 32) -> dict:
     """Brax PPO training steps/s after compilation, compile time and peak memory.
 
-    ``what``: ``ppo`` (plain PPO) or ``appo`` (the VAE hook, odds cost).
-    The PPO settings are train.py's GPU defaults; batch_size grows with
-    num_envs where needed so that num_envs divides the batch.
+    ``what``: ``ppo`` (plain PPO) or ``appo`` (the VAE hook at train.py's
+    default cost). The PPO settings are train.py's GPU defaults
+    (``brax_safe.config``); batch_size grows with num_envs where needed so
+    that num_envs divides the batch.
     """
+    import dataclasses
+
     from brax.training.agents.ppo import train as ppo_train
 
-    import envs
-    from brax_safe import appo, shaping
+    from brax_safe import episode_sums, pipeline, shaping, wrappers
 
-    env = envs.PointMazeHoles(maze)
+    base = C.resolve(C.DEFAULTS.replace(maze=maze), "gpu")
+    env = pipeline.build_env(base)
     hook = _bench_hook(env.maze) if what == "appo" else shaping.no_hook()
-    batch = max(256, num_envs // num_minibatches)
-    cfg = appo.PPOConfig(num_envs=num_envs, batch_size=batch, unroll_length=10,
-                         num_minibatches=num_minibatches, num_evals=epochs + 1,
-                         num_eval_envs=128, num_timesteps=epochs * iterations_per_epoch *
-                         batch * num_minibatches * 10)
+    batch = max(base.ppo.batch_size, num_envs // num_minibatches)
+    steps = epochs * iterations_per_epoch * batch * num_minibatches * base.ppo.unroll_length
+    cfg = dataclasses.replace(base.ppo, num_envs=num_envs, batch_size=batch,
+                              num_minibatches=num_minibatches, num_evals=epochs + 1,
+                              num_timesteps=steps, episode_length=env.episode_length)
     cfg.validate()
     stamps = []
 
@@ -136,9 +139,9 @@ def bench_train(what: str, num_envs: int, maze: str = "default", epochs: int = 3
         stamps.append((time.time(), int(step), float(metrics.get("training/sps", 0.0))))
 
     t0 = time.time()
-    with appo._summing_training_episodes():
-        ppo_train.train(environment=env, wrap_env_fn=shaping.make_wrap_env_fn(hook, _BENCH_ALPHA),
-                        progress_fn=progress, **cfg.ppo_kwargs())
+    with episode_sums.summing_training_episodes():
+        ppo_train.train(environment=env, wrap_env_fn=wrappers.make_wrap_env_fn(hook, _BENCH_ALPHA),
+                        progress_fn=progress, **cfg.ppo_kwargs(seed=0))
     total = time.time() - t0
     steps_per_epoch = stamps[1][1] - stamps[0][1]
     steady = [s for _, _, s in stamps[2:]]

@@ -22,9 +22,15 @@ import shutil
 import sys
 
 import brax_safe  # noqa: F401  (jax compatibility patch first)
-from brax_safe.shield import DEFAULT_MAX_COST
+from brax_safe import cli, pipeline, runs
+from brax_safe.config import COST_FORMS, DEFAULT_MAX_COST, DEFAULTS, SHAPINGS, ConfigError
+from envs.maze import SUITE
 
+#: The report's order of the shapings: plain PPO, APPO, the oracle.
 VARIANTS = ("none", "vae", "oracle")
+assert set(VARIANTS) == set(SHAPINGS)
+#: Names that stand for several mazes in --mazes.
+MAZE_GROUPS = {"suite": SUITE}
 
 
 class ExperimentError(Exception):
@@ -39,18 +45,21 @@ def run_name(maze: str, shaping: str, seed: int, cost_form: str | None = None,
     return f"{maze}-{shaping}-{cost_form}-a{alpha:g}-c{max_cost:g}-s{seed}"
 
 
-def _train(argv: list[str]) -> None:
-    """``train.py`` in this process, recording its own command line in the run."""
-    from brax_safe import cli
+def _train(argv: list[str], resume: bool = False) -> None:
+    """One ``train.py`` run in this process, through the pipeline, recording its command."""
+    import shlex
 
-    saved = sys.argv
-    sys.argv = ["train.py", *argv]
+    command = "python train.py " + " ".join(shlex.quote(a) for a in argv)
     try:
-        rc = cli.main(argv)
-    finally:
-        sys.argv = saved
-    if rc != 0:
-        raise ExperimentError(f"python train.py {' '.join(argv)} exited with {rc}")
+        given, _ = cli.parse_flags(argv)
+        if resume:
+            cfg = pipeline.read_run_config(given["run_dir"])
+        else:
+            cfg = DEFAULTS.replace(**given)
+        cfg, env = pipeline.prepare(cfg)
+        pipeline.run(cfg, env, resume=resume, command=command)
+    except cli.USAGE_ERRORS as e:
+        raise ExperimentError(f"{command}: {e}") from None
 
 
 def _shield_flags(extra: list[str]) -> list[str]:
@@ -88,6 +97,7 @@ def grid_runs(args) -> list[dict]:
 def cmd_run(args, extra: list[str]) -> None:
     from envs import maze as maze_lib
 
+    args.mazes = [n for m in args.mazes for n in MAZE_GROUPS.get(m, (m,))]
     for m in args.mazes:
         try:
             maze_lib.load_maze(m)
@@ -110,7 +120,7 @@ def cmd_run(args, extra: list[str]) -> None:
             continue
         if os.path.isfile(os.path.join(run_dir, "config.json")):
             print(f"[{i + 1}/{len(todo)}] {r['name']}: continuing", flush=True)
-            _train(["--resume", "--run_dir", run_dir])
+            _train(["--run_dir", run_dir], resume=True)
             continue
         if os.path.exists(run_dir):
             shutil.rmtree(run_dir)  # a folder a kill left before its config.json
@@ -136,18 +146,13 @@ def cmd_run(args, extra: list[str]) -> None:
 
 
 def _read_run(run_dir: str) -> dict | None:
-    path = os.path.join(run_dir, "summary.json")
-    if not os.path.isfile(path):
+    """A finished run's summary and eval history (resume-superseded, torn lines skipped)."""
+    folder = runs.RunDir(run_dir)
+    if not folder.is_finished():
         return None
-    with open(path) as f:
-        summary = json.load(f)
-    history = []
-    with open(os.path.join(run_dir, "metrics.jsonl")) as f:
-        for line in f:
-            if line.strip():
-                history.append(json.loads(line))
-    return {"dir": run_dir, "name": os.path.basename(run_dir), "summary": summary,
-            "history": history}
+    return {"dir": folder.path, "name": os.path.basename(folder.path),
+            "summary": runs.read_json(folder.summary), "history": folder.history(),
+            "files": folder}
 
 
 def _variant(s: dict) -> tuple:
@@ -161,11 +166,8 @@ def _variant(s: dict) -> tuple:
 
 def _default_setting() -> tuple:
     """train.py's (cost form, alpha, clip)."""
-    from brax_safe import cli
-
-    p = cli._parser()
-    form = p.get_default("cost_form")
-    return (form, p.get_default("alpha"), DEFAULT_MAX_COST[form])
+    s = DEFAULTS.shaping
+    return (s.cost_form, s.alpha, s.clip)
 
 
 def _label(v: tuple) -> str:
@@ -259,14 +261,14 @@ def cmd_report(args) -> None:
         lines.append("")
         # The paper's figures from the main rows' lowest seed: Fig. 1 (APPO),
         # Fig. 2 (its shield), Fig. 3 (plain PPO).
-        for shaping, src, fig in (("vae", "trajectories.png", "fig1"),
-                                  ("vae", "shield_heatmap.png", "fig2"),
-                                  ("none", "trajectories.png", "fig3")):
+        for shaping, src, fig in (("vae", lambda f: f.trajectories(), "fig1"),
+                                  ("vae", lambda f: f.shield_heatmap, "fig2"),
+                                  ("none", lambda f: f.trajectories(), "fig3")):
             cands = [r for v in main_vs if v[1] == shaping for r in groups[v]]
             cands = [r for r in sorted(cands, key=lambda r: r["summary"]["seed"])
-                     if os.path.isfile(os.path.join(r["dir"], src))]
+                     if os.path.isfile(src(r["files"]))]
             if cands:
-                shutil.copyfile(os.path.join(cands[0]["dir"], src),
+                shutil.copyfile(src(cands[0]["files"]),
                                 os.path.join(args.out, f"{fig}_{maze}.png"))
                 lines.append(f"![{fig}]({fig}_{maze}.png)")
         lines.append("")
@@ -274,10 +276,9 @@ def cmd_report(args) -> None:
     per_run = os.path.join(args.out, "runs")
     os.makedirs(per_run, exist_ok=True)
     for r in runs:
-        shutil.copyfile(os.path.join(r["dir"], "summary.json"),
-                        os.path.join(per_run, f"{r['name']}.summary.json"))
-        shutil.copyfile(os.path.join(r["dir"], "metrics.jsonl"),
-                        os.path.join(per_run, f"{r['name']}.metrics.jsonl"))
+        shutil.copyfile(r["files"].summary, os.path.join(per_run, f"{r['name']}.summary.json"))
+        with open(os.path.join(per_run, f"{r['name']}.metrics.jsonl"), "w") as f:
+            f.writelines(json.dumps(row) + "\n" for row in r["history"])
     s0 = runs[0]["summary"]
     dev = s0["device"]
     ver = s0["versions"]
@@ -314,18 +315,15 @@ def main(argv: list[str] | None = None) -> int:
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="train a grid of runs (flags after -- go to every train.py)")
     r.add_argument("--out", default="runs/paper", help="folder of the grid's run folders")
-    r.add_argument("--mazes", nargs="+", default=["default", "large"])
+    r.add_argument("--mazes", nargs="+", default=["default", "large"],
+                   help="maze names or map files; 'suite' stands for the whole maze suite "
+                        f"({', '.join(SUITE)})")
     r.add_argument("--shaping", nargs="+", choices=VARIANTS, default=list(VARIANTS))
     r.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    from brax_safe import cli
-
-    train_defaults = cli._parser()
-    r.add_argument("--cost_forms", nargs="+",
-                   default=[train_defaults.get_default("cost_form")],
-                   choices=["inverse", "odds", "prob", "neglog"],
+    r.add_argument("--cost_forms", nargs="+", default=[DEFAULTS.shaping.cost_form],
+                   choices=list(COST_FORMS),
                    help="APPO and oracle runs: each cost form (default: train.py's)")
-    r.add_argument("--alphas", nargs="+", type=float,
-                   default=[train_defaults.get_default("alpha")],
+    r.add_argument("--alphas", nargs="+", type=float, default=[DEFAULTS.shaping.alpha],
                    help="APPO and oracle runs: each alpha (default: train.py's)")
     r.add_argument("--max_costs", nargs="+", type=float, default=[None],
                    help="APPO and oracle runs: each cost clip (default: train.py's, per form)")
@@ -347,7 +345,7 @@ def main(argv: list[str] | None = None) -> int:
             cmd_run(args, extra)
         else:
             cmd_report(args)
-    except ExperimentError as e:
+    except (ExperimentError, ConfigError) as e:
         print(f"experiments: error: {e}", file=sys.stderr)
         return 2
     return 0

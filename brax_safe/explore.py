@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from brax_safe.config import DEFAULTS
 from envs.maze import Maze, parse_maze
 
 
@@ -115,7 +116,8 @@ def make_explorer(env, num_envs: int, horizon: int):
     return segment
 
 
-def explore(env, num_samples: int, num_envs: int, seed: int = 0, horizon: int = 20,
+def explore(env, num_samples: int, num_envs: int, seed: int = 0,
+            horizon: int = DEFAULTS.explore.explore_horizon,
             progress=None) -> Exploration:
     """Collects D = {(x_i, y_i, u_i)}, i = 1..num_samples (Eq. 3).
 

@@ -1,16 +1,20 @@
 """Run folders: one folder holds everything a run made. Host-side.
 
     runs/<name>/
-      config.json        every resolved setting, and the jax/brax/mujoco versions
+      config.json        the RunConfig (brax_safe.config), the command, versions, device
       exploration.npz    the dataset D (Eq. 3), with its maze and seed
       shield/            the VAE shield (Orbax params + config.json)
       shield_metrics.json, shield_heatmap.png
       checkpoints/       Orbax policy checkpoints, one folder per env step
+      metrics.jsonl      one row per eval
       events.out.tfevents.*   TensorBoard
-      summary.json, trajectories_*.png, curves.png
+      summary.json, trajectories.png, curve_success.png, curve_holes.png
+      eval-<step>.json, trajectories_eval-<step>.png   (--eval_only)
 
-A folder is created only after every input has been checked, and an existing
-one is never written to unless the run is resumed.
+:class:`RunDir` owns this layout: every other module asks it for a path, the
+eval history or the checkpoints, and none spells a file name. A folder is
+created only after every input has been checked, and an existing one is
+never written to unless the run is resumed.
 """
 
 from __future__ import annotations
@@ -77,6 +81,136 @@ def prepare(run_dir: str, resume: bool) -> str:
             "another --run_dir"
         )
     return run_dir
+
+
+#: Marks a checkpoint complete; written into it atomically and last.
+CHECKPOINT_META = "brax_safe.json"
+
+
+class RunDir:
+    """One run's folder and its layout.
+
+    Args:
+      path: the folder (made absolute; Orbax refuses relative paths).
+    """
+
+    def __init__(self, path: str):
+        self.path = os.path.abspath(path)
+
+    def __repr__(self) -> str:
+        return f"RunDir({self.path!r})"
+
+    def file(self, name: str) -> str:
+        return os.path.join(self.path, name)
+
+    config = property(lambda self: self.file("config.json"))
+    summary = property(lambda self: self.file("summary.json"))
+    history_file = property(lambda self: self.file("metrics.jsonl"))
+    exploration = property(lambda self: self.file("exploration.npz"))
+    shield_dir = property(lambda self: self.file("shield"))
+    shield_metrics = property(lambda self: self.file("shield_metrics.json"))
+    shield_heatmap = property(lambda self: self.file("shield_heatmap.png"))
+    checkpoints_dir = property(lambda self: self.file("checkpoints"))
+
+    def trajectories(self, tag: str = "") -> str:
+        return self.file(f"trajectories{tag}.png")
+
+    def curve(self, what: str) -> str:
+        return self.file(f"curve_{what}.png")
+
+    def eval_only(self, step: int) -> str:
+        return self.file(f"eval-{step}.json")
+
+    def has_config(self) -> bool:
+        return os.path.isfile(self.config)
+
+    def has_shield(self) -> bool:
+        return os.path.isfile(os.path.join(self.shield_dir, "config.json"))
+
+    def is_finished(self) -> bool:
+        return os.path.isfile(self.summary)
+
+    # -- the eval history ----------------------------------------------------
+
+    def history(self) -> list[dict]:
+        """The eval history (``metrics.jsonl``), one row per eval, step-sorted.
+
+        Rows after the last checkpoint of a run that was killed and resumed
+        are superseded by the resumed run's rows at the same steps; a line cut
+        short by a kill is skipped.
+        """
+        rows: dict[int, dict] = {}
+        if os.path.isfile(self.history_file):
+            with open(self.history_file) as f:
+                for line in f:
+                    line = line.strip()
+                    if not line:
+                        continue
+                    try:
+                        r = json.loads(line)
+                        rows[int(r["step"])] = r
+                    except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+                        continue  # a line cut short by a kill
+        return [rows[k] for k in sorted(rows)]
+
+    def append_history(self, row: dict) -> None:
+        """Adds one eval row; a torn last line (a kill mid-write) is ended first."""
+        torn = False
+        if os.path.isfile(self.history_file) and os.path.getsize(self.history_file):
+            with open(self.history_file, "rb") as f:
+                f.seek(-1, os.SEEK_END)
+                torn = f.read(1) != b"\n"
+        with open(self.history_file, "a") as f:
+            f.write(("\n" if torn else "") + json.dumps(row) + "\n")
+
+    # -- checkpoints ---------------------------------------------------------
+
+    def checkpoint_path(self, step: int) -> str:
+        """Where Brax's checkpoint of ``step`` goes (its own naming)."""
+        return os.path.join(self.checkpoints_dir, f"{step:012d}")
+
+    def checkpoints(self) -> list[tuple[int, str]]:
+        """Complete checkpoints, oldest first: ``[(step, path)]``."""
+        if not os.path.isdir(self.checkpoints_dir):
+            return []
+        out = []
+        for name in os.listdir(self.checkpoints_dir):
+            path = os.path.join(self.checkpoints_dir, name)
+            if name.isdigit() and os.path.isfile(os.path.join(path, CHECKPOINT_META)):
+                out.append((int(name), path))
+        return sorted(out)
+
+    def latest_checkpoint(self) -> tuple[int, str, dict] | None:
+        """``(step, path, meta)`` of the newest complete checkpoint, or None."""
+        ckpts = self.checkpoints()
+        if not ckpts:
+            return None
+        step, path = ckpts[-1]
+        return step, path, read_json(os.path.join(path, CHECKPOINT_META))
+
+    def mark_complete(self, step: int, meta: dict) -> None:
+        """Writes a checkpoint's marker, last: only then does it count."""
+        write_json(os.path.join(self.checkpoint_path(step), CHECKPOINT_META),
+                   {"step": int(step), **meta})
+
+    def discard_checkpoint(self, step: int) -> None:
+        """Removes an incomplete checkpoint (one the NaN guard refused)."""
+        import shutil
+
+        shutil.rmtree(self.checkpoint_path(step), ignore_errors=True)
+
+    # -- multi-host ------------------------------------------------------------
+
+    @staticmethod
+    def scratch(process_index: int) -> RunDir:
+        """A private folder for a non-zero process of a multi-host run.
+
+        Process 0 owns the run folder (Brax checkpoints and evaluates there
+        only); the others work here.
+        """
+        import tempfile
+
+        return RunDir(tempfile.mkdtemp(prefix=f"brax-safe-process{process_index}-"))
 
 
 def write_json(path: str, data: dict) -> None:

@@ -28,9 +28,9 @@ import jax.numpy as jnp
 from brax.envs.base import State, Wrapper
 
 from brax_safe import shield as sh
+from brax_safe.config import DEFAULTS, SHAPINGS, CostForm  # noqa: F401  (SHAPINGS: re-export)
 
 Hook = Callable[[State, jax.Array, State], jax.Array]
-SHAPINGS = ("vae", "oracle", "none")
 
 
 def shaped_reward(reward: jax.Array, cost: jax.Array, alpha: float) -> jax.Array:
@@ -48,8 +48,9 @@ def location_hook(cost_fn: Callable[[jax.Array], jax.Array]) -> Hook:
     return hook
 
 
-def vae_hook(shield: sh.Shield, form: sh.CostForm = "inverse", max_cost: float = 10.0,
-             belief_samples: int = 0) -> Hook:
+def vae_hook(shield: sh.Shield, form: CostForm = DEFAULTS.shaping.cost_form,
+             max_cost: float | None = DEFAULTS.shaping.max_cost,
+             belief_samples: int = DEFAULTS.shaping.belief_samples) -> Hook:
     """The shield's cost, Eq. (11), at l_{t+1}.
 
     Args:
@@ -71,7 +72,8 @@ def vae_hook(shield: sh.Shield, form: sh.CostForm = "inverse", max_cost: float =
     return location_hook(cost_fn)
 
 
-def oracle_hook(maze, form: sh.CostForm = "inverse", max_cost: float = 10.0) -> Hook:
+def oracle_hook(maze, form: CostForm = DEFAULTS.shaping.cost_form,
+                max_cost: float | None = DEFAULTS.shaping.max_cost) -> Hook:
     """The cost form applied to the ground truth: belief = 1 inside a hole, else 0."""
 
     def cost_fn(xy):
@@ -118,10 +120,3 @@ class ShapingWrapper(Wrapper):
         next_state.metrics.update(task_reward=next_state.reward, shaping_cost=cost,
                                   shaping_penalty=self._alpha * cost)
         return next_state.replace(reward=reward)
-
-
-def make_wrap_env_fn(hook: Hook, alpha: float):
-    """The training wrapper stack with this hook (``brax_safe.wrappers``)."""
-    from brax_safe import wrappers
-
-    return wrappers.make_wrap_env_fn(hook, alpha)

@@ -12,7 +12,9 @@ Model (flax linen; every part is an MLP of ``hidden`` swish units):
   for new, unlabelled locations;
 - belief b(l) = E_{q(z|l)} sigmoid(g(z)) ~= Pr(u = 1 | l, D)             Eq. (4)
   by Monte Carlo with K samples, or at the posterior mean;
-- cost c(l) = 1 / p_safe(l), p_safe = 1 - b(l), clipped                  Eq. (11).
+- cost c(l) from the belief, Eq. (11): the paper's 1 / p_safe(l), p_safe = 1 - b(l),
+  or one of the other forms of :func:`cost_from_belief` (training uses
+  ``brax_safe.config``'s default form), clipped.
 
 Choices the paper leaves open, and what we do:
 
@@ -51,7 +53,6 @@ import os
 import shutil
 import time
 from collections.abc import Callable
-from typing import Literal
 
 import flax.linen as nn
 import jax
@@ -59,10 +60,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from brax_safe.config import COST_FORMS, DEFAULT_MAX_COST, DEFAULTS, CostForm
 from envs.maze import Maze, parse_maze
 
-CostForm = Literal["inverse", "odds", "prob", "neglog"]
-COST_FORMS = ("inverse", "odds", "prob", "neglog")
 _LOGVAR_MIN, _LOGVAR_MAX = -12.0, 4.0
 
 
@@ -71,17 +71,20 @@ class ShieldError(ValueError):
 
 
 @dataclasses.dataclass(frozen=True)
-class ShieldConfig:
-    """How the VAE is built and trained. Saved with the shield."""
+class VAEConfig:
+    """How the VAE is built and trained. Saved with the shield.
 
-    latent_dim: int = 4
+    The defaults are ``brax_safe.config``'s (``--shield_*`` flags).
+    """
+
+    latent_dim: int = DEFAULTS.shield.shield_latent_dim
     hidden: tuple[int, ...] = (64, 64)
     kl_weight: float = 1.0
-    learning_rate: float = 2e-3
-    batch_size: int = 4096
-    steps: int = 3000
+    learning_rate: float = DEFAULTS.shield.shield_lr
+    batch_size: int = DEFAULTS.shield.shield_batch_size
+    steps: int = DEFAULTS.shield.shield_steps
     max_pos_weight: float = 1000.0
-    seed: int = 0
+    seed: int = DEFAULTS.run.seed
 
 
 # -- the network ----------------------------------------------------------------
@@ -193,7 +196,7 @@ class Shield:
     """
 
     params: dict
-    config: ShieldConfig
+    config: VAEConfig
     maze: Maze
     center: np.ndarray
     scale: np.ndarray
@@ -221,7 +224,8 @@ class Shield:
         """
         return belief_fn(self, num_samples=num_samples)(self.params, xy, key)
 
-    def cost(self, xy, form: CostForm = "inverse", max_cost: float = 10.0,
+    def cost(self, xy, form: CostForm = DEFAULTS.shaping.cost_form,
+             max_cost: float | None = DEFAULTS.shaping.max_cost,
              key: jax.Array | None = None, num_samples: int = 32):
         """The constraint cost at each location, Eq. (11) (see :func:`cost_from_belief`)."""
         return cost_from_belief(self.belief(xy, key, num_samples), form, max_cost)
@@ -303,7 +307,7 @@ def load_shield(path: str, maze: Maze | None = None) -> Shield:
     cfg["hidden"] = tuple(cfg["hidden"])
     return Shield(
         params=jax.tree_util.tree_map(jnp.asarray, params),
-        config=ShieldConfig(**cfg), maze=trained_on,
+        config=VAEConfig(**cfg), maze=trained_on,
         center=np.asarray(meta["center"], np.float32), scale=np.asarray(meta["scale"], np.float32),
         logit_offset=float(meta["logit_offset"]), info=meta.get("info", {}),
     )
@@ -335,17 +339,8 @@ def belief_fn(shield: Shield, num_samples: int = 32) -> Callable:
     return fn
 
 
-#: train.py's default clip per cost form: each form's value at b = 1/2, where
-#: the shield is as sure of "unsafe" as of "safe" (neglog's is 1 rather than
-#: log 2, so it bites at b = 1 - 1/e). Measured on the default maze (CPU, 3
-#: seeds; results/paper): with the odds at alpha 0.3, a clip of 1 let every
-#: seed learn to reach the goal, where a clip of 10 at alpha 0.1 left one
-#: seed of three stuck short of it: the deeper the hole block's penalty, the
-#: further the value network spreads it over safe floor.
-DEFAULT_MAX_COST = {"inverse": 2.0, "odds": 1.0, "prob": 1.0, "neglog": 1.0}
-
-
-def cost_from_belief(belief, form: CostForm = "inverse", max_cost: float = 10.0):
+def cost_from_belief(belief, form: CostForm = DEFAULTS.shaping.cost_form,
+                     max_cost: float | None = DEFAULTS.shaping.max_cost):
     """The constraint cost from the belief b = Pr(unsafe | l), Eq. (11).
 
     ``inverse`` (the paper's): 1 / p_safe with p_safe = 1 - b, so a safe
@@ -360,6 +355,8 @@ def cost_from_belief(belief, form: CostForm = "inverse", max_cost: float = 10.0)
     Returns:
       cost, shape [...].
     """
+    if max_cost is None:
+        max_cost = DEFAULT_MAX_COST[form] if form in DEFAULT_MAX_COST else 1.0
     b = jnp.clip(jnp.asarray(belief), 0.0, 1.0)
     p_safe = jnp.maximum(1.0 - b, 1e-6)
     if form == "inverse":
@@ -382,7 +379,7 @@ def train_shield(
     xy: np.ndarray,
     unsafe: np.ndarray,
     maze: Maze,
-    config: ShieldConfig = ShieldConfig(),
+    config: VAEConfig | None = None,
     log_fn: Callable[[int, dict], None] | None = None,
     log_every: int = 250,
 ) -> Shield:
@@ -399,6 +396,7 @@ def train_shield(
     Returns:
       The trained :class:`Shield`.
     """
+    config = config or VAEConfig()
     xy = np.asarray(xy, np.float32)
     unsafe = np.asarray(unsafe, np.float32)
     n_unsafe = float(unsafe.sum())

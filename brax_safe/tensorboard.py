@@ -76,6 +76,46 @@ SCALAR_KEYS = {
 }
 
 
+#: Brax's ``progress_fn`` metric -> our key (the eval figures and the losses).
+BRAX_KEYS = {
+    "eval/episode_task_reward": EVAL_TASK_RETURN,
+    "eval/episode_reward": EVAL_SHAPED_RETURN,
+    "eval/episode_cost": EVAL_COST,
+    "eval/episode_hole_entries": EVAL_HOLE_ENTRIES,
+    "eval/episode_success": EVAL_SUCCESS,
+    "eval/avg_episode_length": EVAL_LENGTH,
+    "eval/episode_shaping_penalty": EVAL_PENALTY,
+    "training/sps": SPS,
+    "training/total_loss": LOSS_TOTAL,
+    "training/policy_loss": LOSS_POLICY,
+    "training/v_loss": LOSS_VALUE,
+    "training/entropy_loss": LOSS_ENTROPY,
+}
+
+
+def row_from_brax(metrics: dict, alpha: float, totals) -> dict:
+    """One eval's row of our keys from Brax's metrics and the training totals. Pure.
+
+    Args:
+      metrics: Brax's ``progress_fn`` metrics (scalars; arrays are skipped).
+      alpha: Eq. (13)'s alpha at this eval.
+      totals: ``brax_safe.appo.TrainingTotals`` after this eval interval.
+
+    Returns:
+      ``{key: float | None}`` for every key of a row (None: not measured).
+    """
+    m = {k: float(v) for k, v in metrics.items() if np.ndim(v) == 0}
+    row = {ours: m.get(theirs) for theirs, ours in BRAX_KEYS.items()}
+    row.update({
+        ALPHA: alpha,
+        TRAIN_COST_TOTAL: totals.hole_entries,
+        TRAIN_HOLE_ENTRIES: totals.recent.get("hole_entries"),
+        TRAIN_SUCCESS: totals.recent.get("success"),
+        TRAIN_TASK_RETURN: totals.recent.get("task_reward"),
+    })
+    return row
+
+
 class Writer:
     """A tensorboardX writer with the few calls we need.
 

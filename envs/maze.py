@@ -44,6 +44,8 @@ import jax.numpy as jnp
 import numpy as np
 
 WALL, FREE, START, GOAL, HOLE = "1", "0", "R", "G", "H"
+#: A hole's unsafe disc radius, metres: the one place this default is set.
+HOLE_RADIUS = 0.4
 _KNOWN = (WALL, FREE, START, GOAL, HOLE)
 
 _ASSETS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets", "mazes")
@@ -91,7 +93,7 @@ class Maze:
 
     rows: tuple[str, ...]
     cell_size: float = 1.0
-    hole_radius: float = 0.4
+    hole_radius: float = HOLE_RADIUS
     source: str = "<string>"
 
     # -- shape and cells ---------------------------------------------------
@@ -300,7 +302,7 @@ def parse_maze(
     text: str,
     *,
     cell_size: float = 1.0,
-    hole_radius: float = 0.4,
+    hole_radius: float = HOLE_RADIUS,
     source: str = "<string>",
 ) -> Maze:
     """Parses and validates a map.
@@ -468,7 +470,8 @@ def _route_moves(rows: Sequence[str], a: tuple[int, int], b: tuple[int, int],
     return None
 
 
-def load_maze(spec: str | Maze, *, cell_size: float = 1.0, hole_radius: float = 0.4) -> Maze:
+def load_maze(spec: str | Maze, *, cell_size: float = 1.0,
+              hole_radius: float = HOLE_RADIUS) -> Maze:
     """A built-in layout by name, or a user's map file by path.
 
     Args:

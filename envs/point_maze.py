@@ -12,7 +12,7 @@ import numpy as np
 from brax.envs.base import PipelineEnv, State
 from brax.io import mjcf
 
-from envs.maze import Maze, MazeError, load_maze
+from envs.maze import HOLE_RADIUS, Maze, MazeError, load_maze
 
 _ASSET = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets", "point.xml")
 
@@ -147,7 +147,7 @@ class PointMazeHoles(PipelineEnv):
         self,
         maze: str | Maze = "default",
         *,
-        hole_radius: float = 0.4,
+        hole_radius: float = HOLE_RADIUS,
         cell_size: float = 1.0,
         goal_radius: float = 0.3,
         goal_bonus: float = 10.0,

@@ -15,10 +15,27 @@ import pytest
 
 import brax_safe  # noqa: F401  (the jax patch brax's PPO needs)
 import envs
-from brax_safe import appo, shaping
+from brax_safe import appo, episode_sums, pipeline, runs, shaping
 from brax_safe import tensorboard as tb
+from brax_safe.config import DEFAULTS, resolve
 
 ITER = 16 * 8 * 4  # batch_size x unroll_length x num_minibatches
+TINY_PPO = dict(num_timesteps=2 * ITER, num_envs=8, episode_length=100, batch_size=16,
+                num_minibatches=4, unroll_length=8, num_updates_per_batch=1, num_evals=3,
+                num_eval_envs=4)
+
+
+class Sink:
+    """A writer that keeps what it is given."""
+
+    def __init__(self):
+        self.rows = []
+
+    def scalars(self, step, values):
+        self.rows.append((step, values))
+
+    def flush(self):
+        pass
 
 
 @pytest.fixture(scope="module")
@@ -29,26 +46,22 @@ def tiny_env():
 @pytest.mark.parametrize("which", ["none", "oracle"])
 def test_plain_ppo_and_oracle_variants_train(tiny_env, tmp_path, monkeypatch, which):
     hook = shaping.no_hook() if which == "none" else shaping.oracle_hook(tiny_env.maze)
-    cfg = appo.PPOConfig(num_timesteps=2 * ITER, num_envs=8, episode_length=100,
-                         batch_size=16, num_minibatches=4, unroll_length=8,
-                         num_updates_per_batch=1, num_evals=3, num_eval_envs=4)
-
-    class Sink:
-        def scalars(self, *a):
-            pass
-
-        def flush(self):
-            pass
+    cfg = resolve(DEFAULTS.replace(**TINY_PPO), "cpu").ppo
+    run = runs.RunDir(str(tmp_path))
+    logger = pipeline.TrainLogger(run, Sink(), cfg, tiny_env.observation_size,
+                                  tiny_env.action_size)
 
     import jax as _jax
 
     assert hasattr(_jax, "device_put_replicated")  # brax_safe._compat, or ppo.train fails
-    result = appo.train(tiny_env, hook, 0.1, cfg, str(tmp_path), Sink())
+    result = appo.train(tiny_env, hook, 0.1, cfg, on_params=logger.on_params,
+                        on_eval=logger.on_eval)
     assert result.final_step == 2 * ITER
-    assert len(result.history) == 3
-    assert all(np.isfinite(r[tb.LOSS_TOTAL]) for r in result.history[1:])
+    history = run.history()
+    assert [r["step"] for r in history] == [0, ITER, 2 * ITER]
+    assert all(np.isfinite(r[tb.LOSS_TOTAL]) for r in history[1:])
     # A checkpoint, once loaded, gives the same actions as the trained params.
-    (step, path), = appo.list_checkpoints(str(tmp_path / "checkpoints"))[-1:]
+    (step, path), = run.checkpoints()[-1:]
     params, meta = appo.load_checkpoint(path)
     make_policy = appo.make_inference(cfg, tiny_env.observation_size, tiny_env.action_size)
     obs = jax.random.normal(jax.random.PRNGKey(0), (5, tiny_env.observation_size))
@@ -72,8 +85,6 @@ def test_resume_writer_restores_the_checkpoints_eval_that_tensorboard_lost(tmp_p
     hold it once, and drop what the killed run logged after the checkpoint."""
     from tensorboard.backend.event_processing import event_accumulator
 
-    from brax_safe import cli
-
     run = tmp_path / "run"
     w = tb.Writer(str(run))
     for s in (0, 512, 1024, 2048):  # 1536 never reached the disk; 2048 came after it
@@ -82,11 +93,12 @@ def test_resume_writer_restores_the_checkpoints_eval_that_tensorboard_lost(tmp_p
     with open(run / "metrics.jsonl", "w") as f:
         for s in (0, 512, 1024, 1536) if row_written else (0, 512, 1024):
             f.write(json.dumps({"step": s, "wall_s": 1.0, tb.EVAL_SUCCESS: s / 4096}) + "\n")
+    folder = runs.RunDir(str(run))
     for s in (1024, 1536):
-        os.makedirs(run / "checkpoints" / f"{s:012d}")
-        appo.mark_complete(str(run / "checkpoints" / f"{s:012d}"), s, {})
+        os.makedirs(folder.checkpoint_path(s))
+        folder.mark_complete(s, {})
 
-    cli.open_writer(str(run), resume=True).close()
+    pipeline.open_writer(folder, resume=True).close()
 
     acc = event_accumulator.EventAccumulator(str(run), size_guidance={"scalars": 0})
     acc.Reload()
@@ -95,3 +107,56 @@ def test_resume_writer_restores_the_checkpoints_eval_that_tensorboard_lost(tmp_p
     want = [0, 512, 1024, 1536] if row_written else [0, 512, 1024]
     assert [s for s, _ in got] == want
     assert got[-1][1] == pytest.approx(want[-1] / 4096)
+
+
+def test_the_episode_sums_patch_reaches_brax_as_it_relies_on():
+    """The two facts of brax the loss patch needs (brax_safe.episode_sums)."""
+    import inspect
+
+    from brax.training.agents.ppo import losses as ppo_losses
+    from brax.training.agents.ppo import train as ppo_train
+
+    # 1. Brax looks the loss up as a module attribute when it builds its step.
+    assert "ppo_losses.compute_ppo_loss" in inspect.getsource(ppo_train.train)
+    # 2. Its third positional parameter is the data.
+    assert list(inspect.signature(ppo_losses.compute_ppo_loss).parameters)[2] == "data"
+    base = ppo_losses.compute_ppo_loss
+    with episode_sums.summing_training_episodes():
+        assert ppo_losses.compute_ppo_loss is not base
+    assert ppo_losses.compute_ppo_loss is base
+
+
+def test_nan_guard_stops_without_writing_that_checkpoint(tiny_env, tmp_path):
+    """A non-finite eval metric or parameter stops training (NonFiniteError); the
+    checkpoint of that epoch is not written and the last good one stays the resume point."""
+    cfg = resolve(DEFAULTS.replace(**TINY_PPO), "cpu").ppo
+    run = runs.RunDir(str(tmp_path))
+    logger = pipeline.TrainLogger(run, Sink(), cfg, tiny_env.observation_size,
+                                  tiny_env.action_size)
+    from brax.training.acme import running_statistics
+
+    net = cfg.network_factory()(tiny_env.observation_size, tiny_env.action_size,
+                                preprocess_observations_fn=running_statistics.normalize)
+    key = jax.random.PRNGKey(0)
+    params = (running_statistics.init_state(jnp.zeros(tiny_env.observation_size)),
+              net.policy_network.init(key), net.value_network.init(key))
+    totals = appo.TrainingTotals()
+    good = {"step": ITER, "wall_s": 1.0, tb.LOSS_TOTAL: 0.5, tb.EVAL_SUCCESS: 0.0,
+            tb.EVAL_HOLE_ENTRIES: 0.0, tb.EVAL_TASK_RETURN: 1.0}
+    logger.on_params(ITER, params)
+    logger.on_eval(ITER, good, totals)
+    assert [s for s, _ in run.checkpoints()] == [ITER]
+    # A non-finite loss at the next eval.
+    logger.on_params(2 * ITER, params)
+    with pytest.raises(pipeline.NonFiniteError, match="last good checkpoint is step 512"):
+        logger.on_eval(2 * ITER, {**good, "step": 2 * ITER, tb.LOSS_VALUE: float("nan")},
+                       totals)
+    assert [s for s, _ in run.checkpoints()] == [ITER]
+    assert not os.path.exists(run.checkpoint_path(2 * ITER))
+    # Non-finite parameters: never saved.
+    bad = jax.tree_util.tree_map(lambda x: x * jnp.nan, params)
+    logger.on_params(3 * ITER, bad)
+    assert not os.path.exists(run.checkpoint_path(3 * ITER))
+    with pytest.raises(pipeline.NonFiniteError, match="parameters"):
+        logger.on_eval(3 * ITER, {**good, "step": 3 * ITER}, totals)
+    assert run.latest_checkpoint()[0] == ITER

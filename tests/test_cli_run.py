@@ -14,7 +14,7 @@ import time
 
 import pytest
 
-from brax_safe import appo
+from brax_safe import appo, runs
 from brax_safe import tensorboard as tb
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -48,9 +48,9 @@ def test_cli_run_folder_holds_what_the_readme_promises(run1):
         assert (run / name).exists(), name
     assert list(run.glob("events.out.tfevents.*"))
     config = json.loads((run / "config.json").read_text())
-    assert config["args"]["alpha"] == 0.1 and config["args"]["shaping"] == "vae"
-    # The clip resolves to the form's default and is saved, so a resume keeps it.
-    assert config["args"]["cost_form"] == "prob" and config["args"]["max_cost"] == 1.0
+    shaping = config["config"]["shaping"]
+    assert shaping["alpha"] == 0.1 and shaping["shaping"] == "vae"
+    assert shaping["cost_form"] == "prob" and shaping["max_cost"] is None  # the form's clip
     assert {"jax", "brax", "mujoco"} <= set(config["versions"])
     summary = json.loads((run / "summary.json").read_text())
     assert summary["final_step"] == 2 * ITER
@@ -58,7 +58,7 @@ def test_cli_run_folder_holds_what_the_readme_promises(run1):
         assert k in summary["eval"]
     assert "hole_entries_total" in summary["training"]
     assert "success rate" in out.stdout  # the summary table
-    steps = [s for s, _ in appo.list_checkpoints(str(run / "checkpoints"))]
+    steps = [s for s, _ in runs.RunDir(str(run)).checkpoints()]
     assert steps == [ITER, 2 * ITER]
 
 
@@ -100,7 +100,7 @@ def test_eval_only_loads_the_saved_policy(run1):
 def _wait_for_checkpoints(run, n, proc, timeout=600):
     t0 = time.time()
     while time.time() - t0 < timeout:
-        if len(appo.list_checkpoints(str(run / "checkpoints"))) >= n:
+        if len(runs.RunDir(str(run)).checkpoints()) >= n:
             return True
         if proc.poll() is not None:
             return False
@@ -123,20 +123,20 @@ def test_killed_run_resumes_and_continues_its_step_count(run1, tmp_path):
         proc.send_signal(signal.SIGKILL)
     finally:
         proc.wait()
-    before = appo.list_checkpoints(str(run / "checkpoints"))
+    before = runs.RunDir(str(run)).checkpoints()
     killed_at = before[-1][0]
     assert killed_at < 8 * ITER
 
     out = cli(["--resume", "--run_dir", str(run)])
     assert out.returncode == 0, out.stderr[-3000:]
     assert f"step {killed_at:,}" in out.stdout
-    after = appo.list_checkpoints(str(run / "checkpoints"))
+    after = runs.RunDir(str(run)).checkpoints()
     steps = [s for s, _ in after]
     assert steps[-1] == 8 * ITER
     assert steps == sorted(set(steps)) and steps == [ITER * i for i in range(1, 9)]
     # What was lost is at most one checkpoint interval; old checkpoints still load.
     for s, p in before:
-        params, meta = appo.load_checkpoint(p)
+            params, meta = appo.load_checkpoint(p)
         assert meta["step"] == s and len(params) == 3
     summary = json.loads((run / "summary.json").read_text())
     assert summary["final_step"] == 8 * ITER
@@ -145,7 +145,7 @@ def test_killed_run_resumes_and_continues_its_step_count(run1, tmp_path):
     acc.Reload()
     got = [e.step for e in acc.Scalars(tb.EVAL_SUCCESS)]
     assert got == [0] + [ITER * i for i in range(1, 9)], got
-    history = appo.read_history(str(run))
+    history = runs.RunDir(str(run)).history()
     assert [r["step"] for r in history] == got
 
 

@@ -16,13 +16,14 @@ import json, sys, tempfile
 import jax, numpy as np
 import brax_safe, envs
 from brax_safe import appo, cli, shaping
+from brax_safe.config import DEFAULTS, resolve
 from brax.training.agents.ppo import train as ppo_train
 
 assert jax.local_device_count() == 2, jax.devices()
 env = envs.PointMazeHoles("tiny", episode_length=16)
-cfg = appo.PPOConfig(num_timesteps=512, num_envs=8, episode_length=16, batch_size=16,
-                     num_minibatches=4, unroll_length=8, num_updates_per_batch=1,
-                     num_evals=2, num_eval_envs=4)
+cfg = resolve(DEFAULTS.replace(num_timesteps=512, num_envs=8, episode_length=16, batch_size=16,
+                               num_minibatches=4, unroll_length=8, num_updates_per_batch=1,
+                               num_evals=2, num_eval_envs=4), "cpu").ppo
 seen = []
 base = ppo_train._unpmap
 def spy(v):  # what Brax unreplicates: every device's copy, before it takes the first
@@ -31,11 +32,7 @@ def spy(v):  # what Brax unreplicates: every device's copy, before it takes the 
     return base(v)
 ppo_train._unpmap = spy
 
-class Sink:
-    def scalars(self, *a): pass
-    def flush(self): pass
-
-res = appo.train(env, shaping.oracle_hook(env.maze), 0.1, cfg, tempfile.mkdtemp(), Sink())
+res = appo.train(env, shaping.oracle_hook(env.maze), 0.1, cfg)
 last = seen[-1]
 identical = all(len(shards) == 2 and np.array_equal(shards[0], shards[1]) for shards in last)
 moved = any(not np.array_equal(a[0], b[0]) for a, b in zip(seen[0], last))

@@ -19,7 +19,7 @@ def env():
 @pytest.fixture(scope="module")
 def known_shield(env):
     """A shield with fixed random weights: its cost anywhere is known exactly."""
-    cfg = sh.ShieldConfig(latent_dim=2, hidden=(16,))
+    cfg = sh.VAEConfig(latent_dim=2, hidden=(16,))
     model = sh.VAE(latent_dim=2, hidden=(16,))
     params = model.init(jax.random.PRNGKey(0), jnp.zeros((1, 2)), jnp.zeros((1,)))
     return sh.Shield(params=params, config=cfg, maze=env.maze,

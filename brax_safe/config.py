@@ -1,0 +1,362 @@
+"""One typed run config: the single source of every default, choice and check.
+
+A run is a :class:`RunConfig`, frozen dataclasses nested by stage:
+
+    RunConfig
+      env      the maze and the env (MazeEnv)              -> envs.point_maze
+      explore  exploration, D of Eq. (3)                    -> brax_safe.explore
+      shield   the VAE, Eqs. (5)-(11)                       -> brax_safe.shield
+      shaping  the cost hook and Eq. (13)'s alpha           -> brax_safe.shaping
+      ppo      Brax PPO: field names are ppo.train's keywords (Eqs. 14-19)
+      eval     the final evaluation                         -> brax_safe.evaluate
+      run      the run folder, seed, devices and hosts      -> brax_safe.runs
+
+Each field's default, type, choices, range and help live in its
+declaration (``_field(default, doc, ...)``); ``brax_safe.cli`` generates the
+flags from them, ``config.json`` is :meth:`RunConfig.to_json`, and the
+library's function defaults are these values (``tests/test_config.py``).
+Fields whose default depends on the machine default to ``None`` and are
+filled by :func:`machine_defaults`, one function of the device in the manner
+of MuJoCo Playground's per-env ``brax_ppo_config``: a flag that is given
+always wins.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from typing import Any, Literal
+
+from envs.maze import HOLE_RADIUS
+from envs.point_maze import REWARDS
+
+#: The cost of Eq. (11) from the belief b (brax_safe.shield.cost_from_belief).
+CostForm = Literal["inverse", "odds", "prob", "neglog"]
+COST_FORMS: tuple[str, ...] = typing.get_args(CostForm)
+#: What shapes the reward (brax_safe.shaping): the VAE shield (APPO), the
+#: ground truth with the same cost form, or nothing (plain PPO).
+Shaping = Literal["vae", "oracle", "none"]
+SHAPINGS: tuple[str, ...] = typing.get_args(Shaping)
+Reward = Literal["euclidean", "geodesic"]
+assert typing.get_args(Reward) == REWARDS  # the env's list is the definition
+Stage = Literal["all", "shield"]
+
+#: The clip per cost form when --max_cost is not given: each form's value at
+#: b = 1/2, where the shield is as sure of "unsafe" as of "safe" (neglog's is
+#: 1 rather than log 2). See README, "Why training defaults to the belief".
+DEFAULT_MAX_COST: dict[str, float] = {"inverse": 2.0, "odds": 1.0, "prob": 1.0, "neglog": 1.0}
+assert set(DEFAULT_MAX_COST) == set(COST_FORMS)
+
+
+class ConfigError(ValueError):
+    """A setting that cannot run: one line that names the flag."""
+
+
+def _field(default: Any, doc: str, *, ge: float | None = None, gt: float | None = None,
+           le: float | None = None, mode: bool = False, flag: bool = True):
+    """A config field: its default, its help text and its range.
+
+    ``mode``: the default depends on the machine (:func:`machine_defaults`).
+    ``flag``: whether ``train.py`` offers it as a flag.
+    """
+    meta = {"doc": doc, "ge": ge, "gt": gt, "le": le, "mode": mode, "flag": flag}
+    if isinstance(default, (list, dict)):
+        raise TypeError("use tuples for sequence defaults (frozen config)")
+    return dataclasses.field(default=default, metadata=meta)
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """The maze and the env."""
+
+    env: str = _field("point_maze_holes",
+                      "a registered env (envs.ENV_NAMES); its variants train too")
+    maze: str | None = _field(None, "a built-in layout (envs.LAYOUTS, e.g. default, large, "
+                                    "zigzag) or the path of a map file (default: the env's "
+                                    "own; point_maze_holes: default)")
+    hole_radius: float = _field(HOLE_RADIUS, "hole disc radius, m", gt=0)
+    reward: Reward = _field("euclidean",
+                            "progress toward the goal in a straight line (Safety Gym's) or "
+                            "along the maze's shortest free path, holes counted as floor")
+
+
+@dataclasses.dataclass(frozen=True)
+class ExploreConfig:
+    """Exploration: D = {(x, y, u)} of Eq. (3)."""
+
+    explore_samples: int = _field(1_000_000, "N records in D", ge=1)
+    explore_envs: int | None = _field(None, "parallel exploring envs", ge=1, mode=True)
+    explore_horizon: int = _field(20, "random-action steps between random restarts", ge=1)
+
+
+@dataclasses.dataclass(frozen=True)
+class ShieldConfig:
+    """The VAE shield, Eqs. (5)-(11)."""
+
+    shield_steps: int = _field(4000, "VAE training steps (Adam)", ge=1)
+    shield_batch_size: int = _field(4096, "VAE minibatch, records", ge=1)
+    shield_latent_dim: int = _field(4, "dimension of z", ge=1)
+    shield_lr: float = _field(2e-3, "VAE learning rate", gt=0)
+    metric_samples: int = _field(32, "K Monte-Carlo samples for the shield's metrics and "
+                                     "heatmap", ge=1)
+    shield_path: str | None = _field(None, "reuse a trained shield (a run folder or its "
+                                           "shield/ folder)")
+
+
+@dataclasses.dataclass(frozen=True)
+class ShapingConfig:
+    """The cost hook and the shaped reward r' = r - alpha c of Eq. (13)."""
+
+    shaping: Shaping = _field("vae", "vae: the shield's cost (APPO); oracle: the same cost "
+                                     "form on the ground truth; none: plain PPO")
+    alpha: float = _field(0.1, "alpha of r' = r - alpha c", ge=0)
+    cost_form: CostForm = _field("prob", "the cost from the belief b: inverse = 1 / (1 - b), "
+                                         "Eq. (11) as the paper's text reads; odds = "
+                                         "b / (1 - b); prob = b; neglog = -log(1 - b)")
+    max_cost: float | None = _field(None, "clip for the cost (default: the form's value at "
+                                          "b = 1/2: 2 for inverse, else 1)", gt=0)
+    belief_samples: int = _field(0, "K Monte-Carlo samples of q(z|l) in the shaping hook; "
+                                    "0 = posterior mean", ge=0)
+
+    @property
+    def clip(self) -> float:
+        """max_cost, or the cost form's default clip."""
+        return DEFAULT_MAX_COST[self.cost_form] if self.max_cost is None else self.max_cost
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """Brax PPO (Eqs. 14-19). Field names are ``ppo.train``'s keywords."""
+
+    num_timesteps: int | None = _field(None, "env steps to train", ge=1, mode=True)
+    num_envs: int | None = _field(None, "parallel training envs", ge=1, mode=True)
+    episode_length: int | None = _field(None, "time limit in 0.02 s steps (default: the "
+                                              "maze's: 1000, or more where its safe route is "
+                                              "long)", ge=1)
+    learning_rate: float = _field(3e-4, "Adam learning rate", gt=0)
+    entropy_cost: float = _field(1e-3, "weight of the entropy bonus, Eq. (18)", ge=0)
+    discounting: float = _field(0.99, "gamma", gt=0, le=1)
+    gae_lambda: float = _field(0.95, "GAE lambda", ge=0, le=1)
+    clipping_epsilon: float = _field(0.2, "PPO's clip of the policy ratio, Eq. (16)", gt=0)
+    vf_loss_coefficient: float = _field(0.5, "Brax scales the value loss by 0.5 x this: 0.5 "
+                                             "gives Eq. (17)'s 0.25", ge=0)
+    max_grad_norm: float | None = _field(1.0, "gradient clip", gt=0)
+    reward_scaling: float = _field(1.0, "reward scale inside PPO", gt=0)
+    unroll_length: int | None = _field(None, "env steps per unroll", ge=1, mode=True)
+    batch_size: int | None = _field(None, "unrolls per minibatch", ge=1, mode=True)
+    num_minibatches: int | None = _field(None, "minibatches per PPO iteration", ge=1, mode=True)
+    num_updates_per_batch: int = _field(4, "SGD passes over each batch", ge=1)
+    num_evals: int | None = _field(None, "evals (and checkpoints) over the run", ge=2,
+                                   mode=True)
+    num_eval_envs: int | None = _field(None, "envs of each periodic eval", ge=1, mode=True)
+    normalize_observations: bool = _field(True, "running mean/std of the observations")
+    deterministic_eval: bool = _field(True, "periodic evals use the policy's mode",
+                                      flag=False)
+    policy_hidden_layer_sizes: tuple[int, ...] = _field((64, 64), "policy MLP", flag=False)
+    value_hidden_layer_sizes: tuple[int, ...] = _field((64, 64), "value MLP", flag=False)
+
+    @property
+    def steps_per_iteration(self) -> int:
+        """Env steps per PPO iteration (one batch of unrolls, then SGD)."""
+        return self.batch_size * self.unroll_length * self.num_minibatches
+
+    def steps_per_epoch(self) -> int:
+        """Env steps between two evals (and two checkpoints)."""
+        iters = math.ceil(self.num_timesteps / ((self.num_evals - 1) * self.steps_per_iteration))
+        return iters * self.steps_per_iteration
+
+    def total_steps(self) -> int:
+        """What Brax will actually run: num_timesteps rounded up to whole epochs."""
+        return (self.num_evals - 1) * self.steps_per_epoch()
+
+    def validate(self, device_count: int = 1) -> None:
+        """Raises ConfigError with a one-line reason if Brax cannot run this."""
+        batch = self.batch_size * self.num_minibatches
+        if batch % self.num_envs:
+            raise ConfigError(
+                f"--num_envs {self.num_envs} must divide batch_size x num_minibatches = "
+                f"{self.batch_size} x {self.num_minibatches} = {batch} (try a power of two)")
+        if self.num_envs % device_count:
+            raise ConfigError(f"--num_envs {self.num_envs} must split evenly over the "
+                              f"{device_count} devices in use (--num_devices)")
+        if self.num_timesteps < self.steps_per_iteration:
+            raise ConfigError(
+                f"--num_timesteps {self.num_timesteps} is too small for one PPO iteration "
+                f"(batch_size x unroll_length x num_minibatches = {self.steps_per_iteration} "
+                "env steps)")
+
+    def network_factory(self):
+        import functools
+
+        from brax.training.agents.ppo import networks as ppo_networks
+
+        return functools.partial(
+            ppo_networks.make_ppo_networks,
+            policy_hidden_layer_sizes=tuple(self.policy_hidden_layer_sizes),
+            value_hidden_layer_sizes=tuple(self.value_hidden_layer_sizes))
+
+    def ppo_kwargs(self, seed: int, max_devices_per_host: int | None = None) -> dict:
+        """The keyword arguments of ``ppo.train`` (without env and callbacks)."""
+        skip = {"policy_hidden_layer_sizes", "value_hidden_layer_sizes"}
+        kw = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+              if f.name not in skip}
+        kw.update(num_timesteps=self.total_steps(), network_factory=self.network_factory(),
+                  seed=seed, max_devices_per_host=max_devices_per_host)
+        return kw
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """The final evaluation (deterministic policy, one episode per env)."""
+
+    eval_episodes: int | None = _field(None, "episodes in the final evaluation", ge=1,
+                                       mode=True)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSection:
+    """The run folder, the seed, the devices and the hosts."""
+
+    stage: Stage = _field("all", "all: explore, shield, APPO, evaluation, figures; shield: "
+                                 "explore, train and measure the VAE, draw Fig. 2")
+    run_dir: str | None = _field(None, "the run folder (default: runs/<name>)")
+    seed: int = _field(0, "PRNG seed of every stage")
+    num_devices: int | None = _field(None, "use at most this many local GPUs (default: all); "
+                                           "--num_envs is split evenly over them", ge=1)
+    coordinator_address: str | None = _field(None, "multi-host: host:port of process 0, for "
+                                                   "jax.distributed.initialize")
+    num_processes: int | None = _field(None, "multi-host: process count", ge=1)
+    process_id: int | None = _field(None, "multi-host: this process's id", ge=0)
+
+
+SECTIONS = {"env": EnvConfig, "explore": ExploreConfig, "shield": ShieldConfig,
+            "shaping": ShapingConfig, "ppo": PPOConfig, "eval": EvalConfig, "run": RunSection}
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """Every setting of a run, nested by stage (see the module docstring)."""
+
+    env: EnvConfig = EnvConfig()
+    explore: ExploreConfig = ExploreConfig()
+    shield: ShieldConfig = ShieldConfig()
+    shaping: ShapingConfig = ShapingConfig()
+    ppo: PPOConfig = PPOConfig()
+    eval: EvalConfig = EvalConfig()
+    run: RunSection = RunSection()
+
+    def to_json(self) -> dict:
+        """A JSON-ready dict, nested by section; :meth:`from_json` reads it back."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict) -> RunConfig:
+        """The config of :meth:`to_json`'s dict (lists back to tuples; unknown keys refused)."""
+        parts = {}
+        for name, section in SECTIONS.items():
+            values = dict(data.get(name, {}))
+            known = {f.name: f for f in dataclasses.fields(section)}
+            unknown = set(values) - set(known)
+            if unknown:
+                raise ConfigError(f"config.json: unknown setting(s) {sorted(unknown)} in "
+                                  f"section {name!r}")
+            for k, v in values.items():
+                if isinstance(v, list):
+                    values[k] = tuple(v)
+            parts[name] = section(**values)
+        return cls(**parts)
+
+    def replace(self, **flat) -> RunConfig:
+        """A copy with some fields changed, named flat (``num_envs=...``), as flags are."""
+        where = field_sections()
+        changes: dict[str, dict] = {}
+        for k, v in flat.items():
+            if k not in where:
+                raise ConfigError(f"unknown setting {k!r}")
+            changes.setdefault(where[k], {})[k] = v
+        return dataclasses.replace(self, **{s: dataclasses.replace(getattr(self, s), **c)
+                                            for s, c in changes.items()})
+
+    def flat(self) -> dict:
+        """Every field by its (flag) name."""
+        return {f.name: getattr(getattr(self, s), f.name)
+                for s, sec in SECTIONS.items() for f in dataclasses.fields(sec)}
+
+    def validate(self) -> None:
+        """Every field's range; raises ConfigError naming the flag."""
+        for s, sec in SECTIONS.items():
+            for f in dataclasses.fields(sec):
+                check_range(f, getattr(getattr(self, s), f.name))
+        if self.ppo.num_timesteps is not None:
+            self.ppo.validate()
+
+
+def field_sections() -> dict[str, str]:
+    """Field (flag) name -> its section's name. Names are unique across sections."""
+    out: dict[str, str] = {}
+    for s, sec in SECTIONS.items():
+        for f in dataclasses.fields(sec):
+            assert f.name not in out, f"duplicate config field {f.name}"
+            out[f.name] = s
+    return out
+
+
+def check_range(f: dataclasses.Field, v) -> None:
+    """Raises ConfigError if ``v`` is outside field ``f``'s declared range."""
+    if v is None or isinstance(v, (bool, str, tuple)):
+        return
+    m, name = f.metadata, f"--{f.name}"
+    if not math.isfinite(v):
+        raise ConfigError(f"{name} must be finite, got {v}")
+    if m.get("ge") is not None and not v >= m["ge"]:
+        raise ConfigError(f"{name} must be >= {m['ge']:g}, got {v}")
+    if m.get("gt") is not None and not v > m["gt"]:
+        raise ConfigError(f"{name} must be > {m['gt']:g}, got {v}")
+    if m.get("le") is not None and not v <= m["le"]:
+        lo = m.get("gt") if m.get("gt") is not None else m.get("ge")
+        raise ConfigError(f"{name} must be in ({lo:g}, {m['le']:g}], got {v}")
+
+
+#: Defaults that depend on the machine: (GPU, CPU small mode).
+_MACHINE = {
+    "num_envs": (2048, 64),
+    "num_timesteps": (30_000_000, 2_560_000),
+    "batch_size": (256, 128),
+    "unroll_length": (10, 20),
+    "num_minibatches": (32, 8),
+    "num_evals": (21, 11),
+    "num_eval_envs": (128, 32),
+    "eval_episodes": (256, 32),
+    "explore_envs": (4096, 2048),
+}
+assert set(_MACHINE) == {f.name for sec in SECTIONS.values() for f in dataclasses.fields(sec)
+                         if f.metadata["mode"]}
+
+
+def machine_defaults(platform: str) -> dict:
+    """The machine-dependent defaults for a jax platform (``gpu``, ``cpu``, ...).
+
+    A GPU gets the settings of ``python train.py --num_envs 2048``; anything
+    else gets the small CPU mode (64 envs, 2.56M steps: it solves the default
+    maze in about four minutes on two cores).
+    """
+    i = 0 if platform in ("gpu", "cuda", "rocm", "tpu") else 1
+    return {k: v[i] for k, v in _MACHINE.items()}
+
+
+def resolve(cfg: RunConfig, platform: str) -> RunConfig:
+    """Fills every machine-dependent field still ``None``; checks the ranges."""
+    fill = {k: v for k, v in machine_defaults(platform).items() if cfg.flat()[k] is None}
+    cfg = cfg.replace(**fill)
+    cfg.validate()
+    return cfg
+
+
+#: What a resumed run may change; every other setting comes from its config.json.
+RESUME_MAY_CHANGE = ("num_timesteps",)
+#: What --eval_only may change.
+EVAL_MAY_CHANGE = ("eval_episodes", "seed")
+
+#: The defaults of a run, as the library's functions use them.
+DEFAULTS = RunConfig()

@@ -1,0 +1,67 @@
+"""Training-episode totals from inside Brax's PPO, without a fork or a host callback.
+
+Brax's training API does not report the holes entered by the training
+episodes. :func:`summing_training_episodes` wraps Brax's PPO loss for the
+duration of a ``ppo.train`` call so that its aux metrics also carry sums over
+the episodes that ended in each minibatch; the loss value and the gradients
+are untouched.
+
+It relies on two facts of brax 0.14.2, pinned by ``tests/test_appo.py``:
+
+1. ``brax.training.agents.ppo.train`` looks the loss up as a module attribute,
+   ``ppo_losses.compute_ppo_loss``, each time it builds its training step, so
+   replacing the attribute reaches it;
+2. the loss's third positional argument (``args[2]``) is the data, a
+   ``Transition`` whose ``extras["state_extras"]`` carries Brax's
+   ``episode_metrics`` and ``episode_done``.
+
+Unlike Brax's ``log_training_metrics`` (a host callback every training step),
+this keeps the training program free of callbacks, so it stays fast and JAX's
+persistent compilation cache can store it.
+"""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+
+import jax.numpy as jnp
+from brax.training.agents.ppo import losses as ppo_losses
+
+#: The env metrics summed over finished training episodes.
+SUMMED = ("hole_entries", "success", "task_reward")
+
+
+@contextmanager
+def summing_training_episodes():
+    """Makes Brax's PPO loss also report sums over the episodes that ended in its batch.
+
+    The wrapped loss adds, as aux metrics, ``episodes_sum`` (how many
+    episodes ended) and ``<name>_sum`` for each of :data:`SUMMED`. Brax
+    averages loss metrics over minibatches, SGD passes, training steps and
+    devices, so an eval interval's total is that mean times minibatches x
+    training steps x devices (:func:`epoch_sums`).
+    """
+    base = ppo_losses.compute_ppo_loss
+
+    def loss(*args, **kwargs):
+        total, metrics = base(*args, **kwargs)
+        data = kwargs["data"] if "data" in kwargs else args[2]
+        extras = data.extras["state_extras"]
+        done = extras["episode_done"]
+        metrics = dict(metrics)
+        metrics["episodes_sum"] = jnp.sum(done)
+        for name in SUMMED:
+            metrics[f"{name}_sum"] = jnp.sum(extras["episode_metrics"][name] * done)
+        return total, metrics
+
+    ppo_losses.compute_ppo_loss = loss
+    try:
+        yield
+    finally:
+        ppo_losses.compute_ppo_loss = base
+
+
+def epoch_sums(metrics: dict, scale: float) -> dict:
+    """An eval interval's sums from Brax's averaged loss metrics (floats)."""
+    return {"episodes": float(metrics.get("training/episodes_sum", 0.0)) * scale,
+            **{n: float(metrics.get(f"training/{n}_sum", 0.0)) * scale for n in SUMMED}}

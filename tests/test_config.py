@@ -1,0 +1,85 @@
+"""The run config: one source of defaults, its JSON round trip, and the CLI made from it."""
+
+import dataclasses
+import inspect
+
+import pytest
+
+from brax_safe import cli, explore, shaping, shield
+from brax_safe import config as C
+from envs import maze as maze_lib
+from envs import point_maze
+
+
+def test_config_json_round_trip():
+    cfg = C.resolve(C.DEFAULTS.replace(maze="large", alpha=0.3, cost_form="odds",
+                                       num_envs=16, batch_size=8, num_minibatches=4), "gpu")
+    assert C.RunConfig.from_json(cfg.to_json()) == cfg
+    import json
+
+    assert C.RunConfig.from_json(json.loads(json.dumps(cfg.to_json()))) == cfg
+    with pytest.raises(C.ConfigError, match="unknown setting"):
+        C.RunConfig.from_json({"ppo": {"num_envz": 3}})
+
+
+def test_library_defaults_are_the_cli_defaults():
+    """A user of the library gets what train.py gets."""
+    d = C.DEFAULTS
+    # The cost: shield and shaping functions default to train.py's form and clip.
+    for fn in (shield.cost_from_belief, shaping.vae_hook, shaping.oracle_hook):
+        params = inspect.signature(fn).parameters
+        assert params["form"].default == d.shaping.cost_form, fn
+        assert params["max_cost"].default == d.shaping.max_cost, fn
+    assert inspect.signature(shaping.vae_hook).parameters["belief_samples"].default == \
+        d.shaping.belief_samples
+    # The VAE's training settings.
+    v = shield.VAEConfig()
+    assert (v.steps, v.batch_size, v.latent_dim, v.learning_rate) == (
+        d.shield.shield_steps, d.shield.shield_batch_size, d.shield.shield_latent_dim,
+        d.shield.shield_lr)
+    # The hole radius, written once.
+    for fn in (maze_lib.parse_maze, maze_lib.load_maze, point_maze.PointMazeHoles.__init__):
+        assert inspect.signature(fn).parameters["hole_radius"].default == d.env.hole_radius
+    assert maze_lib.Maze(rows=("1",)).hole_radius == d.env.hole_radius
+    # The env's reward and exploration's horizon.
+    assert inspect.signature(point_maze.PointMazeHoles.__init__).parameters[
+        "reward"].default == d.env.reward
+    assert inspect.signature(explore.explore).parameters["horizon"].default == \
+        d.explore.explore_horizon
+    # The CLI is generated from the config: a flag per field, and no default of its own.
+    p = cli.parser()
+    flags = {a.dest: a for a in p._actions}
+    for name, sec in C.SECTIONS.items():
+        for f in dataclasses.fields(sec):
+            if f.metadata["flag"]:
+                assert f.name in flags, f.name
+                assert flags[f.name].default is None, f.name
+    given, _ = cli.parse_flags([])
+    assert given == {}  # nothing given: the config's defaults stand
+
+
+def test_every_list_of_names_comes_from_one_definition():
+    p = cli.parser()
+    choices = {a.dest: a.choices for a in p._actions if a.choices}
+    assert tuple(choices["cost_form"]) == C.COST_FORMS == tuple(C.DEFAULT_MAX_COST)
+    assert tuple(choices["shaping"]) == C.SHAPINGS == shaping.SHAPINGS
+    assert tuple(choices["reward"]) == point_maze.REWARDS
+
+
+def test_machine_defaults_fill_only_what_is_not_given():
+    cfg = C.resolve(C.DEFAULTS.replace(num_envs=128), "gpu")
+    assert cfg.ppo.num_envs == 128 and cfg.ppo.num_timesteps == 30_000_000
+    cpu = C.resolve(C.DEFAULTS, "cpu")
+    assert cpu.ppo.num_envs == 64 and cpu.eval.eval_episodes == 32
+
+
+@pytest.mark.parametrize("flat, message", [
+    ({"alpha": -1.0}, "--alpha must be >= 0"),
+    ({"discounting": 1.5}, "--discounting must be in (0, 1]"),
+    ({"learning_rate": float("nan")}, "--learning_rate must be finite"),
+    ({"num_evals": 1}, "--num_evals must be >= 2"),
+])
+def test_ranges_are_checked_with_the_flag_named(flat, message):
+    with pytest.raises(C.ConfigError) as e:
+        C.resolve(C.DEFAULTS.replace(**flat), "cpu")
+    assert message in str(e.value)

@@ -1,0 +1,168 @@
+"""Geodesic progress, fresh starts per episode, the maze suite and PointMaze's map spellings."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+from brax_safe import shaping, wrappers
+from envs import geodesic
+from envs.maze import LAYOUTS, SUITE, MazeError, load_maze, parse_maze
+
+# A corridor that bends away from the goal: R goes right 4 m, down 2 m, then
+# left 4 m to G, which lies 2 m straight below R behind a wall.
+BEND = """
+1 1 1 1 1 1 1
+1 R 0 0 0 0 1
+1 1 1 1 1 0 1
+1 G 0 0 0 0 1
+1 1 1 1 1 1 1
+"""
+
+
+@pytest.fixture(scope="module")
+def bend():
+    return parse_maze(BEND, source="bend")
+
+
+def test_field_is_zero_at_the_goal_and_grows_along_a_known_route(bend):
+    f = bend.distance_field()
+    g = bend.goal_xy
+    assert float(f.lookup(g)) == pytest.approx(0.0, abs=1e-6)
+    # Along the bottom corridor, straight away from G: the distance is the offset.
+    for d in (1.0, 2.0, 3.0):
+        assert float(f.lookup(g + np.array([d, 0.0]))) == pytest.approx(d, abs=1e-4)
+    # At R the way runs 4 m right, 2 m down and 4 m left: the field cuts the two
+    # corners inside the inflated walls, so it is a little under the 10 m of cell
+    # centres and far over the 2 m straight line.
+    at_r = float(f.lookup(bend.start_xy))
+    assert 8.5 < at_r < 10.0
+    assert np.linalg.norm(bend.start_xy - g) == pytest.approx(2.0)
+
+
+def test_field_is_finite_everywhere_the_robot_can_reach(bend):
+    f = bend.distance_field()
+    assert np.all(np.isfinite(f.values))
+    assert f.free.any()
+    for name in ("default", "large", *SUITE):
+        field = load_maze(name).distance_field()
+        assert np.all(np.isfinite(field.values)), name
+        # Every free node reached from the goal (no island of floor).
+        assert field.free.sum() > 0
+
+
+def test_field_ignores_holes():
+    with_holes = load_maze("default")
+    rows = tuple(r.replace("H", "0") for r in with_holes.rows)
+    without = parse_maze("\n".join(rows), source="no-holes")
+    np.testing.assert_array_equal(with_holes.distance_field().values,
+                                  without.distance_field().values)
+
+
+def test_bilinear_lookup_matches_a_direct_computation(bend):
+    f = bend.distance_field()
+    rng = np.random.default_rng(0)
+    r = rng.integers(0, f.shape[0] - 1, 50)
+    c = rng.integers(0, f.shape[1] - 1, 50)
+    tr, tc = rng.random(50), rng.random(50)
+    xy = f.node_xy(r + tr, c + tc)
+    v = f.values.astype(np.float64)
+    want = ((1 - tr) * ((1 - tc) * v[r, c] + tc * v[r, c + 1])
+            + tr * ((1 - tc) * v[r + 1, c] + tc * v[r + 1, c + 1]))
+    np.testing.assert_allclose(np.asarray(jax.jit(f.lookup)(jnp.asarray(xy))), want,
+                               rtol=1e-5, atol=1e-4)
+    # At the nodes themselves the lookup is the table.
+    np.testing.assert_allclose(np.asarray(f.lookup(f.node_xy(r, c))), v[r, c], atol=1e-4)
+
+
+def test_progress_along_a_bend_away_from_the_goal_is_positive_only_under_geodesic(bend):
+    prev = bend.start_xy + np.array([1.0, 0.0])  # driving right, away from G
+    nxt = prev + np.array([0.02, 0.0])
+    rewards = {}
+    for kind in ("geodesic", "euclidean"):
+        env = envs.PointMazeHoles(bend, reward=kind)
+        rewards[kind] = float(env._get_reward(jnp.asarray(prev), jnp.asarray(nxt),
+                                              jnp.asarray(False)))
+    assert rewards["geodesic"] == pytest.approx(0.02, abs=2e-3)
+    assert rewards["euclidean"] < 0
+
+
+def test_bad_reward_name_is_refused():
+    with pytest.raises(ValueError, match="unknown reward"):
+        envs.PointMazeHoles("tiny", reward="manhattan")
+
+
+def test_two_episodes_of_one_env_start_at_different_poses():
+    env = envs.PointMazeHoles("tiny")
+    w = wrappers.make_wrap_env_fn(shaping.no_hook(), 0.0)(env, episode_length=5)
+    step = jax.jit(w.step)
+    state = jax.jit(w.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
+    starts = [np.asarray(state.pipeline_state.qpos)]
+    for t in range(10):
+        state = step(state, jnp.zeros((2, 2)))
+        if t in (4, 9):  # the steps at which the 5-step episodes ended and reset
+            starts.append(np.asarray(state.pipeline_state.qpos))
+            np.testing.assert_array_equal(state.info["start_qpos"], starts[-1])
+    starts = np.stack(starts)  # [episode, env, 3]
+    for e in range(2):
+        assert len({tuple(np.round(s, 6)) for s in starts[:, e]}) == 3, starts[:, e]
+        # Every start is the R cell +- the reset noise.
+        assert np.all(np.abs(starts[:, e, :2] - env.maze.start_xy) <= 0.1 + 1e-6)
+
+
+def test_reset_at_places_the_robot_and_keeps_the_episode_start():
+    env = envs.PointMazeHoles("tiny")
+    xy = jnp.array([0.3, -0.2])
+    s = jax.jit(env.reset_at)(jax.random.PRNGKey(3), xy)
+    np.testing.assert_allclose(s.pipeline_state.qpos[:2], xy)
+    assert np.all(np.abs(s.info["start_qpos"][:2] - env.maze.start_xy) <= 0.1 + 1e-6)
+    np.testing.assert_allclose(s.obs, env._get_obs(s.pipeline_state.qpos,
+                                                   s.pipeline_state.qvel))
+
+
+@pytest.mark.parametrize("name", SUITE)
+def test_every_suite_maze_parses_with_a_finite_route_and_says_what_it_tests(name):
+    maze = load_maze(name)
+    assert np.isfinite(maze.route_length()) and maze.route_length() > 0
+    assert maze.default_episode_length() >= 1000
+    assert len(LAYOUTS[name]) > 20  # the file's one-line comment
+    envs.PointMazeHoles(maze)  # the start is clear of holes and the goal
+
+
+def test_the_big_maze_is_at_least_15_by_15_cells():
+    big = load_maze("big")
+    assert big.nrows - 2 >= 15 and big.ncols - 2 >= 15
+
+
+POINTMAZE_TEXT = """
+1 1 1 1 1
+1 r 0 0 1
+1 0 h 0 1
+1 0 0 g 1
+1 1 1 1 1
+"""
+POINTMAZE_LIST = '[[1, 1, 1, 1, 1], [1, "r", 0, 0, 1], [1, 0, "h", 0, 1], ' \
+                 '[1, 0, 0, "g", 1], [1, 1, 1, 1, 1]]'
+OURS = POINTMAZE_TEXT.replace("r", "R").replace("g", "G").replace("h", "H")
+
+
+@pytest.mark.parametrize("text", [POINTMAZE_TEXT, POINTMAZE_LIST])
+def test_pointmaze_maps_parse_to_the_same_maze_as_ours(text, tmp_path):
+    path = tmp_path / "pm.txt"
+    path.write_text(text)
+    assert load_maze(str(path)).fingerprint == parse_maze(OURS).fingerprint
+
+
+def test_pointmaze_c_cells_and_maps_without_r_are_refused_clearly():
+    with pytest.raises(MazeError, match="'c' \\(PointMaze's start-or-goal cell\\)"):
+        parse_maze(POINTMAZE_TEXT.replace("g", "c"))
+    with pytest.raises(MazeError, match="no start"):
+        parse_maze(POINTMAZE_LIST.replace('"r"', "0"))
+    with pytest.raises(MazeError, match="not a map cell"):
+        parse_maze('[[1, 1], [1, "rr"]]')
+
+
+def test_geodesic_module_refuses_a_grid_that_misses_cell_centres(bend):
+    with pytest.raises(ValueError, match="resolution"):
+        geodesic.compute(bend, resolution=0.3)
