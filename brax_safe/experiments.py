@@ -155,7 +155,7 @@ def _read_run(run_dir: str) -> dict | None:
             "files": folder}
 
 
-def _variant(s: dict) -> tuple:
+def variant(s: dict) -> tuple:
     if s["shaping"] == "none":
         return (s["maze"], "none", None, None, None)
     cap = s["max_cost"]
@@ -164,7 +164,7 @@ def _variant(s: dict) -> tuple:
     return (s["maze"], s["shaping"], s["cost_form"], s["alpha"], cap)
 
 
-def _default_setting() -> tuple:
+def default_setting() -> tuple:
     """train.py's (cost form, alpha, clip)."""
     s = DEFAULTS.shaping
     return (s.cost_form, s.alpha, s.clip)
@@ -224,7 +224,7 @@ def cmd_report(args) -> None:
     os.makedirs(args.out, exist_ok=True)
     groups: dict[tuple, list[dict]] = {}
     for r in runs:
-        groups.setdefault(_variant(r["summary"]), []).append(r)
+        groups.setdefault(variant(r["summary"]), []).append(r)
     order = sorted(groups, key=lambda v: (v[0], VARIANTS.index(v[1]), v[2] or "", v[3] or 0,
                                           v[4] or 0))
     lines = []
@@ -234,7 +234,7 @@ def cmd_report(args) -> None:
         # default setting (else the one with the most seeds); every APPO
         # setting goes in the alpha / cost-form table below it.
         main_vs = []
-        default = _default_setting()
+        default = default_setting()
         for shaping in VARIANTS:
             cands = [v for v in vs if v[1] == shaping]
             if cands:

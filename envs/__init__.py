@@ -3,7 +3,10 @@
     import envs
     env = brax.envs.get_environment("point_maze_holes")
 
-Registered names (each a variant of :class:`envs.point_maze.PointMazeHoles`):
+Every env here keeps the :class:`envs.contract.MazeEnv` contract, which is all
+that exploration, shaping, evaluation and the plots rely on. Registered names
+(each a variant of :class:`envs.point_maze.PointMazeHoles`; ``--maze`` picks
+any built-in layout or map file for any of them):
 
 | name | maze | observation |
 |---|---|---|
@@ -28,7 +31,8 @@ warnings.filterwarnings("ignore", message="Brax System, piplines", category=User
 
 from brax import envs as _brax_envs  # noqa: E402
 
-from envs.maze import LAYOUTS  # noqa: E402, Maze, MazeError, load_maze, parse_maze
+from envs.contract import MazeEnv  # noqa: E402
+from envs.maze import LAYOUTS, SUITE, Maze, MazeError, load_maze, parse_maze  # noqa: E402
 from envs.point_maze import PointMazeHoles  # noqa: E402
 
 ENV_NAMES = (
@@ -47,5 +51,6 @@ _brax_envs.register_environment(
     "point_maze_holes_lidar", functools.partial(PointMazeHoles, hole_lidar=True))
 
 __all__ = [
-    "ENV_NAMES", "LAYOUTS", "Maze", "MazeError", "PointMazeHoles", "load_maze", "parse_maze",
+    "ENV_NAMES", "LAYOUTS", "SUITE", "Maze", "MazeEnv", "MazeError", "PointMazeHoles",
+    "load_maze", "parse_maze",
 ]

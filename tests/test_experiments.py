@@ -138,9 +138,9 @@ def test_appo_settings_get_their_own_table(tmp_path):
     assert "APPO (inverse, alpha 1, clip 2) | 1 |" in sweep
 
 
-def test_main_table_shows_train_py_default_setting(tmp_path):
+def test_main_table_shows_train_pydefault_setting(tmp_path):
     root, out = tmp_path / "grid", tmp_path / "out"
-    form, alpha, cap = experiments._default_setting()
+    form, alpha, cap = experiments.default_setting()
     for seed in (0, 1):
         _fake_run(root, "tiny", "vae", seed, 0.0, 0.0, 10, form=form, alpha=alpha * 7, cap=cap)
     _fake_run(root, "tiny", "vae", 0, 1.0, 0.0, 5, form=form, alpha=alpha, cap=cap)
@@ -153,8 +153,37 @@ def test_main_table_shows_train_py_default_setting(tmp_path):
 def test_prob_runs_at_any_clip_of_at_least_one_are_one_variant():
     # b <= 1, so a clip of 10 changes nothing: the report must not split them.
     s = {"maze": "default", "shaping": "vae", "cost_form": "prob", "alpha": 0.1}
-    assert experiments._variant({**s, "max_cost": 10.0}) == experiments._variant(
+    assert experiments.variant({**s, "max_cost": 10.0}) == experiments.variant(
         {**s, "max_cost": 1.0})
     odds = {**s, "cost_form": "odds"}
-    assert experiments._variant({**odds, "max_cost": 10.0}) != experiments._variant(
+    assert experiments.variant({**odds, "max_cost": 10.0}) != experiments.variant(
         {**odds, "max_cost": 1.0})
+
+
+def test_report_over_a_resumed_run_has_no_duplicate_steps_and_survives_a_torn_line(tmp_path):
+    """A killed run logged steps 100 and 200 after its last checkpoint (100); the resumed
+    run logged them again; a second kill tore the last line. The report reads it through
+    RunDir.history(): each step once, the resumed values, no crash."""
+    root, out = tmp_path / "grid", tmp_path / "out"
+    d = _fake_run(root, "tiny", "none", 0, 1.0, 0.0, 10)
+    with open(os.path.join(d, "metrics.jsonl"), "a") as f:
+        f.write(json.dumps({"step": 100, "wall_s": 5.0, tb.EVAL_SUCCESS: 0.25}) + "\n")
+        f.write(json.dumps({"step": 200, "wall_s": 9.0, tb.EVAL_SUCCESS: 0.75}) + "\n")
+        f.write('{"step": 300, "wall_s": 12.0, "eval/succ')  # torn by a kill
+    assert experiments.main(["report", "--runs", str(root), "--out", str(out)]) == 0
+    rows = [json.loads(line) for line in
+            (out / "runs" / "tiny-none-s0.metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows] == [0, 100, 200]
+    assert rows[1][tb.EVAL_SUCCESS] == 0.25 and rows[2][tb.EVAL_SUCCESS] == 0.75
+
+
+def test_suite_stands_for_every_suite_maze(tmp_path, capsys):
+    from envs.maze import SUITE
+
+    for m in SUITE:
+        _fake_run(tmp_path, m, "none", 0, 1.0, 0.0, 10)
+    rc = experiments.main(["run", "--out", str(tmp_path), "--mazes", "suite", "--shaping",
+                           "none", "--seeds", "0"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert all(f"{m}-none-s0: done, skipped" in out for m in SUITE)

@@ -88,6 +88,17 @@ def test_progress_along_a_bend_away_from_the_goal_is_positive_only_under_geodesi
     assert rewards["euclidean"] < 0
 
 
+def test_every_registered_env_keeps_the_maze_env_contract():
+    import brax.envs
+
+    for name in envs.ENV_NAMES:
+        env = brax.envs.get_environment(name)
+        assert isinstance(env, envs.MazeEnv), name
+        state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+        assert set(envs.contract.METRICS) <= set(state.metrics), name
+        assert set(envs.contract.INFO) <= set(state.info), name
+
+
 def test_bad_reward_name_is_refused():
     with pytest.raises(ValueError, match="unknown reward"):
         envs.PointMazeHoles("tiny", reward="manhattan")
