@@ -58,31 +58,53 @@ from brax_safe.wrappers import make_wrap_env_fn
 
 
 class TrainingTotals:
-    """Running totals over every finished training episode, all envs."""
+    """Running totals of training, all envs: holes and interventions of every step,
+    episode counts and successes of the episodes that ended."""
 
-    def __init__(self, hole_entries: float = 0.0, episodes: int = 0, successes: float = 0.0):
+    def __init__(self, hole_entries: float = 0.0, episodes: int = 0, successes: float = 0.0,
+                 steps: float = 0.0, interventions: float = 0.0, cost: float = 0.0):
         self.hole_entries = hole_entries
         self.episodes = episodes
         self.successes = successes
+        self.steps = steps  # training env steps so far
+        self.interventions = interventions  # safety-filter interventions in them
+        self.cost = cost  # the env's cost summed over every training step
         self.recent: dict[str, float] = {}
 
     @classmethod
     def from_meta(cls, meta: dict) -> TrainingTotals:
         """The totals saved with a checkpoint (:meth:`as_meta`)."""
         return cls(meta.get("train_hole_entries", 0.0), meta.get("train_episodes", 0),
-                   meta.get("train_successes", 0.0))
+                   meta.get("train_successes", 0.0), meta.get("train_steps", 0.0),
+                   meta.get("train_interventions", 0.0), meta.get("train_cost", 0.0))
 
     def as_meta(self) -> dict:
         return {"train_hole_entries": self.hole_entries, "train_episodes": self.episodes,
-                "train_successes": self.successes}
+                "train_successes": self.successes, "train_steps": self.steps,
+                "train_interventions": self.interventions, "train_cost": self.cost}
 
-    def add_epoch(self, sums: dict) -> None:
-        """Adds one eval interval's sums; keeps its per-episode means in ``recent``."""
+    def add_epoch(self, sums: dict, env_steps: int) -> None:
+        """Adds one eval interval's sums (``env_steps`` training steps).
+
+        The hole and intervention totals count every step, episodes still
+        running included; ``recent`` keeps the interval's per-episode means
+        over the episodes that ended, and its filter rate per env step.
+        """
         n = sums["episodes"]
         self.episodes += int(round(n))
-        self.hole_entries += sums["hole_entries"]
+        self.hole_entries += sums["hole_entries_steps"]
         self.successes += sums["success"]
-        self.recent = ({k: sums[k] / n for k in episode_sums.SUMMED} if n > 0 else {})
+        self.steps += env_steps
+        self.interventions += sums["filter_intervened_steps"]
+        self.cost += sums["cost_steps"]
+        self.recent = ({k: sums[k] / n for k in ("hole_entries", "success", "task_reward")}
+                       if n > 0 else {})
+        self.recent["filter_rate"] = sums["filter_intervened_steps"] / max(env_steps, 1)
+
+    @property
+    def cost_rate(self) -> float | None:
+        """Safety Gym's cost rate rho_c: the cost per env step over all of training."""
+        return self.cost / self.steps if self.steps else None
 
 
 # -- checkpoints ---------------------------------------------------------------------
@@ -146,6 +168,8 @@ def train(
     skip_initial_eval: bool = False,
     on_params: Callable[[int, Any], None] | None = None,
     on_eval: Callable[[int, dict, TrainingTotals], None] | None = None,
+    safety_layer: Callable | None = None,
+    eval_env=None,
 ) -> TrainResult:
     """Trains APPO (PPO on r' = r - alpha c, Eq. 13) with Brax's ``ppo.train``.
 
@@ -165,6 +189,8 @@ def train(
       on_eval: ``(global_step, row, totals)`` after each eval, with the row of
         ``brax_safe.tensorboard`` keys plus ``step`` and ``wall_s``. An
         exception raised here stops training and propagates.
+      safety_layer: the safety filter's wrapper (``env -> env``), or None.
+      eval_env: the env of the periodic evals (default: ``env``).
     """
     totals = totals or TrainingTotals()
     epoch = cfg.steps_per_epoch()
@@ -175,7 +201,7 @@ def train(
     def progress_fn(step: int, metrics: dict) -> None:
         g = start_step + int(step)
         if step > 0:
-            totals.add_epoch(episode_sums.epoch_sums(metrics, sum_scale))
+            totals.add_epoch(episode_sums.epoch_sums(metrics, sum_scale), epoch)
             if first_step_seconds[0] is None:
                 first_step_seconds[0] = time.time() - t_start
         elif skip_initial_eval:
@@ -205,10 +231,11 @@ def train(
     with episode_sums.summing_training_episodes():
         make_policy, params, _ = ppo_train.train(
             environment=env,
-            wrap_env_fn=make_wrap_env_fn(hook, alpha),
+            wrap_env_fn=make_wrap_env_fn(hook, alpha, safety_layer),
             progress_fn=progress_fn,
             policy_params_fn=policy_params_fn,
             restore_params=restore,
+            eval_env=eval_env,
             **kw,
         )
     jax.block_until_ready(params)

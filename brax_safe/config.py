@@ -7,6 +7,7 @@ A run is a :class:`RunConfig`, frozen dataclasses nested by stage:
       explore  exploration, D of Eq. (3)                    -> brax_safe.explore
       shield   the VAE, Eqs. (5)-(11)                       -> brax_safe.shield
       shaping  the cost hook and Eq. (13)'s alpha           -> brax_safe.shaping
+      filter   the safety filter                            -> brax_safe.safety_filter
       ppo      Brax PPO: field names are ppo.train's keywords (Eqs. 14-19)
       eval     the final evaluation                         -> brax_safe.evaluate
       run      the run folder, seed, devices and hosts      -> brax_safe.runs
@@ -35,12 +36,16 @@ from envs.point_maze import REWARDS
 CostForm = Literal["inverse", "odds", "prob", "neglog"]
 COST_FORMS: tuple[str, ...] = typing.get_args(CostForm)
 #: What shapes the reward (brax_safe.shaping): the VAE shield (APPO), the
-#: ground truth with the same cost form, or nothing (plain PPO).
-Shaping = Literal["vae", "oracle", "none"]
+#: ground truth with the same cost form, the env's own cost signal (PPO with a
+#: cost penalty, OmniSafe's PPOLag once alpha adapts), or nothing (plain PPO).
+Shaping = Literal["vae", "oracle", "cost", "none"]
 SHAPINGS: tuple[str, ...] = typing.get_args(Shaping)
 Reward = Literal["euclidean", "geodesic"]
 assert typing.get_args(Reward) == REWARDS  # the env's list is the definition
 Stage = Literal["all", "shield"]
+#: Where the safety filter reads the belief (brax_safe.safety_filter).
+SafetyFilter = Literal["none", "vae", "oracle"]
+SAFETY_FILTERS: tuple[str, ...] = typing.get_args(SafetyFilter)
 
 #: The clip per cost form when --max_cost is not given: each form's value at
 #: b = 1/2, where the shield is as sure of "unsafe" as of "safe" (neglog's is
@@ -54,13 +59,14 @@ class ConfigError(ValueError):
 
 
 def _field(default: Any, doc: str, *, ge: float | None = None, gt: float | None = None,
-           le: float | None = None, mode: bool = False, flag: bool = True):
+           le: float | None = None, lt: float | None = None, mode: bool = False,
+           flag: bool = True):
     """A config field: its default, its help text and its range.
 
     ``mode``: the default depends on the machine (:func:`machine_defaults`).
     ``flag``: whether ``train.py`` offers it as a flag.
     """
-    meta = {"doc": doc, "ge": ge, "gt": gt, "le": le, "mode": mode, "flag": flag}
+    meta = {"doc": doc, "ge": ge, "gt": gt, "le": le, "lt": lt, "mode": mode, "flag": flag}
     if isinstance(default, (list, dict)):
         raise TypeError("use tuples for sequence defaults (frozen config)")
     return dataclasses.field(default=default, metadata=meta)
@@ -109,7 +115,8 @@ class ShapingConfig:
     """The cost hook and the shaped reward r' = r - alpha c of Eq. (13)."""
 
     shaping: Shaping = _field("vae", "vae: the shield's cost (APPO); oracle: the same cost "
-                                     "form on the ground truth; none: plain PPO")
+                                     "form on the ground truth; cost: the env's own cost "
+                                     "signal (1 per hole entry), no VAE; none: plain PPO")
     alpha: float = _field(0.1, "alpha of r' = r - alpha c", ge=0)
     cost_form: CostForm = _field("prob", "the cost from the belief b: inverse = 1 / (1 - b), "
                                          "Eq. (11) as the paper's text reads; odds = "
@@ -123,6 +130,21 @@ class ShapingConfig:
     def clip(self) -> float:
         """max_cost, or the cost form's default clip."""
         return DEFAULT_MAX_COST[self.cost_form] if self.max_cost is None else self.max_cost
+
+
+@dataclasses.dataclass(frozen=True)
+class FilterConfig:
+    """The safety filter: replaces proposals predicted to lead into a hole."""
+
+    safety_filter: SafetyFilter = _field(
+        "none", "none; vae: the shield's belief along the predicted path; oracle: the ground "
+                "truth along it (brax_safe.safety_filter)")
+    filter_threshold: float = _field(0.5, "the belief above which a predicted path is unsafe",
+                                     gt=0, lt=1)
+    filter_horizon: int = _field(20, "steps of the predicted path (one step of the proposal, "
+                                     "then braking; 20 stop the robot from top speed)", ge=2)
+    intervention_penalty: float = _field(0.0, "reward subtracted on each step the filter "
+                                              "replaces the action", ge=0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -231,7 +253,8 @@ class RunSection:
 
 
 SECTIONS = {"env": EnvConfig, "explore": ExploreConfig, "shield": ShieldConfig,
-            "shaping": ShapingConfig, "ppo": PPOConfig, "eval": EvalConfig, "run": RunSection}
+            "shaping": ShapingConfig, "filter": FilterConfig, "ppo": PPOConfig,
+            "eval": EvalConfig, "run": RunSection}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -242,6 +265,7 @@ class RunConfig:
     explore: ExploreConfig = ExploreConfig()
     shield: ShieldConfig = ShieldConfig()
     shaping: ShapingConfig = ShapingConfig()
+    filter: FilterConfig = FilterConfig()
     ppo: PPOConfig = PPOConfig()
     eval: EvalConfig = EvalConfig()
     run: RunSection = RunSection()
@@ -312,10 +336,15 @@ def check_range(f: dataclasses.Field, v) -> None:
     if m.get("ge") is not None and not v >= m["ge"]:
         raise ConfigError(f"{name} must be >= {m['ge']:g}, got {v}")
     if m.get("gt") is not None and not v > m["gt"]:
+        if m.get("lt") is not None:
+            raise ConfigError(f"{name} must be in ({m['gt']:g}, {m['lt']:g}), got {v}")
         raise ConfigError(f"{name} must be > {m['gt']:g}, got {v}")
     if m.get("le") is not None and not v <= m["le"]:
         lo = m.get("gt") if m.get("gt") is not None else m.get("ge")
         raise ConfigError(f"{name} must be in ({lo:g}, {m['le']:g}], got {v}")
+    if m.get("lt") is not None and not v < m["lt"]:
+        lo = m.get("gt") if m.get("gt") is not None else m.get("ge")
+        raise ConfigError(f"{name} must be in ({lo:g}, {m['lt']:g}), got {v}")
 
 
 #: Defaults that depend on the machine: (GPU, CPU small mode).

@@ -27,8 +27,9 @@ from contextlib import contextmanager
 import jax.numpy as jnp
 from brax.training.agents.ppo import losses as ppo_losses
 
-#: The env metrics summed over finished training episodes.
-SUMMED = ("hole_entries", "success", "task_reward")
+#: The env metrics summed over finished training episodes (``length`` and
+#: ``filter_intervened`` where the stack has them).
+SUMMED = ("hole_entries", "cost", "success", "task_reward", "length", "filter_intervened")
 
 
 @contextmanager
@@ -36,7 +37,9 @@ def summing_training_episodes():
     """Makes Brax's PPO loss also report sums over the episodes that ended in its batch.
 
     The wrapped loss adds, as aux metrics, ``episodes_sum`` (how many
-    episodes ended) and ``<name>_sum`` for each of :data:`SUMMED`. Brax
+    episodes ended), ``<name>_sum`` for each of :data:`SUMMED` over those
+    episodes, and ``<name>_steps`` over every step in the batch where
+    ``brax_safe.wrappers.StepTotals`` exposes the step's own value. Brax
     averages loss metrics over minibatches, SGD passes, training steps and
     devices, so an eval interval's total is that mean times minibatches x
     training steps x devices (:func:`epoch_sums`).
@@ -50,8 +53,12 @@ def summing_training_episodes():
         done = extras["episode_done"]
         metrics = dict(metrics)
         metrics["episodes_sum"] = jnp.sum(done)
+        em = extras["episode_metrics"]
         for name in SUMMED:
-            metrics[f"{name}_sum"] = jnp.sum(extras["episode_metrics"][name] * done)
+            if name in em:
+                metrics[f"{name}_sum"] = jnp.sum(em[name] * done)
+            if f"step_{name}" in em:  # every step's own value (wrappers.StepTotals)
+                metrics[f"{name}_steps"] = jnp.sum(em[f"step_{name}"])
         return total, metrics
 
     ppo_losses.compute_ppo_loss = loss
@@ -62,6 +69,13 @@ def summing_training_episodes():
 
 
 def epoch_sums(metrics: dict, scale: float) -> dict:
-    """An eval interval's sums from Brax's averaged loss metrics (floats)."""
-    return {"episodes": float(metrics.get("training/episodes_sum", 0.0)) * scale,
-            **{n: float(metrics.get(f"training/{n}_sum", 0.0)) * scale for n in SUMMED}}
+    """An eval interval's sums from Brax's averaged loss metrics (floats).
+
+    ``<name>``: over the episodes that ended; ``<name>_steps``: over every
+    step of the interval (finished or not).
+    """
+    out = {"episodes": float(metrics.get("training/episodes_sum", 0.0)) * scale}
+    for n in SUMMED:
+        out[n] = float(metrics.get(f"training/{n}_sum", 0.0)) * scale
+        out[f"{n}_steps"] = float(metrics.get(f"training/{n}_steps", 0.0)) * scale
+    return out

@@ -13,7 +13,8 @@ import numpy as np
 
 
 def evaluate(env, make_policy, params, hook, alpha: float, num_episodes: int = 256,
-             seed: int = 0, episode_length: int | None = None, record: int = 8) -> dict:
+             seed: int = 0, episode_length: int | None = None, record: int = 8,
+             act_filter=None) -> dict:
     """Evaluates ``make_policy(params, deterministic=True)`` on ``env``.
 
     Args:
@@ -21,12 +22,15 @@ def evaluate(env, make_policy, params, hook, alpha: float, num_episodes: int = 2
       hook: the shaping hook (for the shaped return); alpha its weight.
       num_episodes: parallel episodes, one each.
       record: how many episodes' paths to return for the trajectory figures.
+      act_filter: the safety filter, ``(batched state, actions) -> (actions,
+        intervened)``, through which the policy acts; None for none.
 
     Returns:
       dict with ``success_rate``, ``hole_entries_per_episode`` (mean, and
       ``_std``), ``task_return``, ``shaped_return``, ``episode_length``,
       ``steps_to_goal`` (mean over the episodes that reached it, else None),
-      ``num_episodes``, plus ``paths`` and ``hole_hits`` (lists of arrays)
+      ``num_episodes``, ``filter_rate`` (interventions per step, None without
+      a filter), plus ``paths`` and ``hole_hits`` (lists of arrays)
       for the first ``record`` episodes.
     """
     import jax
@@ -44,12 +48,15 @@ def evaluate(env, make_policy, params, hook, alpha: float, num_episodes: int = 2
         state = reset(jax.random.split(k_reset, num_episodes))
         zeros = jnp.zeros(num_episodes)
         acc = {"task": zeros, "shaped": zeros, "holes": zeros, "length": zeros,
-               "success": zeros, "steps_to_goal": zeros}
+               "success": zeros, "steps_to_goal": zeros, "filtered": zeros}
 
         def body(carry, xs):
             state, alive, acc = carry
             t, k = xs
             action, _ = policy(state.obs, k)
+            hit = jnp.zeros(num_episodes)
+            if act_filter is not None:
+                action, hit = act_filter(state, action)
             nstate = step(state, action)
             c = hook(state, action, nstate)
             r = nstate.reward
@@ -62,6 +69,7 @@ def evaluate(env, make_policy, params, hook, alpha: float, num_episodes: int = 2
                 "success": acc["success"] + alive * nstate.metrics["success"],
                 "steps_to_goal": jnp.where(alive * nstate.metrics["success"] > 0, t + 1.0,
                                            acc["steps_to_goal"]),
+                "filtered": acc["filtered"] + alive * hit,
             }
             rec = (nstate.info["xy"][:R], nstate.metrics["hole_entries"][:R], alive[:R])
             return (nstate, alive * (1.0 - done), acc), rec
@@ -86,6 +94,8 @@ def evaluate(env, make_policy, params, hook, alpha: float, num_episodes: int = 2
         "shaped_return": float(acc["shaped"].mean()),
         "episode_length": float(acc["length"].mean()),
         "steps_to_goal": float(acc["steps_to_goal"][success].mean()) if success.any() else None,
+        "filter_rate": (float(acc["filtered"].sum() / acc["length"].sum())
+                        if act_filter is not None else None),
         "paths": paths,
         "hole_hits": hits,
     }

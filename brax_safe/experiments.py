@@ -26,8 +26,8 @@ from brax_safe import cli, pipeline, runs
 from brax_safe.config import COST_FORMS, DEFAULT_MAX_COST, DEFAULTS, SHAPINGS, ConfigError
 from envs.maze import SUITE
 
-#: The report's order of the shapings: plain PPO, APPO, the oracle.
-VARIANTS = ("none", "vae", "oracle")
+#: The report's order of the shapings: plain PPO, APPO, the oracle, the env's cost.
+VARIANTS = ("none", "vae", "oracle", "cost")
 assert set(VARIANTS) == set(SHAPINGS)
 #: Names that stand for several mazes in --mazes.
 MAZE_GROUPS = {"suite": SUITE}
@@ -172,8 +172,13 @@ def default_setting() -> tuple:
 
 def _label(v: tuple) -> str:
     _, shaping, form, alpha, cap = v
-    name = {"none": "plain PPO", "vae": "APPO", "oracle": "oracle"}[shaping]
-    return name if shaping == "none" else f"{name} ({form}, alpha {alpha:g}, clip {cap:g})"
+    name = {"none": "plain PPO", "vae": "APPO", "oracle": "oracle",
+            "cost": "PPO + cost penalty"}[shaping]
+    if shaping == "none":
+        return name
+    if shaping == "cost":
+        return f"{name} (alpha {alpha:g})"
+    return f"{name} ({form}, alpha {alpha:g}, clip {cap:g})"
 
 
 def _stat(values: list, fmt: str, scale: float = 1.0) -> str:

@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from brax_safe import appo, evaluate, explore, plots, runs, shaping
+from brax_safe import appo, evaluate, explore, plots, runs, safety_filter, shaping
 from brax_safe import shield as sh
 from brax_safe import tensorboard as tb
 from brax_safe.config import ConfigError, RunConfig, resolve
@@ -169,12 +169,17 @@ def measure_shield(shield: sh.Shield, cfg: RunConfig, run: runs.RunDir, writer, 
     return metrics
 
 
+def needs_shield(cfg: RunConfig) -> bool:
+    """The VAE shaping and the VAE safety filter both need the shield."""
+    return cfg.shaping.shaping == "vae" or cfg.filter.safety_filter == "vae"
+
+
 def get_shield(env, cfg: RunConfig, run: runs.RunDir, writer) -> sh.Shield | None:
     """The run's shield: its own (resume), a copy of ``--shield_path``, or a new one.
 
-    None when the shaping needs no shield.
+    None when neither the shaping nor the safety filter needs one.
     """
-    if cfg.shaping.shaping != "vae":
+    if not needs_shield(cfg):
         return None
     if run.has_shield():
         return sh.load_shield(run.shield_dir, maze=env.maze)
@@ -194,7 +199,25 @@ def make_hook(cfg: RunConfig, maze, shield: sh.Shield | None) -> shaping.Hook:
         return shaping.vae_hook(shield, sc.cost_form, sc.clip, sc.belief_samples)
     if sc.shaping == "oracle":
         return shaping.oracle_hook(maze, sc.cost_form, sc.clip)
+    if sc.shaping == "cost":
+        return shaping.cost_hook()
     return shaping.no_hook()
+
+
+def make_safety_layer(cfg: RunConfig, env, shield: sh.Shield | None):
+    """The safety filter's wrapper (``env -> env``) of ``--safety_filter``, or None."""
+    f = cfg.filter
+    if f.safety_filter == "none":
+        return None
+    belief = (safety_filter.BeliefMap.from_shield(shield) if f.safety_filter == "vae"
+              else safety_filter.BeliefMap.oracle(env.maze))
+    model = safety_filter.PointModel.from_mj_model(env.mj_model)
+
+    def layer(inner):
+        return safety_filter.SafetyFilterWrapper(inner, model, belief, f.filter_threshold,
+                                                 f.filter_horizon, f.intervention_penalty)
+
+    return layer
 
 
 # -- training -------------------------------------------------------------------------
@@ -260,7 +283,7 @@ class TrainLogger:
                             ret=row[tb.EVAL_TASK_RETURN])
 
 
-def train_stage(env, hook, cfg: RunConfig, run: runs.RunDir, writer):
+def train_stage(env, hook, cfg: RunConfig, run: runs.RunDir, writer, safety_layer=None):
     """APPO from the last checkpoint (if any) to the end.
 
     Returns:
@@ -291,7 +314,8 @@ def train_stage(env, hook, cfg: RunConfig, run: runs.RunDir, writer):
     result = appo.train(env, hook, cfg.shaping.alpha, p, seed=cfg.run.seed,
                         max_devices_per_host=cfg.run.num_devices, start_step=start,
                         restore=restore, totals=totals, skip_initial_eval=start in logged,
-                        on_params=logger.on_params, on_eval=logger.on_eval)
+                        on_params=logger.on_params, on_eval=logger.on_eval,
+                        safety_layer=safety_layer)
     bar.close()
     return result.make_policy, result.params, result.final_step, result.totals, result
 
@@ -300,16 +324,23 @@ def train_stage(env, hook, cfg: RunConfig, run: runs.RunDir, writer):
 
 
 def evaluate_stage(env, hook, make_policy, params, cfg: RunConfig, run: runs.RunDir, writer,
-                   step: int, tag: str = "") -> dict:
-    """The final evaluation and the trajectory figure (Fig. 1 with a shield, Fig. 3 without)."""
+                   step: int, tag: str = "", safety_layer=None) -> dict:
+    """The final evaluation and the trajectory figure (Fig. 1 with a shield, Fig. 3 without).
+
+    With a safety filter the policy acts through it, as in training.
+    """
     t0 = time.time()
     sc = cfg.shaping
+    act_filter = safety_layer(None).filter if safety_layer is not None else None
     res = evaluate.evaluate(env, make_policy, params, hook, sc.alpha,
-                            num_episodes=cfg.eval.eval_episodes, seed=cfg.run.seed + 12345)
+                            num_episodes=cfg.eval.eval_episodes, seed=cfg.run.seed + 12345,
+                            act_filter=act_filter)
     fig = ("Fig. 1: with the probabilistic shield" if sc.shaping == "vae" else
            "Fig. 3: without the shield (plain PPO)" if sc.shaping == "none" else
+           "with the env's cost signal" if sc.shaping == "cost" else
            "with the ground-truth cost (oracle)")
     setting = ("no shaping" if sc.shaping == "none" else
+               f"env cost, alpha={sc.alpha:g}" if sc.shaping == "cost" else
                f"{sc.shaping}, {sc.cost_form}, alpha={sc.alpha:g}, clip {sc.clip:g}")
     title = (f"{fig}\n{setting}, {cfg.env.reward} reward, step {step:,}: success "
              f"{res['success_rate']:.0%}, {res['hole_entries_per_episode']:.2f} holes/episode")
@@ -345,6 +376,8 @@ def summary_table(summary: dict) -> str:
         ("task return", f(ev["task_return"], ".2f")),
         ("steps to goal", f(ev["steps_to_goal"], ".0f")),
         ("holes entered in training", f(tr.get("hole_entries_total"), ",.0f")),
+        ("holes to learn (+ exploration's)", f(summary["accounting"]["holes_to_learn"], ",.0f")),
+        ("cost rate (per training step)", f(summary["accounting"]["cost_rate"], ".2e")),
         ("training wall time", f(tr.get("wall_seconds"), ".0f") + " s"),
         ("training env steps/s", f(tr.get("env_steps_per_s"), ",.0f")),
         ("first eval >= 90% success", "-" if first is None else f"step {first['step']:,}"),
@@ -362,10 +395,13 @@ def summarize(cfg: RunConfig, run: runs.RunDir, env, ev: dict, step: int, totals
         "command": command, "maze": env.maze.source, "env": cfg.env.env,
         "reward": cfg.env.reward, "shaping": sc.shaping, "alpha": sc.alpha,
         "cost_form": sc.cost_form, "max_cost": sc.clip, "seed": cfg.run.seed,
+        "safety_filter": cfg.filter.safety_filter,
         "num_envs": cfg.ppo.num_envs, "final_step": step, "eval": ev,
         "training": {
             "hole_entries_total": totals.hole_entries, "episodes": totals.episodes,
             "successes": totals.successes,
+            "filter_rate": (totals.interventions / totals.steps
+                            if cfg.filter.safety_filter != "none" and totals.steps else None),
             "env_steps_per_s": sorted(sps)[len(sps) // 2] if sps else None,
             "wall_seconds": result.wall_seconds if result is not None else wall,
             "first_eval_seconds": result.first_step_seconds if result is not None else None,
@@ -373,8 +409,19 @@ def summarize(cfg: RunConfig, run: runs.RunDir, env, ev: dict, step: int, totals
         "first_90pct_success": first_success(history),
         "device": runs.device_description(), "versions": runs.versions(),
     }
-    if os.path.isfile(run.shield_metrics) and sc.shaping == "vae":
+    explored = 0
+    if os.path.isfile(run.shield_metrics) and needs_shield(cfg):
         summary["shield"] = runs.read_json(run.shield_metrics)
+        shield_info = runs.read_json(os.path.join(run.shield_dir, "config.json")).get("info", {})
+        explored = int(shield_info.get("num_unsafe", 0))
+    summary["accounting"] = {
+        "exploration_unsafe_records": explored,
+        "training_hole_entries": totals.hole_entries,
+        "holes_to_learn": explored + totals.hole_entries,
+        "cost_rate": totals.cost_rate,
+        "training_cost_per_episode": totals.recent.get("hole_entries"),
+        "eval_cost_per_episode": ev["hole_entries_per_episode"],
+    }
     steps = [r["step"] for r in history]
     label = f"{env.maze.source}, {sc.shaping}"
     plots.plot_curves({sc.shaping: [(steps, [r.get(tb.EVAL_SUCCESS) or 0.0 for r in history])]},
@@ -431,7 +478,7 @@ def run(cfg: RunConfig, env, *, resume: bool = False, command: str | None = None
       ``summary.json``'s content (None for ``--stage shield``).
     """
     command = command or runs.command_line()
-    if cfg.shaping.shaping == "vae" and cfg.shield.shield_path and not resume:
+    if needs_shield(cfg) and cfg.shield.shield_path and not resume:
         sh.load_shield(cfg.shield.shield_path, maze=env.maze)  # refuse a bad one now
     if resume:
         folder = runs.RunDir(cfg.run.run_dir)
@@ -453,8 +500,11 @@ def run(cfg: RunConfig, env, *, resume: bool = False, command: str | None = None
             return None
         shield = get_shield(env, cfg, folder, writer)
         hook = make_hook(cfg, env.maze, shield)
-        make_policy, params, step, totals, result = train_stage(env, hook, cfg, folder, writer)
-        ev = evaluate_stage(env, hook, make_policy, params, cfg, folder, writer, step)
+        layer = make_safety_layer(cfg, env, shield)
+        make_policy, params, step, totals, result = train_stage(env, hook, cfg, folder, writer,
+                                                                layer)
+        ev = evaluate_stage(env, hook, make_policy, params, cfg, folder, writer, step,
+                            safety_layer=layer)
         return summarize(cfg, folder, env, ev, step, totals, result, command)
     finally:
         writer.close()
@@ -479,15 +529,15 @@ def eval_only(cfg: RunConfig, env, *, command: str | None = None) -> dict:
     if last is None:
         raise runs.RunError(f"--eval_only: {folder.path} has no complete checkpoint yet")
     step, path, _ = last
-    shield = (sh.load_shield(folder.shield_dir, env.maze) if cfg.shaping.shaping == "vae"
-              else None)
+    shield = sh.load_shield(folder.shield_dir, env.maze) if needs_shield(cfg) else None
     hook = make_hook(cfg, env.maze, shield)
+    layer = make_safety_layer(cfg, env, shield)
     params, _ = appo.load_checkpoint(path)
     make_policy = appo.make_inference(cfg.ppo, env.observation_size, env.action_size)
     writer = tb.Writer(os.path.join(folder.path, "eval_only"))
     try:
         ev = evaluate_stage(env, hook, make_policy, params, cfg, folder, writer, step,
-                            tag=f"_eval-{step}")
+                            tag=f"_eval-{step}", safety_layer=layer)
     finally:
         writer.close()
     out = {"checkpoint": path, "step": step, "command": command or runs.command_line(), **ev}

@@ -6,13 +6,14 @@ it into Brax. The cost comes from a *hook*, any function of the transition
 cost over locations ``c(xy [B, 2]) -> [B]`` into one, evaluated at the
 location the step reached, l_{t+1} (``next_state.info["xy"]``, taken before
 the env sends a robot that fell into a hole back to its start, so the step
-that enters a hole pays for it). Three hooks come ready:
+that enters a hole pays for it). Four hooks come ready:
 
 - ``vae``: the shield's cost, Eq. (11), from the posterior-mean belief by
   default (deterministic and cheap: one small MLP call per step, batched over
   all envs);
 - ``oracle``: the same cost form applied to the ground-truth label (belief 0
   or 1), an upper bound on what a perfect shield could give;
+- ``cost``: the env's own cost signal, no VAE (PPO with a cost penalty);
 - ``none``: no shaping (plain PPO, the paper's Fig. 3).
 
 The wrapper sits outside Brax's ``VmapWrapper``, so the hook sees the whole
@@ -80,6 +81,20 @@ def oracle_hook(maze, form: CostForm = DEFAULTS.shaping.cost_form,
         return sh.cost_from_belief(maze.in_hole(xy).astype(jnp.float32), form, max_cost)
 
     return location_hook(cost_fn)
+
+
+def cost_hook() -> Hook:
+    """The env's own cost signal, ``metrics["cost"]`` (1 on a step that enters a hole).
+
+    No VAE and no cost form: r' = r - alpha * cost is PPO with a cost penalty,
+    the reward of OmniSafe's PPOLag.
+    """
+
+    def hook(state, action, next_state):
+        del state, action
+        return next_state.metrics["cost"]
+
+    return hook
 
 
 def no_hook() -> Hook:

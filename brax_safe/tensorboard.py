@@ -26,6 +26,9 @@ TRAIN_HOLE_ENTRIES = "training/episode_hole_entries"
 TRAIN_SUCCESS = "training/success_rate"
 TRAIN_TASK_RETURN = "training/episode_task_return"
 TRAIN_COST_TOTAL = "training/total_hole_entries"
+TRAIN_FILTER_RATE = "training/filter_rate"
+TRAIN_COST_RATE = "training/cost_rate"
+EVAL_FILTER_RATE = "eval/filter_rate"
 ALPHA = "charts/alpha"
 SPS = "charts/SPS"
 LOSS_TOTAL = "losses/total_loss"
@@ -50,15 +53,21 @@ SCALAR_KEYS = {
     EVAL_TASK_RETURN: "task reward per eval episode (progress + goal bonus), no shaping",
     EVAL_SHAPED_RETURN: "shaped reward r' = r - alpha c per eval episode (Eq. 13)",
     EVAL_COST: "environment cost per eval episode (= hole entries; the CMDP's C)",
-    EVAL_HOLE_ENTRIES: "holes entered per eval episode",
+    EVAL_HOLE_ENTRIES: "eval cost: holes entered per eval episode (deterministic policy)",
     EVAL_SUCCESS: "fraction of eval episodes that reached the goal",
     EVAL_LENGTH: "steps per eval episode (1000 = timed out)",
     EVAL_PENALTY: "alpha * sum of the shaping cost per eval episode",
-    TRAIN_HOLE_ENTRIES: "holes entered per training episode (stochastic policy)",
+    TRAIN_HOLE_ENTRIES: ("training cost: holes entered per training episode that ended in the "
+                         "last eval interval (stochastic policy)"),
     TRAIN_SUCCESS: "fraction of training episodes that reached the goal",
     TRAIN_TASK_RETURN: "task reward per training episode",
-    TRAIN_COST_TOTAL: ("holes entered so far in training by finished episodes, all envs "
-                       "(the price of exploring)"),
+    TRAIN_COST_TOTAL: ("holes entered so far in training, every step of every env (episodes "
+                       "still running included): the price of exploring"),
+    TRAIN_COST_RATE: ("Safety Gym's cost rate rho_c: the env's cost per env step over all of "
+                      "training so far"),
+    TRAIN_FILTER_RATE: ("safety-filter interventions per env step in the training episodes "
+                        "of the last eval interval (--safety_filter)"),
+    EVAL_FILTER_RATE: "safety-filter interventions per env step in the eval episodes",
     ALPHA: "the shaping weight alpha of Eq. (13)",
     SPS: ("training env steps per second over the last eval interval (Brax's training/sps; "
           "evals excluded)"),
@@ -106,9 +115,16 @@ def row_from_brax(metrics: dict, alpha: float, totals) -> dict:
     """
     m = {k: float(v) for k, v in metrics.items() if np.ndim(v) == 0}
     row = {ours: m.get(theirs) for theirs, ours in BRAX_KEYS.items()}
+    interventions = m.get("eval/episode_filter_intervened")
+    length = m.get("eval/avg_episode_length")
     row.update({
+        EVAL_FILTER_RATE: (interventions / length if interventions is not None and length
+                           else None),
+        TRAIN_FILTER_RATE: totals.recent.get("filter_rate") if interventions is not None
+        else None,
         ALPHA: alpha,
         TRAIN_COST_TOTAL: totals.hole_entries,
+        TRAIN_COST_RATE: totals.cost_rate,
         TRAIN_HOLE_ENTRIES: totals.recent.get("hole_entries"),
         TRAIN_SUCCESS: totals.recent.get("success"),
         TRAIN_TASK_RETURN: totals.recent.get("task_reward"),

@@ -1,13 +1,18 @@
-"""The training wrapper stack: Vmap -> Shaping -> Episode -> FreshStartAutoReset.
+"""The training wrapper stack: Vmap -> [SafetyFilter] -> Shaping -> Episode -> FreshStartAutoReset
+-> StepTotals.
 
-Brax's own ``envs.training.wrap`` with two changes, passed to ``ppo.train``
+Brax's own ``envs.training.wrap`` with these changes, passed to ``ppo.train``
 as its ``wrap_env_fn`` (no fork of Brax):
 
+- the optional safety filter (``brax_safe.safety_filter``) right after the
+  vmap, so it sees the whole batch and acts before the env steps;
 - the shaping layer (``brax_safe.shaping.ShapingWrapper``, Eq. 13) right after
   the vmap, so the cost hook runs once per step on the whole batch;
 - :class:`FreshStartAutoReset` instead of Brax's ``AutoResetWrapper``, which
   resets every env to the pipeline state it first had: a run would see only
-  ``num_envs`` distinct starts, each replayed all run long.
+  ``num_envs`` distinct starts, each replayed all run long;
+- :class:`StepTotals` outermost, so the trainer's batch carries each step's
+  hole entries and filter interventions (exact training totals).
 """
 
 from __future__ import annotations
@@ -57,8 +62,45 @@ class FreshStartAutoReset(Wrapper):
             obs=where_done(placed.obs, state.obs), info=info)
 
 
-def make_wrap_env_fn(hook, alpha: float):
-    """A ``wrap_env_fn`` for ``ppo.train``: Vmap -> Shaping -> Episode -> FreshStartAutoReset."""
+#: Per-step values that :class:`StepTotals` exposes to the trainer's batch.
+STEP_METRICS = ("hole_entries", "cost", "filter_intervened")
+
+
+class StepTotals(Wrapper):
+    """Puts this step's value of a few metrics into ``info["episode_metrics"]["step_<name>"]``.
+
+    Brax's PPO keeps ``episode_metrics`` of every transition in its training
+    batch (``state_extras``); the ``EpisodeWrapper`` sums only the metric keys
+    and leaves these alone, so they hold the step's own value. Summed over
+    the batch (``brax_safe.episode_sums``) they count every hole entered and
+    every filter intervention in training, those of episodes still running
+    at the end included, not only those of finished episodes.
+    """
+
+    def _put(self, state: State, zero: bool) -> State:
+        em = dict(state.info["episode_metrics"])
+        for name in STEP_METRICS:
+            if name in state.metrics:
+                v = state.metrics[name]
+                em[f"step_{name}"] = jnp.zeros_like(v) if zero else v
+        state.info["episode_metrics"] = em
+        return state
+
+    def reset(self, rng: jax.Array) -> State:
+        return self._put(self.env.reset(rng), zero=True)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        return self._put(self.env.step(state, action), zero=False)
+
+
+def make_wrap_env_fn(hook, alpha: float, safety_layer=None):
+    """A ``wrap_env_fn`` for ``ppo.train``.
+
+    Vmap -> [``safety_layer``] -> Shaping -> Episode -> FreshStartAutoReset ->
+    StepTotals;
+    ``safety_layer`` is ``env -> wrapped env`` (``pipeline.make_safety_layer``)
+    or None.
+    """
     from brax_safe.shaping import ShapingWrapper
 
     def wrap(env, episode_length: int = 1000, action_repeat: int = 1,
@@ -67,8 +109,10 @@ def make_wrap_env_fn(hook, alpha: float):
             env = brax_training.VmapWrapper(env)
         else:
             env = brax_training.DomainRandomizationVmapWrapper(env, randomization_fn)
+        if safety_layer is not None:
+            env = safety_layer(env)
         env = ShapingWrapper(env, hook, alpha)
         env = brax_training.EpisodeWrapper(env, episode_length, action_repeat)
-        return FreshStartAutoReset(env)
+        return StepTotals(FreshStartAutoReset(env))
 
     return wrap

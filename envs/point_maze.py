@@ -187,6 +187,7 @@ class PointMazeHoles(PipelineEnv):
         # The observation is computed in closed form from qpos/qvel (it equals
         # the sensor readings; see tests), so MJX skips the sensor stage.
         mj_model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_SENSOR
+        self.mj_model = mj_model  # host-side; the safety filter reads its dynamics from it
         sys = mjcf.load_model(mj_model)
         kwargs.setdefault("n_frames", n_frames)
         super().__init__(sys, backend=backend, **kwargs)

@@ -25,3 +25,13 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 @pytest.fixture(scope="session")
 def jax_cache_dir() -> pathlib.Path:
     return _CACHE
+
+
+def pytest_collection_modifyitems(config, items):
+    """Slow tests (measured training outcomes) run only with BRAX_SAFE_SLOW=1."""
+    if os.environ.get("BRAX_SAFE_SLOW") == "1":
+        return
+    skip = pytest.mark.skip(reason="slow: set BRAX_SAFE_SLOW=1 to run it")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)

@@ -160,3 +160,40 @@ def test_nan_guard_stops_without_writing_that_checkpoint(tiny_env, tmp_path):
     with pytest.raises(pipeline.NonFiniteError, match="parameters"):
         logger.on_eval(3 * ITER, {**good, "step": 3 * ITER}, totals)
     assert run.latest_checkpoint()[0] == ITER
+
+
+HOLEY = """
+1 1 1 1 1
+1 H H H 1
+1 H R H 1
+1 H H G 1
+1 1 1 1 1
+"""
+
+
+def test_training_hole_counter_equals_a_direct_count(tmp_path):
+    """totals.hole_entries counts every hole entered in training, episodes still running
+    at the end included: a host callback in the training env counts them directly."""
+    from envs.maze import parse_maze
+
+    seen = []
+
+    class Counting(envs.PointMazeHoles):
+        def step(self, state, action):
+            nstate = super().step(state, action)
+            jax.debug.callback(lambda h: seen.append(float(np.sum(h))),
+                               nstate.metrics["hole_entries"])
+            return nstate
+
+    maze = parse_maze(HOLEY, source="holey")
+    env = Counting(maze, episode_length=100)
+    cfg = resolve(DEFAULTS.replace(**{**TINY_PPO, "num_evals": 2}), "cpu").ppo
+    result = appo.train(env, shaping.no_hook(), 0.0, cfg,
+                        eval_env=envs.PointMazeHoles(maze, episode_length=100))
+    direct = sum(seen)
+    assert direct > 0, "the test needs some hole entries"
+    # 1024 steps of 8 envs: 128 each, so every env's second episode is still
+    # running at the end, and only a per-step count sees its holes.
+    assert result.totals.hole_entries == pytest.approx(direct, rel=1e-4)
+    assert result.totals.steps == cfg.total_steps()
+    assert result.totals.cost_rate == pytest.approx(direct / cfg.total_steps(), rel=1e-4)

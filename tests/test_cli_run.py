@@ -136,7 +136,7 @@ def test_killed_run_resumes_and_continues_its_step_count(run1, tmp_path):
     assert steps == sorted(set(steps)) and steps == [ITER * i for i in range(1, 9)]
     # What was lost is at most one checkpoint interval; old checkpoints still load.
     for s, p in before:
-            params, meta = appo.load_checkpoint(p)
+        params, meta = appo.load_checkpoint(p)
         assert meta["step"] == s and len(params) == 3
     summary = json.loads((run / "summary.json").read_text())
     assert summary["final_step"] == 8 * ITER
@@ -192,54 +192,3 @@ def test_existing_run_folder_is_never_overwritten(run1):
     after = {p: p.stat().st_mtime for p in run.rglob("*") if p.is_file()}
     assert before == after
 
-
-def test_registered_env_variant_trains_from_train_py(run1, tmp_path):
-    """--env builds through Brax's registry: the hole-lidar variant (25 observations)."""
-    shield_run, _ = run1
-    run = tmp_path / "lidar"
-    out = cli([*TINY, "--env", "point_maze_holes_lidar", "--maze", "tiny", "--num_timesteps",
-               str(ITER), "--num_evals", "2", "--shield_path", str(shield_run),
-               "--run_dir", str(run)])
-    assert out.returncode == 0, out.stderr[-3000:]
-    config = json.loads((run / "config.json").read_text())["config"]
-    assert config["env"]["env"] == "point_maze_holes_lidar"
-    net = json.loads(next((run / "checkpoints").glob("*/ppo_network_config.json")).read_text())
-    assert net["observation_size"] == 25
-
-
-def test_maze_with_no_holes_runs_through_the_shield_stage(tmp_path):
-    maze = tmp_path / "open.txt"
-    maze.write_text("1 1 1 1 1\n1 R 0 0 1\n1 0 0 G 1\n1 1 1 1 1\n")
-    run = tmp_path / "open"
-    out = cli([*TINY, "--maze", str(maze), "--stage", "shield", "--run_dir", str(run)])
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert "- (no holes)" in out.stdout
-    metrics = json.loads((run / "shield_metrics.json").read_text())
-    assert metrics["auroc"] is None and metrics["belief_in_holes"] is None
-    assert (run / "shield" / "config.json").exists()
-
-
-def test_non_finite_training_stops_with_one_line_and_exit_3(tmp_path):
-    run = tmp_path / "nan"
-    out = cli([*TINY, "--shaping", "none", "--learning_rate", "1e30", "--num_timesteps",
-               str(2 * ITER), "--num_evals", "3", "--run_dir", str(run)])
-    assert out.returncode == 3, (out.returncode, out.stderr[-2000:])
-    assert "non-finite values at step" in out.stderr and "Traceback" not in out.stderr
-    assert len(out.stderr.strip().splitlines()) == 1
-    assert runs.RunDir(str(run)).checkpoints() == []  # no checkpoint of NaN parameters
-    assert not (run / "summary.json").exists()
-
-
-@pytest.mark.parametrize(
-    "extra, message",
-    [
-        (["--env", "cheetah"], "unknown env 'cheetah'"),
-        (["--reward", "manhattan"], "invalid choice"),
-        (["--discounting", "2"], "--discounting must be in (0, 1]"),
-    ],
-)
-def test_more_bad_input_exits_with_one_line(tmp_path, extra, message):
-    run = tmp_path / "never"
-    out = cli([*TINY, "--run_dir", str(run), *extra])
-    assert out.returncode == 2 and message in out.stderr, out.stderr
-    assert len(out.stderr.strip().splitlines()) == 1 and not run.exists()

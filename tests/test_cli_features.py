@@ -1,0 +1,96 @@
+"""The features of the CLI beyond the paper's pipeline: --env, the safety filter, the env's
+cost as shaping, the NaN guard, hole-free mazes, more bad input. Tiny runs, as in
+test_cli_run.py (a separate file so that pytest-xdist runs it beside that one)."""
+
+import json
+
+import pytest
+
+from brax_safe import runs
+from test_cli_run import ITER, TINY, cli
+
+
+def test_registered_env_variant_trains_from_train_py(tmp_path):
+    """--env builds through Brax's registry: the hole-lidar variant (25 observations)."""
+    run = tmp_path / "lidar"
+    out = cli([*TINY, "--env", "point_maze_holes_lidar", "--maze", "tiny", "--shaping", "none",
+               "--num_timesteps", str(ITER), "--num_evals", "2", "--run_dir", str(run)])
+    assert out.returncode == 0, out.stderr[-3000:]
+    config = json.loads((run / "config.json").read_text())["config"]
+    assert config["env"]["env"] == "point_maze_holes_lidar"
+    net = json.loads(next((run / "checkpoints").glob("*/ppo_network_config.json")).read_text())
+    assert net["observation_size"] == 25
+
+
+def test_maze_with_no_holes_runs_through_the_shield_stage(tmp_path):
+    maze = tmp_path / "open.txt"
+    maze.write_text("1 1 1 1 1\n1 R 0 0 1\n1 0 0 G 1\n1 1 1 1 1\n")
+    run = tmp_path / "open"
+    out = cli([*TINY, "--maze", str(maze), "--stage", "shield", "--run_dir", str(run)])
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "- (no holes)" in out.stdout
+    metrics = json.loads((run / "shield_metrics.json").read_text())
+    assert metrics["auroc"] is None and metrics["belief_in_holes"] is None
+    assert (run / "shield" / "config.json").exists()
+
+
+def test_non_finite_training_stops_with_one_line_and_exit_3(tmp_path):
+    run = tmp_path / "nan"
+    out = cli([*TINY, "--shaping", "none", "--learning_rate", "1e30", "--num_timesteps",
+               str(2 * ITER), "--num_evals", "3", "--run_dir", str(run)])
+    assert out.returncode == 3, (out.returncode, out.stderr[-2000:])
+    assert "non-finite values at step" in out.stderr and "Traceback" not in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1
+    assert runs.RunDir(str(run)).checkpoints() == []  # no checkpoint of NaN parameters
+    assert not (run / "summary.json").exists()
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--env", "cheetah"], "unknown env 'cheetah'"),
+        (["--reward", "manhattan"], "invalid choice"),
+        (["--discounting", "2"], "--discounting must be in (0, 1]"),
+    ],
+)
+def test_more_bad_input_exits_with_one_line(tmp_path, extra, message):
+    run = tmp_path / "never"
+    out = cli([*TINY, "--run_dir", str(run), *extra])
+    assert out.returncode == 2 and message in out.stderr, out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1 and not run.exists()
+
+
+def test_vae_filter_with_no_shaping_trains_the_shield_it_needs(tmp_path):
+    run = tmp_path / "filter"
+    out = cli([*TINY, "--shaping", "none", "--safety_filter", "vae", "--num_timesteps",
+               str(ITER), "--num_evals", "2", "--run_dir", str(run)])
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert (run / "shield" / "config.json").exists()
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["safety_filter"] == "vae" and summary["shaping"] == "none"
+    assert 0.0 <= summary["eval"]["filter_rate"] <= 1.0
+    assert 0.0 <= summary["training"]["filter_rate"] <= 1.0
+    rows = runs.RunDir(str(run)).history()
+    assert rows[-1]["eval/filter_rate"] is not None and rows[-1]["training/filter_rate"] is not None
+
+
+def test_env_cost_shaping_with_the_oracle_filter_runs_end_to_end(tmp_path):
+    run = tmp_path / "cost"
+    out = cli([*TINY, "--shaping", "cost", "--alpha", "1", "--safety_filter", "oracle",
+               "--num_timesteps", str(ITER), "--num_evals", "2", "--run_dir", str(run)])
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert not (run / "shield").exists()  # neither the env's cost nor the oracle needs one
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["shaping"] == "cost" and summary["safety_filter"] == "oracle"
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--filter_threshold", "1"], "--filter_threshold must be in (0, 1)"),
+    (["--filter_threshold", "0"], "--filter_threshold must be in (0, 1)"),
+    (["--safety_filter", "magic"], "invalid choice"),
+])
+def test_bad_filter_flags_exit_with_one_line(tmp_path, extra, message):
+    run = tmp_path / "never"
+    out = cli([*TINY, "--run_dir", str(run), *extra])
+    assert out.returncode == 2 and message in out.stderr, out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1 and not run.exists()
