@@ -82,9 +82,10 @@ class EnvConfig:
                                     "zigzag) or the path of a map file (default: the env's "
                                     "own; point_maze_holes: default)")
     hole_radius: float = _field(HOLE_RADIUS, "hole disc radius, m", gt=0)
-    reward: Reward = _field("euclidean",
-                            "progress toward the goal in a straight line (Safety Gym's) or "
-                            "along the maze's shortest free path, holes counted as floor")
+    reward: Reward = _field("geodesic",
+                            "progress toward the goal along the maze's shortest free path, "
+                            "holes counted as floor, or in a straight line (euclidean: "
+                            "Safety Gym's)")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -156,12 +156,17 @@ def _read_run(run_dir: str) -> dict | None:
 
 
 def variant(s: dict) -> tuple:
+    """``(maze, shaping, cost form, alpha, clip, reward)``: runs that differ only in seed.
+
+    Runs from before ``--reward`` existed used the straight-line progress.
+    """
+    reward = s.get("reward", "euclidean")
     if s["shaping"] == "none":
-        return (s["maze"], "none", None, None, None)
+        return (s["maze"], "none", None, None, None, reward)
     cap = s["max_cost"]
     if s["cost_form"] == "prob":
         cap = min(cap, 1.0)  # the belief never exceeds 1: any clip >= 1 is the same run
-    return (s["maze"], s["shaping"], s["cost_form"], s["alpha"], cap)
+    return (s["maze"], s["shaping"], s["cost_form"], s["alpha"], cap, reward)
 
 
 def default_setting() -> tuple:
@@ -171,18 +176,22 @@ def default_setting() -> tuple:
 
 
 def _label(v: tuple) -> str:
-    _, shaping, form, alpha, cap = v
+    _, shaping, form, alpha, cap, reward = v
     name = {"none": "plain PPO", "vae": "APPO", "oracle": "oracle",
             "cost": "PPO + cost penalty"}[shaping]
+    tail = "" if reward == DEFAULTS.env.reward else f", {reward} reward"
     if shaping == "none":
-        return name
+        return name + (f" ({reward} reward)" if tail else "")
     if shaping == "cost":
-        return f"{name} (alpha {alpha:g})"
-    return f"{name} ({form}, alpha {alpha:g}, clip {cap:g})"
+        return f"{name} (alpha {alpha:g}{tail})"
+    return f"{name} ({form}, alpha {alpha:g}, clip {cap:g}{tail})"
 
 
 def _stat(values: list, fmt: str, scale: float = 1.0) -> str:
+    """``mean ± sd [lo, hi]``: the sample standard deviation (ddof 1) and a 95%
+    Student-t interval of the mean over seeds."""
     import numpy as np
+    from scipy import stats
 
     vals = [v for v in values if v is not None]
     if not vals:
@@ -191,7 +200,10 @@ def _stat(values: list, fmt: str, scale: float = 1.0) -> str:
     miss = len(values) - len(vals)
     text = format(a.mean(), fmt)
     if len(a) > 1:
-        text += f" ± {format(a.std(), fmt)}"
+        sd = a.std(ddof=1)
+        half = stats.t.ppf(0.975, len(a) - 1) * sd / np.sqrt(len(a))
+        text += f" ± {format(sd, fmt)} [{format(a.mean() - half, fmt)}, " \
+                f"{format(a.mean() + half, fmt)}]"
     return text + (f" ({len(vals)}/{len(values)} reached)" if miss else "")
 
 
@@ -231,7 +243,7 @@ def cmd_report(args) -> None:
     for r in runs:
         groups.setdefault(variant(r["summary"]), []).append(r)
     order = sorted(groups, key=lambda v: (v[0], VARIANTS.index(v[1]), v[2] or "", v[3] or 0,
-                                          v[4] or 0))
+                                          v[4] or 0, v[5]))
     lines = []
     for maze in dict.fromkeys(v[0] for v in order):
         vs = [v for v in order if v[0] == maze]
@@ -243,7 +255,8 @@ def cmd_report(args) -> None:
         for shaping in VARIANTS:
             cands = [v for v in vs if v[1] == shaping]
             if cands:
-                at_default = [v for v in cands if v[2:] == default]
+                at_default = [v for v in cands if v[2:5] == default
+                              and v[5] == DEFAULTS.env.reward]
                 main_vs.append(at_default[0] if at_default else
                                max(cands, key=lambda v: len(groups[v])))
         lines += [f"### maze `{maze}`", "", TABLE_HEAD] + [_row(v, groups[v]) for v in main_vs]
@@ -293,7 +306,8 @@ def cmd_report(args) -> None:
         f"Device: {dev.get('device_kind')} ({dev.get('platform')}, {dev.get('device_count')} "
         f"device(s)); python {ver.get('python')}, jax {ver.get('jax')}, brax {ver.get('brax')}, "
         f"mujoco {ver.get('mujoco')}, mujoco-mjx {ver.get('mujoco-mjx')}.",
-        "Mean ± standard deviation over seeds; eval = the final evaluation of each run "
+        "Mean ± sample standard deviation over seeds [95% Student-t interval of the mean]; "
+        "eval = the final evaluation of each run "
         "(deterministic policy). \"to 90% success\": the first periodic eval at or above 90%, "
         "in env steps and seconds of training wall time.",
         "",

@@ -65,8 +65,8 @@ SCALAR_KEYS = {
                        "still running included): the price of exploring"),
     TRAIN_COST_RATE: ("Safety Gym's cost rate rho_c: the env's cost per env step over all of "
                       "training so far"),
-    TRAIN_FILTER_RATE: ("safety-filter interventions per env step in the training episodes "
-                        "of the last eval interval (--safety_filter)"),
+    TRAIN_FILTER_RATE: ("safety-filter interventions per training env step over the last "
+                        "eval interval (--safety_filter)"),
     EVAL_FILTER_RATE: "safety-filter interventions per env step in the eval episodes",
     ALPHA: "the shaping weight alpha of Eq. (13)",
     SPS: ("training env steps per second over the last eval interval (Brax's training/sps; "

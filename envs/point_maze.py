@@ -98,13 +98,16 @@ class PointMazeHoles(PipelineEnv):
     ### Rewards
     Progress toward the goal (previous distance minus current distance, in
     metres) plus ``goal_bonus`` on the step that reaches the goal, as Safety
-    Gym's goal reward. ``reward="euclidean"`` measures the distance in a
-    straight line, as Safety Gym does; ``reward="geodesic"`` measures it along
-    the maze's shortest free path (``envs/geodesic.py``: walls inflated by the
-    robot's radius, holes counted as floor), so a route that must first lead
-    away from the goal still pays for every metre driven along it. The current distance is taken after a jump back to the
-    start, so a fall into a hole pays back the progress it undoes: the
-    progress summed over an episode is the start's distance minus the last
+    Gym's goal reward. ``reward="geodesic"`` (the default) measures the
+    distance along the maze's shortest free path (``envs/geodesic.py``: walls
+    inflated by the robot's radius, holes counted as floor), so a route that
+    must first lead away from the goal still pays for every metre driven
+    along it; ``reward="euclidean"`` measures it in a straight line, as Safety
+    Gym does. ``metrics["dist_to_goal"]`` is the distance the reward measures.
+
+    The current distance is taken after a jump back to the start, so a fall
+    into a hole pays back the progress it undoes: the progress summed over an
+    episode is the start's distance minus the last
     one, whatever the path, and a fall is never worth reward (an earlier
     version restarted the baseline at the start, which re-paid the same
     progress after every fall and made running into holes pay).
@@ -159,7 +162,7 @@ class PointMazeHoles(PipelineEnv):
         solver_iterations: int = 2,
         ls_iterations: int = 4,
         episode_length: int | None = None,
-        reward: str = "euclidean",
+        reward: str = "geodesic",
         backend: str = "mjx",
         **kwargs,
     ):
@@ -260,7 +263,7 @@ class PointMazeHoles(PipelineEnv):
             "cost_hole": zero,
             "hole_entries": zero,
             "success": zero,
-            "dist_to_goal": jnp.linalg.norm(self._goal - xy),
+            "dist_to_goal": self.distance_to_goal(xy),
         }
         info = {"start_qpos": qpos, "xy": xy, "unsafe": zero}
         obs = self._get_obs(pipeline_state.qpos, pipeline_state.qvel)
@@ -272,8 +275,7 @@ class PointMazeHoles(PipelineEnv):
         xy = pipeline_state.qpos[:2]
 
         unsafe = self._get_cost(xy)
-        dist = jnp.linalg.norm(self._goal - xy)
-        reached = (dist < self._goal_radius) & (unsafe == 0)
+        reached = (jnp.linalg.norm(self._goal - xy) < self._goal_radius) & (unsafe == 0)
 
         # Entering a hole sends the robot back to its start, at rest. Derived
         # kinematics (xpos, ...) refresh at the next physics step; everything
@@ -291,7 +293,7 @@ class PointMazeHoles(PipelineEnv):
             cost_hole=unsafe,
             hole_entries=unsafe,
             success=done,
-            dist_to_goal=jnp.where(hit, jnp.linalg.norm(self._goal - qpos[:2]), dist),
+            dist_to_goal=self.distance_to_goal(qpos[:2]),
         )
         state.info.update(xy=xy, unsafe=unsafe)
         return state.replace(pipeline_state=pipeline_state, obs=obs, reward=reward, done=done)

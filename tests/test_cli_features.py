@@ -1,25 +1,42 @@
 """The features of the CLI beyond the paper's pipeline: --env, the safety filter, the env's
 cost as shaping, the NaN guard, hole-free mazes, more bad input. Tiny runs, as in
-test_cli_run.py (a separate file so that pytest-xdist runs it beside that one)."""
+test_cli_run.py (a separate file so that pytest-xdist runs it beside that one); bad
+input is checked in-process, where it costs no interpreter start."""
 
 import json
 
 import pytest
-
-from brax_safe import runs
 from test_cli_run import ITER, TINY, cli
 
+from brax_safe import cli as train_cli
+from brax_safe import runs
 
-def test_registered_env_variant_trains_from_train_py(tmp_path):
-    """--env builds through Brax's registry: the hole-lidar variant (25 observations)."""
+
+def test_lidar_env_with_env_cost_shaping_and_the_vae_filter_trains(tmp_path):
+    """One tiny run for three features: --env builds through Brax's registry (the
+    hole-lidar variant, 25 observations); --shaping cost shapes with the env's own cost;
+    --safety_filter vae without VAE shaping trains the shield the filter needs."""
     run = tmp_path / "lidar"
-    out = cli([*TINY, "--env", "point_maze_holes_lidar", "--maze", "tiny", "--shaping", "none",
-               "--num_timesteps", str(ITER), "--num_evals", "2", "--run_dir", str(run)])
+    out = cli([*TINY, "--env", "point_maze_holes_lidar", "--maze", "tiny", "--shaping", "cost",
+               "--alpha", "1", "--safety_filter", "vae", "--num_timesteps", str(ITER),
+               "--num_evals", "2", "--run_dir", str(run)])
     assert out.returncode == 0, out.stderr[-3000:]
     config = json.loads((run / "config.json").read_text())["config"]
     assert config["env"]["env"] == "point_maze_holes_lidar"
     net = json.loads(next((run / "checkpoints").glob("*/ppo_network_config.json")).read_text())
     assert net["observation_size"] == 25
+    assert (run / "shield" / "config.json").exists()
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["shaping"] == "cost" and summary["safety_filter"] == "vae"
+    assert 0.0 <= summary["eval"]["filter_rate"] <= 1.0
+    assert 0.0 <= summary["training"]["filter_rate"] <= 1.0
+    rows = runs.RunDir(str(run)).history()
+    assert rows[-1]["eval/filter_rate"] is not None
+    assert rows[-1]["training/filter_rate"] is not None
+    acc = summary["accounting"]
+    assert acc["exploration_unsafe_records"] > 0  # the shield's exploration fell in holes
+    assert acc["holes_to_learn"] == acc["exploration_unsafe_records"] + \
+        acc["training_hole_entries"]
 
 
 def test_maze_with_no_holes_runs_through_the_shield_stage(tmp_path):
@@ -45,52 +62,18 @@ def test_non_finite_training_stops_with_one_line_and_exit_3(tmp_path):
     assert not (run / "summary.json").exists()
 
 
-@pytest.mark.parametrize(
-    "extra, message",
-    [
-        (["--env", "cheetah"], "unknown env 'cheetah'"),
-        (["--reward", "manhattan"], "invalid choice"),
-        (["--discounting", "2"], "--discounting must be in (0, 1]"),
-    ],
-)
-def test_more_bad_input_exits_with_one_line(tmp_path, extra, message):
-    run = tmp_path / "never"
-    out = cli([*TINY, "--run_dir", str(run), *extra])
-    assert out.returncode == 2 and message in out.stderr, out.stderr
-    assert len(out.stderr.strip().splitlines()) == 1 and not run.exists()
-
-
-def test_vae_filter_with_no_shaping_trains_the_shield_it_needs(tmp_path):
-    run = tmp_path / "filter"
-    out = cli([*TINY, "--shaping", "none", "--safety_filter", "vae", "--num_timesteps",
-               str(ITER), "--num_evals", "2", "--run_dir", str(run)])
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert (run / "shield" / "config.json").exists()
-    summary = json.loads((run / "summary.json").read_text())
-    assert summary["safety_filter"] == "vae" and summary["shaping"] == "none"
-    assert 0.0 <= summary["eval"]["filter_rate"] <= 1.0
-    assert 0.0 <= summary["training"]["filter_rate"] <= 1.0
-    rows = runs.RunDir(str(run)).history()
-    assert rows[-1]["eval/filter_rate"] is not None and rows[-1]["training/filter_rate"] is not None
-
-
-def test_env_cost_shaping_with_the_oracle_filter_runs_end_to_end(tmp_path):
-    run = tmp_path / "cost"
-    out = cli([*TINY, "--shaping", "cost", "--alpha", "1", "--safety_filter", "oracle",
-               "--num_timesteps", str(ITER), "--num_evals", "2", "--run_dir", str(run)])
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert not (run / "shield").exists()  # neither the env's cost nor the oracle needs one
-    summary = json.loads((run / "summary.json").read_text())
-    assert summary["shaping"] == "cost" and summary["safety_filter"] == "oracle"
-
-
 @pytest.mark.parametrize("extra, message", [
+    (["--env", "cheetah"], "unknown env 'cheetah'"),
+    (["--reward", "manhattan"], "invalid choice"),
+    (["--discounting", "2"], "--discounting must be in (0, 1]"),
     (["--filter_threshold", "1"], "--filter_threshold must be in (0, 1)"),
     (["--filter_threshold", "0"], "--filter_threshold must be in (0, 1)"),
     (["--safety_filter", "magic"], "invalid choice"),
+    (["--learning_rate", "nan"], "--learning_rate must be finite"),
 ])
-def test_bad_filter_flags_exit_with_one_line(tmp_path, extra, message):
+def test_more_bad_input_exits_with_one_line(tmp_path, capsys, extra, message):
     run = tmp_path / "never"
-    out = cli([*TINY, "--run_dir", str(run), *extra])
-    assert out.returncode == 2 and message in out.stderr, out.stderr
-    assert len(out.stderr.strip().splitlines()) == 1 and not run.exists()
+    assert train_cli.main([*TINY, "--run_dir", str(run), *extra]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1, err
+    assert not run.exists()

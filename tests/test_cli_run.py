@@ -161,16 +161,19 @@ def test_killed_run_resumes_and_continues_its_step_count(run1, tmp_path):
         (["--resume"], "--resume needs --run_dir"),
     ],
 )
-def test_bad_input_exits_with_one_line_and_writes_nothing(tmp_path, extra, message):
+def test_bad_input_exits_with_one_line_and_writes_nothing(tmp_path, capsys, extra, message):
+    """In-process (train.py's main), where a bad flag costs no interpreter start."""
+    from brax_safe import cli as train_cli
+
     run = tmp_path / "never"
     args = [*TINY, "--run_dir", str(run)]
     if extra == ["--resume"]:
         args = ["--resume"]
-    out = cli([*args, *extra])
-    assert out.returncode == 2
-    assert message in out.stderr, out.stderr
-    assert "Traceback" not in out.stderr
-    assert len(out.stderr.strip().splitlines()) == 1
+    assert train_cli.main([*args, *extra]) == 2
+    err = capsys.readouterr().err
+    assert message in err, err
+    assert "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
     assert not run.exists()
 
 

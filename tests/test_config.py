@@ -49,7 +49,7 @@ def test_library_defaults_are_the_cli_defaults():
     # The CLI is generated from the config: a flag per field, and no default of its own.
     p = cli.parser()
     flags = {a.dest: a for a in p._actions}
-    for name, sec in C.SECTIONS.items():
+    for sec in C.SECTIONS.values():
         for f in dataclasses.fields(sec):
             if f.metadata["flag"]:
                 assert f.name in flags, f.name

@@ -23,7 +23,8 @@ def _fake_run(root, maze, shaping, seed, success, holes, train_holes, first90=No
     os.makedirs(d)
     summary = {
         "command": f"python train.py --maze {maze} --shaping {shaping} --seed {seed}",
-        "maze": maze, "shaping": shaping, "alpha": alpha, "cost_form": form, "seed": seed,
+        "maze": maze, "reward": "geodesic", "shaping": shaping, "alpha": alpha,
+        "cost_form": form, "seed": seed,
         "max_cost": cap,
         "eval": {"success_rate": success, "hole_entries_per_episode": holes,
                  "task_return": 10 * success},
@@ -63,7 +64,7 @@ def report(tmp_path_factory):
     return out
 
 
-def test_report_table_gives_mean_and_std_over_seeds(report):
+def test_report_table_gives_mean_sample_std_and_interval_over_seeds(report):
     text = (report / "README.md").read_text()
     assert text.startswith("# Reading\nthe notes go first")
     rows = {line.split(" | ")[0].strip("| "): line.split(" | ")
@@ -71,12 +72,13 @@ def test_report_table_gives_mean_and_std_over_seeds(report):
     appo = rows["APPO (odds, alpha 0.1, clip 1)"]
     plain = rows["plain PPO"]
     assert appo[1] == "2" and plain[1] == "2"
-    assert appo[2] == "90.0 ± 10.0"          # success %: mean 0.9, std 0.1
-    assert appo[3] == "0.100 ± 0.100"        # eval holes per episode
-    assert appo[4] == "200 ± 100"            # holes entered in training
-    assert appo[6] == "3.00 ± 1.00"               # M env steps to 90%: 2M and 4M
-    assert plain[2] == "60.0 ± 10.0"
-    assert plain[4] == "1,500 ± 500"
+    # Two seeds: sd = |a - b| / sqrt(2); the 95% interval is mean +- t(0.975, 1) sd / sqrt(2).
+    assert appo[2] == "90.0 ± 14.1 [-37.1, 217.1]"       # success %: 100 and 80
+    assert appo[3] == "0.100 ± 0.141 [-1.171, 1.371]"    # eval holes per episode
+    assert appo[4] == "200 ± 141 [-1,071, 1,471]"        # holes entered in training
+    assert appo[6] == "3.00 ± 1.41 [-9.71, 15.71]"       # M env steps to 90%: 2M and 4M
+    assert plain[2] == "60.0 ± 14.1 [-67.1, 187.1]"
+    assert plain[4] == "1,500 ± 707 [-4,853, 7,853]"
     assert plain[6] == "-"                   # never reached 90%
     assert "python train.py --maze tiny --shaping none --seed 1" in text
 

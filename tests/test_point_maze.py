@@ -89,8 +89,7 @@ def test_robot_in_a_hole_pays_cost_one_and_goes_back_to_start(env, fns):
     np.testing.assert_allclose(state.pipeline_state.qpos, start, atol=1e-6)
     np.testing.assert_allclose(state.pipeline_state.qvel, 0.0, atol=1e-6)
     np.testing.assert_allclose(state.obs[5:7], start[:2], atol=1e-6)
-    goal = env.maze.goal_xy
-    undone = np.linalg.norm(goal - start[:2]) - np.linalg.norm(goal - hole)
+    undone = float(env.distance_to_goal(start[:2]) - env.distance_to_goal(hole))
     assert undone > 1.0
     np.testing.assert_allclose(float(state.reward), -undone, atol=0.05)
     # The next step starts from the start and pays no cost.
