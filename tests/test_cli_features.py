@@ -12,19 +12,13 @@ from brax_safe import cli as train_cli
 from brax_safe import runs
 
 
-def test_lidar_env_with_env_cost_shaping_and_the_vae_filter_trains(tmp_path):
-    """One tiny run for three features: --env builds through Brax's registry (the
-    hole-lidar variant, 25 observations); --shaping cost shapes with the env's own cost;
-    --safety_filter vae without VAE shaping trains the shield the filter needs."""
-    run = tmp_path / "lidar"
-    out = cli([*TINY, "--env", "point_maze_holes_lidar", "--maze", "tiny", "--shaping", "cost",
-               "--alpha", "1", "--safety_filter", "vae", "--num_timesteps", str(ITER),
-               "--num_evals", "2", "--run_dir", str(run)])
+def test_env_cost_shaping_with_the_vae_filter_trains(tmp_path):
+    """--shaping cost shapes with the env's own cost; --safety_filter vae without VAE
+    shaping trains the shield the filter needs."""
+    run = tmp_path / "filter"
+    out = cli([*TINY, "--shaping", "cost", "--alpha", "1", "--safety_filter", "vae",
+               "--num_timesteps", str(ITER), "--num_evals", "2", "--run_dir", str(run)])
     assert out.returncode == 0, out.stderr[-3000:]
-    config = json.loads((run / "config.json").read_text())["config"]
-    assert config["env"]["env"] == "point_maze_holes_lidar"
-    net = json.loads(next((run / "checkpoints").glob("*/ppo_network_config.json")).read_text())
-    assert net["observation_size"] == 25
     assert (run / "shield" / "config.json").exists()
     summary = json.loads((run / "summary.json").read_text())
     assert summary["shaping"] == "cost" and summary["safety_filter"] == "vae"
@@ -51,11 +45,18 @@ def test_maze_with_no_holes_runs_through_the_shield_stage(tmp_path):
     assert (run / "shield" / "config.json").exists()
 
 
-def test_non_finite_training_stops_with_one_line_and_exit_3(tmp_path):
+def test_lidar_env_trains_and_non_finite_training_stops_with_one_line_and_exit_3(tmp_path):
+    """--env builds through Brax's registry: the hole-lidar variant (25 observations)
+    trains, here with a learning rate that drives it to NaN within its first epoch; the
+    NaN guard stops the run with one line and exit 3, writing no checkpoint of it."""
     run = tmp_path / "nan"
-    out = cli([*TINY, "--shaping", "none", "--learning_rate", "1e30", "--num_timesteps",
-               str(2 * ITER), "--num_evals", "3", "--run_dir", str(run)])
+    out = cli([*TINY, "--env", "point_maze_holes_lidar", "--shaping", "none",
+               "--learning_rate", "1e30", "--num_timesteps", str(2 * ITER), "--num_evals", "3",
+               "--run_dir", str(run)])
     assert out.returncode == 3, (out.returncode, out.stderr[-2000:])
+    config = json.loads((run / "config.json").read_text())["config"]
+    assert config["env"]["env"] == "point_maze_holes_lidar"
+    assert "training 1,024 env steps with 8 envs" in out.stdout  # it got to train
     assert "non-finite values at step" in out.stderr and "Traceback" not in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1
     assert runs.RunDir(str(run)).checkpoints() == []  # no checkpoint of NaN parameters

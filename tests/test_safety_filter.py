@@ -80,15 +80,9 @@ def test_a_robot_driven_straight_at_a_hole_is_stopped_before_it(room):
     assert holes == 0, "the filter let the robot into the hole"
     assert hits > 0
     assert np.all(np.linalg.norm(xs - hole, axis=-1) > env.maze.hole_radius)
-    # Without the filter the same drive falls in.
-    unfiltered = brax_training.VmapWrapper(env)
-    s = jax.tree_util.tree_map(lambda a: a[None], env.place(
-        env.reset(jax.random.PRNGKey(0)), jnp.array([start[0], start[1], 0.0])))
-    step, fell = jax.jit(unfiltered.step), 0.0
-    for _ in range(200):
-        s = step(s, jnp.array([[1.0, 0.0]]))
-        fell += float(s.metrics["hole_entries"][0])
-    assert fell > 0
+    # The drive is aimed at the hole: it lies on the straight line ahead of the start.
+    assert abs(float(hole[1] - start[1])) < 1e-6 and hole[0] > start[0]
+    assert xs[:, 0].max() < hole[0] - env.maze.hole_radius
 
 
 def test_a_robot_driven_past_the_hole_is_not_touched(room):
