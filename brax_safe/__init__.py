@@ -1,5 +1,10 @@
 """brax-safe: the paper's APPO (Augmented PPO with a VAE safety shield) on Brax + MJX."""
 
-from brax_safe import _compat  # noqa: F401  (first: patches jax for brax's trainers)
+import time as _time
+
+#: When this process imported brax-safe: the origin of summary.json's timeline.
+START = _time.time()
+
+from brax_safe import _compat  # noqa: E402, F401  (patches jax for brax's trainers)
 
 __version__ = "0.1.0"

@@ -40,41 +40,56 @@ def _peak_memory_bytes() -> int | None:
     return stats.get("peak_bytes_in_use")
 
 
-def bench_env(num_envs: int, steps: int = 1000, maze: str = "default", timestep: float = 0.004,
-              repeats: int = 3, hook: bool = False) -> dict:
-    """Env alone: jitted lax.scan of random-action steps in ``num_envs`` envs.
+def _setup(maze: str, overrides: dict | None, num_envs: int):
+    """(cfg, env) at train.py's GPU defaults with ``overrides`` (train.py's flags).
 
-    ``hook``: the steps go through the shaping wrapper with the VAE hook
-    (``env_vae`` rows), so the difference to the ``env`` row is the VAE's cost
-    per step, batched once over all envs.
-    """
+    batch_size grows with num_envs where needed, so that num_envs divides
+    the batch (PPO's rollout fills whole minibatches)."""
+    from brax_safe import pipeline
+
+    cfg = C.DEFAULTS.replace(maze=maze, **(overrides or {}))
+    fill = {k: v for k, v in C.machine_defaults("gpu").items() if cfg.flat()[k] is None}
+    cfg = cfg.replace(**fill).replace(num_envs=num_envs)
+    cfg = cfg.replace(batch_size=max(cfg.ppo.batch_size, num_envs // cfg.ppo.num_minibatches))
+    cfg.validate()
+    return cfg, pipeline.build_env(cfg)
+
+
+def _bench_shield(maze):
+    """A VAE of the shield's shape, briefly fitted: the same compute per step
+    as a trained one (every cost form is the same MLP call plus an
+    elementwise map; the filter reads a belief map of the same size)."""
+    import numpy as np
+
+    from brax_safe import shield as sh
+
+    rng = np.random.default_rng(0)
+    xmin, xmax, ymin, ymax = maze.extents
+    xy = rng.uniform([xmin, ymin], [xmax, ymax], size=(4096, 2)).astype(np.float32)
+    unsafe = np.asarray(maze.in_hole(xy), np.float32)
+    return sh.train_shield(xy, unsafe, maze, sh.VAEConfig(steps=20, batch_size=1024))
+
+
+def _layers(what: str, cfg, env):
+    """(hook, safety_layer) of a row: the VAE hook for *hook*/appo rows, the
+    VAE safety filter for *filter rows, else the no-op hook and no filter."""
+    from brax_safe import pipeline, shaping
+
+    use_hook = what in ("env_hook", "env_hook_filter", "rollout", "appo", "appo_filter")
+    use_filter = what in ("env_hook_filter", "rollout", "appo_filter")
+    shield = _bench_shield(env.maze) if (use_hook or use_filter) else None
+    hook = shaping.vae_hook(shield) if use_hook else shaping.no_hook()
+    layer = (pipeline.make_safety_layer(cfg.replace(safety_filter="vae"), env, shield)
+             if use_filter else None)
+    return hook, layer
+
+
+def _timed(fn, state, key, repeats: int):
+    """(compile_s, median run s) of the jitted ``fn(state, key)``, after a warm-up."""
     import jax
-    from brax.envs.wrappers import training as brax_training
 
-    import envs
-    from brax_safe import shaping
-
-    env = envs.PointMazeHoles(maze, timestep=timestep, reward=C.DEFAULTS.env.reward)
-    if hook:
-        batched = shaping.ShapingWrapper(brax_training.VmapWrapper(env), _bench_hook(env.maze),
-                                         _BENCH_ALPHA)
-        step, reset = batched.step, batched.reset
-    else:
-        step, reset = jax.vmap(env.step), jax.vmap(env.reset)
-
-    def run(state, key):
-        def body(state, k):
-            a = jax.random.uniform(k, (num_envs, env.action_size), minval=-1, maxval=1)
-            state = step(state, a)
-            return state, state.reward.sum()
-
-        state, total = jax.lax.scan(body, state, jax.random.split(key, steps))
-        return state, total.sum()
-
-    key = jax.random.PRNGKey(0)
-    state = jax.jit(reset)(jax.random.split(key, num_envs))
     t0 = time.time()
-    compiled = jax.jit(run).lower(state, key).compile()
+    compiled = jax.jit(fn).lower(state, key).compile()
     compile_s = time.time() - t0
     state, _ = jax.block_until_ready(compiled(state, key))  # warm-up
     times = []
@@ -82,55 +97,97 @@ def bench_env(num_envs: int, steps: int = 1000, maze: str = "default", timestep:
         t0 = time.time()
         state, _ = jax.block_until_ready(compiled(state, jax.random.fold_in(key, i)))
         times.append(time.time() - t0)
-    times.sort()
-    return {"what": "env_vae" if hook else "env", "num_envs": num_envs, "timestep": timestep,
-            "n_frames": int(round(0.02 / timestep)), "compile_s": round(compile_s, 2),
-            "steps_per_s": num_envs * steps / times[len(times) // 2],
-            "peak_memory_bytes": _peak_memory_bytes()}
+    return compile_s, sorted(times)[len(times) // 2]
 
 
-_BENCH_ALPHA = C.DEFAULTS.shaping.alpha
+def bench_env(what: str, num_envs: int, steps: int = 1000, maze: str = "default",
+              overrides: dict | None = None, repeats: int = 3) -> dict:
+    """The env's step without the learner: a jitted ``lax.scan`` of ``steps`` steps.
 
+    - ``env``: the env alone (``jax.vmap(env.step)``), random actions;
+    - ``env_hook``: through the shaping wrapper with the VAE hook (Eq. 13);
+    - ``env_hook_filter``: and the VAE safety filter before it;
+    - ``rollout``: what PPO's rollout runs, the whole training wrapper stack
+      (filter, hook, episode, fresh-start auto-reset) with the policy
+      network's inference and sampling (``brax.training.acting.actor_step``),
+      at freshly initialised parameters.
+    """
+    import jax
+    from brax.envs.wrappers import training as brax_training
+    from brax.training import acting
+    from brax.training.acme import running_statistics
+    from brax.training.agents.ppo import networks as ppo_networks
 
-def _bench_hook(maze):
-    """The VAE hook at train.py's default cost form and clip, on a VAE of the
-    shield's shape briefly fitted: the same compute per step as a trained one
-    (every cost form is the same MLP call plus an elementwise map)."""
-    import numpy as np
+    from brax_safe import shaping, wrappers
 
-    from brax_safe import shaping
-    from brax_safe import shield as sh
+    cfg, env = _setup(maze, overrides, num_envs)
+    hook, layer = _layers(what, cfg, env)
+    key = jax.random.PRNGKey(0)
+    if what == "rollout":
+        wrapped = wrappers.make_wrap_env_fn(hook, cfg.shaping.alpha, layer)(
+            env, episode_length=env.episode_length)
+        nets = cfg.ppo.network_factory()(env.observation_size, env.action_size,
+                                         preprocess_observations_fn=running_statistics.normalize)
+        k_pol, k_val = jax.random.split(key)
+        normalizer = running_statistics.init_state(
+            jax.ShapeDtypeStruct((env.observation_size,), jax.numpy.float32))
+        params = (normalizer, nets.policy_network.init(k_pol))
+        policy = ppo_networks.make_inference_fn(nets)(params, deterministic=False)
 
-    rng = np.random.default_rng(0)
-    xmin, xmax, ymin, ymax = maze.extents
-    xy = rng.uniform([xmin, ymin], [xmax, ymax], size=(4096, 2)).astype(np.float32)
-    unsafe = np.asarray(maze.in_hole(xy), np.float32)
-    shield = sh.train_shield(xy, unsafe, maze, sh.VAEConfig(steps=20, batch_size=1024))
-    return shaping.vae_hook(shield)
+        def one(state, k):
+            state, _ = acting.actor_step(wrapped, state, policy, k,
+                                         extra_fields=("truncation", "episode_metrics",
+                                                       "episode_done"))
+            return state
+    else:
+        if what == "env":
+            wrapped = brax_training.VmapWrapper(env)
+        else:
+            inner = brax_training.VmapWrapper(env)
+            wrapped = shaping.ShapingWrapper(layer(inner) if layer else inner, hook,
+                                             cfg.shaping.alpha)
+
+        def one(state, k):
+            a = jax.random.uniform(k, (num_envs, env.action_size), minval=-1, maxval=1)
+            return wrapped.step(state, a)
+
+    def run(state, key):
+        def body(state, k):
+            state = one(state, k)
+            return state, state.reward.sum()
+
+        state, total = jax.lax.scan(body, state, jax.random.split(key, steps))
+        return state, total.sum()
+
+    state = jax.jit(wrapped.reset)(jax.random.split(key, num_envs))
+    compile_s, run_s = _timed(run, state, key, repeats)
+    return {"what": what, "num_envs": num_envs, "timestep": cfg.env.timestep,
+            "n_frames": int(round(0.02 / cfg.env.timestep)), "compile_s": round(compile_s, 2),
+            "steps_per_s": num_envs * steps / run_s, "peak_memory_bytes": _peak_memory_bytes()}
 
 
 def bench_train(what: str, num_envs: int, maze: str = "default", epochs: int = 3,
-                iterations_per_epoch: int = 4, num_minibatches: int = 32) -> dict:
+                iterations_per_epoch: int = 4, overrides: dict | None = None) -> dict:
     """Brax PPO training steps/s after compilation, compile time and peak memory.
 
-    ``what``: ``ppo`` (plain PPO) or ``appo`` (the VAE hook at train.py's
-    default cost). The PPO settings are train.py's GPU defaults
-    (``brax_safe.config``); batch_size grows with num_envs where needed so
-    that num_envs divides the batch.
+    ``what``: ``ppo`` (plain PPO), ``appo`` (the VAE hook at train.py's
+    default cost) or ``appo_filter`` (and the VAE safety filter). The PPO
+    settings are train.py's GPU defaults (``brax_safe.config``) with
+    ``overrides``; batch_size grows with num_envs where needed so that
+    num_envs divides the batch.
     """
     import dataclasses
 
     from brax.training.agents.ppo import train as ppo_train
 
-    from brax_safe import episode_sums, pipeline, shaping, wrappers
+    from brax_safe import episode_sums, wrappers
 
-    base = C.resolve(C.DEFAULTS.replace(maze=maze), "gpu")
-    env = pipeline.build_env(base)
-    hook = _bench_hook(env.maze) if what == "appo" else shaping.no_hook()
-    batch = max(base.ppo.batch_size, num_envs // num_minibatches)
-    steps = epochs * iterations_per_epoch * batch * num_minibatches * base.ppo.unroll_length
-    cfg = dataclasses.replace(base.ppo, num_envs=num_envs, batch_size=batch,
-                              num_minibatches=num_minibatches, num_evals=epochs + 1,
+    base, env = _setup(maze, overrides, num_envs)
+    hook, layer = _layers(what, base, env)
+    p = base.ppo
+    batch = p.batch_size
+    steps = epochs * iterations_per_epoch * batch * p.num_minibatches * p.unroll_length
+    cfg = dataclasses.replace(p, num_evals=epochs + 1,
                               num_timesteps=steps, episode_length=env.episode_length)
     cfg.validate()
     stamps = []
@@ -140,7 +197,8 @@ def bench_train(what: str, num_envs: int, maze: str = "default", epochs: int = 3
 
     t0 = time.time()
     with episode_sums.summing_training_episodes():
-        ppo_train.train(environment=env, wrap_env_fn=wrappers.make_wrap_env_fn(hook, _BENCH_ALPHA),
+        ppo_train.train(environment=env,
+                        wrap_env_fn=wrappers.make_wrap_env_fn(hook, base.shaping.alpha, layer),
                         progress_fn=progress, **cfg.ppo_kwargs(seed=0))
     total = time.time() - t0
     steps_per_epoch = stamps[1][1] - stamps[0][1]
@@ -148,58 +206,122 @@ def bench_train(what: str, num_envs: int, maze: str = "default", epochs: int = 3
     sps = sorted(steady)[len(steady) // 2]
     first_epoch = steps_per_epoch / stamps[1][2]
     return {"what": what, "num_envs": num_envs, "batch_size": batch,
+            "num_minibatches": p.num_minibatches, "unroll_length": p.unroll_length,
+            "timestep": base.env.timestep,
             "steps_per_s": sps, "compile_s": round(first_epoch - steps_per_epoch / sps, 2),
             "time_to_first_epoch_s": round(stamps[1][0] - t0, 2), "total_s": round(total, 2),
             "peak_memory_bytes": _peak_memory_bytes()}
 
 
-def _in_subprocess(what: str, num_envs: int, args) -> dict:
+def bench_anchor(num_envs: int, anchor: str, steps: int) -> dict:
+    """The stock Brax PPO anchor (``stock_point.py``), in its own process."""
+    cmd = [sys.executable, os.path.join(anchor, "stock_point.py"), "--num_envs", str(num_envs),
+           "--steps", str(steps), "--batch_size", "2048", "--minibatches", "8", "--evals", "6"]
+    out = subprocess.run(cmd, capture_output=True, text=True, cwd=anchor)
+    for line in out.stdout.splitlines():
+        if line.startswith("env_steps_per_s"):
+            return {"what": "anchor", "num_envs": num_envs, "steps_per_s": float(line.split()[1]),
+                    "compile_s": None, "peak_memory_bytes": None,
+                    "command": " ".join(["python stock_point.py"] + cmd[2:])}
+    tail = (out.stderr.strip().splitlines() or ["no output"])[-1]
+    return {"what": "anchor", "num_envs": num_envs, "error": tail[:200]}
+
+
+def _in_subprocess(what: str, num_envs: int, args, train_flags: list[str]) -> dict:
+    if what == "anchor":
+        return bench_anchor(num_envs, args.anchor, args.anchor_steps)
     cmd = [sys.executable, "-m", "brax_safe.benchmark", "--one", what, "--num_envs",
-           str(num_envs), "--maze", args.maze, "--timestep", str(args.timestep), "--steps",
-           str(args.steps), "--iterations", str(args.iterations), "--num_minibatches",
-           str(args.num_minibatches)]
+           str(num_envs), "--maze", args.maze, "--steps", str(args.steps), "--iterations",
+           str(args.iterations), *train_flags]
+    t0 = time.time()
     out = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ))
     for line in out.stdout.splitlines()[::-1]:
         if line.startswith("{"):
-            return json.loads(line)
+            row = json.loads(line)
+            row["process_s"] = round(time.time() - t0, 1)
+            return row
     tail = (out.stderr.strip().splitlines() or ["no output"])[-1]
     return {"what": what, "num_envs": num_envs, "error": tail[:200]}
 
 
 def _fmt_row(r: dict) -> str:
     if "error" in r:
-        return f"{r['what']:7} {r['num_envs']:>8}  failed: {r['error']}"
+        return f"{r['what']:15} {r['num_envs']:>8}  failed: {r['error']}"
     mem = r.get("peak_memory_bytes")
     mem = f"{mem / 2**30:.2f}" if mem else "-"
-    return (f"{r['what']:7} {r['num_envs']:>8} {r['compile_s']:>9.1f} "
-            f"{r['steps_per_s']:>14,.0f} {mem:>9}")
+    comp = "-" if r.get("compile_s") is None else f"{r['compile_s']:.1f}"
+    return f"{r['what']:15} {r['num_envs']:>8} {comp:>9} {r['steps_per_s']:>14,.0f} {mem:>9}"
 
 
-WHAT = ["env", "env_vae", "ppo", "appo"]
+ENV_ROWS = ["env", "env_hook", "env_hook_filter", "rollout"]
+TRAIN_ROWS = ["ppo", "appo", "appo_filter"]
+WHAT = ENV_ROWS + TRAIN_ROWS + ["anchor"]
+
+
+def breakdown(rows: list[dict]) -> list[dict]:
+    """Where a training step's time goes, per env step (us), at each num_envs.
+
+    From the rows' rates: the physics (1 / env), the VAE hook and the safety
+    filter (the differences of their rows), the rest of the rollout (policy
+    inference and sampling, the episode and auto-reset wrappers: rollout -
+    env_hook_filter), and the learner (everything in a training step that is
+    not the rollout: appo_filter - rollout, which holds the SGD passes, the
+    shuffles and GAE).
+    """
+    out = []
+    for n in sorted({r["num_envs"] for r in rows}):
+        us = {r["what"]: 1e6 / r["steps_per_s"] for r in rows
+              if r["num_envs"] == n and "steps_per_s" in r}
+        need = ["env", "env_hook", "env_hook_filter", "rollout", "appo_filter"]
+        if not all(k in us for k in need):
+            continue
+        parts = {"physics": us["env"], "vae_hook": us["env_hook"] - us["env"],
+                 "safety_filter": us["env_hook_filter"] - us["env_hook"],
+                 "policy_and_wrappers": us["rollout"] - us["env_hook_filter"],
+                 "learner": us["appo_filter"] - us["rollout"]}
+        out.append({"num_envs": n, "total_us": us["appo_filter"],
+                    **{k: round(v, 4) for k, v in parts.items()}})
+    return out
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m brax_safe.benchmark")
-    p.add_argument("--what", nargs="+", choices=WHAT, default=["env", "env_vae", "ppo", "appo"])
+    p = argparse.ArgumentParser(
+        prog="python -m brax_safe.benchmark",
+        description="Throughput rows; any further flags are train.py's (e.g. --timestep 0.01 "
+                    "--batch_size 1024) and apply to every row but the anchor.")
+    p.add_argument("--what", nargs="+", choices=WHAT, default=WHAT[:-1])
     p.add_argument("--one", choices=WHAT, default=None,
                    help=argparse.SUPPRESS)  # one measurement, as JSON (the subprocess)
     p.add_argument("--num_envs", type=int, nargs="+", default=[512, 2048, 8192, 16384])
-    p.add_argument("--timestep", type=float, default=0.004, help="the env's MJX substep, s")
     p.add_argument("--iterations", type=int, default=4,
                    help="PPO iterations per timed training epoch (3 epochs are run)")
-    p.add_argument("--num_minibatches", type=int, default=32)
-    p.add_argument("--steps", type=int, default=1000)
+    p.add_argument("--steps", type=int, default=1000, help="env steps of the env rows")
     p.add_argument("--maze", default="default")
+    p.add_argument("--anchor", default=None,
+                   help="folder of stock_point.py (the stock Brax anchor; its row needs it)")
+    p.add_argument("--anchor_steps", type=int, default=30_000_000)
     p.add_argument("--json", default=None, help="also write the rows to this JSON file")
     argv = sys.argv[1:] if argv is None else list(argv)
-    args = p.parse_args(argv)
+    args, train_flags = p.parse_known_args(argv)
+    from brax_safe import cli
+
+    try:
+        overrides, _ = cli.parse_flags(train_flags)
+        C.DEFAULTS.replace(**overrides).validate()
+    except SystemExit:
+        return 2
+    except C.ConfigError as e:
+        print(f"python -m brax_safe.benchmark: error: {e}", file=sys.stderr)
+        return 2
+    if "anchor" in args.what and not args.anchor:
+        p.error("the anchor row needs --anchor DIR (the folder of stock_point.py)")
     if args.one:
         n = args.num_envs[0]
-        if args.one.startswith("env"):
-            r = bench_env(n, args.steps, args.maze, args.timestep, hook=args.one == "env_vae")
+        if args.one in ENV_ROWS:
+            r = bench_env(args.one, n, args.steps, args.maze, overrides)
         else:
             r = bench_train(args.one, n, args.maze, iterations_per_epoch=args.iterations,
-                            num_minibatches=args.num_minibatches)
+                            overrides=overrides)
         print(json.dumps(r))
         return 0
     import jax
@@ -207,18 +329,26 @@ def main(argv=None) -> int:
     from brax_safe import runs
 
     rows = []
-    print(f"device: {jax.devices()[0].device_kind}, jax {jax.__version__}")
-    print(f"{'what':7} {'num_envs':>8} {'compile s':>9} {'env steps/s':>14} {'peak GiB':>9}")
+    device = jax.devices()[0].device_kind
+    print(f"device: {device}, jax {jax.__version__}", flush=True)
+    print(f"{'what':15} {'num_envs':>8} {'compile s':>9} {'env steps/s':>14} {'peak GiB':>9}")
     for n in args.num_envs:
         for what in args.what:
-            r = _in_subprocess(what, n, args)
+            r = _in_subprocess(what, n, args, train_flags)
+            r["device"] = device
             rows.append(r)
             print(_fmt_row(r), flush=True)
+    parts = breakdown(rows)
+    if parts:
+        print("per env step, us: " + " | ".join(f"{k}" for k in parts[0] if k != "num_envs"))
+        for b in parts:
+            print(f"{b['num_envs']:>8}: " + " | ".join(f"{v:.3f}" for k, v in b.items()
+                                                       if k != "num_envs"))
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"device": jax.devices()[0].device_kind, "versions": runs.versions(),
+            json.dump({"device": device, "versions": runs.versions(),
                        "command": "python -m brax_safe.benchmark " + " ".join(argv),
-                       "rows": rows}, f, indent=2)
+                       "rows": rows, "breakdown": parts}, f, indent=2)
     return 0
 
 

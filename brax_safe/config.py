@@ -30,7 +30,7 @@ import typing
 from typing import Any, Literal
 
 from envs.maze import HOLE_RADIUS
-from envs.point_maze import REWARDS
+from envs.point_maze import REWARDS, SERVOS
 
 #: The cost of Eq. (11) from the belief b (brax_safe.shield.cost_from_belief).
 CostForm = Literal["inverse", "odds", "prob", "neglog"]
@@ -42,6 +42,8 @@ Shaping = Literal["vae", "oracle", "cost", "none"]
 SHAPINGS: tuple[str, ...] = typing.get_args(Shaping)
 Reward = Literal["euclidean", "geodesic"]
 assert typing.get_args(Reward) == REWARDS  # the env's list is the definition
+TurnServo = Literal["exact", "mjx"]
+assert typing.get_args(TurnServo) == SERVOS
 Stage = Literal["all", "shield"]
 #: Where the safety filter reads the belief (brax_safe.safety_filter).
 SafetyFilter = Literal["none", "vae", "oracle"]
@@ -86,6 +88,11 @@ class EnvConfig:
                             "progress toward the goal along the maze's shortest free path, "
                             "holes counted as floor, or in a straight line (euclidean: "
                             "Safety Gym's)")
+    timestep: float = _field(0.01, "MJX substep, s; a 0.02 s env step takes 0.02 / timestep "
+                                    "substeps", gt=0, le=0.02)
+    turn_servo: TurnServo = _field("exact", "the turning servo: exact (closed form before each "
+                                            "MJX substep) or mjx (MJX's implicitfast, which "
+                                            "spins up too slowly at large substeps)")
 
 
 @dataclasses.dataclass(frozen=True)

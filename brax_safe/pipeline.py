@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+import brax_safe
 import envs
 from brax_safe import appo, evaluate, explore, plots, runs, safety_filter, shaping
 from brax_safe import shield as sh
@@ -56,7 +57,8 @@ def build_env(cfg: RunConfig):
     if name not in envs.ENV_NAMES:
         raise ConfigError(f"--env: unknown env {name!r}; use one of {', '.join(envs.ENV_NAMES)}")
     kw = {"hole_radius": cfg.env.hole_radius, "reward": cfg.env.reward,
-          "episode_length": cfg.ppo.episode_length}
+          "timestep": cfg.env.timestep,
+          "turn_servo": cfg.env.turn_servo, "episode_length": cfg.ppo.episode_length}
     if cfg.env.maze is not None:
         kw["maze"] = cfg.env.maze
     try:
@@ -283,7 +285,8 @@ class TrainLogger:
                             ret=row[tb.EVAL_TASK_RETURN])
 
 
-def train_stage(env, hook, cfg: RunConfig, run: runs.RunDir, writer, safety_layer=None):
+def train_stage(env, hook, cfg: RunConfig, run: runs.RunDir, writer, safety_layer=None,
+                marks: dict | None = None):
     """APPO from the last checkpoint (if any) to the end.
 
     Returns:
@@ -310,6 +313,8 @@ def train_stage(env, hook, cfg: RunConfig, run: runs.RunDir, writer, safety_laye
     bar = Progress(total, name, start=start)
     bar.update(start)
     logger = TrainLogger(run, writer, p, env.observation_size, env.action_size, bar)
+    if marks is not None and start == 0:  # the clock of a resumed run's history is not ours
+        marks["train_start"] = round(logger.t0 - brax_safe.START, 2)
     logged = {r["step"] for r in run.history()}
     result = appo.train(env, hook, cfg.shaping.alpha, p, seed=cfg.run.seed,
                         max_devices_per_host=cfg.run.num_devices, start_step=start,
@@ -384,8 +389,31 @@ def summary_table(summary: dict) -> str:
     ], title="summary (summary.json)")
 
 
+def _since_start() -> float:
+    return round(time.time() - brax_safe.START, 2)
+
+
+def timeline(marks: dict, history: list[dict]) -> dict:
+    """Seconds since the process imported brax-safe, at the end of each stage.
+
+    ``setup`` (imports, config, env, run folder), ``shield`` (exploration
+    and the VAE, or loading one), ``train`` (compilation, training and the
+    periodic evals), ``final_eval``; and the first periodic eval at or above
+    90% and 95% success, on the same clock: what a user waits for a solved
+    maze, from a cold or a warm compilation cache.
+    """
+    start = marks.get("train_start")
+    out = {f"{k}_done_s": v for k, v in marks.items() if k != "train_start"}
+    out["train_start_s"] = start
+    for level in (0.9, 0.95):
+        first = first_success(history, level)
+        out[f"first_{round(level * 100)}pct_s"] = (
+            None if first is None or start is None else round(start + first["wall_s"], 2))
+    return out
+
+
 def summarize(cfg: RunConfig, run: runs.RunDir, env, ev: dict, step: int, totals, result,
-              command: str) -> dict:
+              command: str, marks: dict | None = None) -> dict:
     """Writes ``summary.json`` and the learning curves; prints the summary table."""
     history = run.history()
     sps = [r.get(tb.SPS) for r in history if r.get(tb.SPS)]
@@ -407,6 +435,7 @@ def summarize(cfg: RunConfig, run: runs.RunDir, env, ev: dict, step: int, totals
             "first_eval_seconds": result.first_step_seconds if result is not None else None,
         },
         "first_90pct_success": first_success(history),
+        "timeline": timeline(marks or {}, history),
         "device": runs.device_description(), "versions": runs.versions(),
     }
     explored = 0
@@ -494,6 +523,7 @@ def run(cfg: RunConfig, env, *, resume: bool = False, command: str | None = None
     writer = open_writer(folder, resume=resume)
     writer.text(tb.TEXT_CONFIG, runs.read_json(folder.config))
     print(f"run folder: {folder.path}  (tensorboard --logdir {os.path.dirname(folder.path)})")
+    marks = {"setup": _since_start()}
     try:
         if cfg.run.stage == "shield":
             shield_stage(env, cfg, folder, writer)
@@ -501,11 +531,14 @@ def run(cfg: RunConfig, env, *, resume: bool = False, command: str | None = None
         shield = get_shield(env, cfg, folder, writer)
         hook = make_hook(cfg, env.maze, shield)
         layer = make_safety_layer(cfg, env, shield)
+        marks["shield"] = _since_start()
         make_policy, params, step, totals, result = train_stage(env, hook, cfg, folder, writer,
-                                                                layer)
+                                                                layer, marks)
+        marks["train"] = _since_start()
         ev = evaluate_stage(env, hook, make_policy, params, cfg, folder, writer, step,
                             safety_layer=layer)
-        return summarize(cfg, folder, env, ev, step, totals, result, command)
+        marks["final_eval"] = _since_start()
+        return summarize(cfg, folder, env, ev, step, totals, result, command, marks)
     finally:
         writer.close()
 

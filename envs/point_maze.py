@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import os
 import xml.etree.ElementTree as ET
 
@@ -26,7 +28,7 @@ def build_mjcf(
     maze: Maze,
     *,
     goal_radius: float = 0.3,
-    timestep: float = 0.004,
+    timestep: float = 0.01,
     integrator: str = "implicitfast",
     solver_iterations: int = 2,
     ls_iterations: int = 4,
@@ -64,6 +66,97 @@ def build_mjcf(
         "size": f"{goal_radius:.6g} 0.002", "rgba": "0.1 0.8 0.2 0.6",
     })
     return ET.tostring(root, encoding="unicode")
+
+
+#: How the turning servo is integrated (see PointMazeHoles, Physics).
+SERVOS = ("exact", "mjx")
+
+
+@dataclasses.dataclass(frozen=True)
+class TurnServo:
+    """The turning velocity servo on the z hinge, integrated exactly.
+
+    The yaw rate w obeys a scalar ODE with a clamp (MuJoCo's velocity
+    actuator with a force range, plus joint damping):
+
+        I dw/dt = g clip(kv (a - g w), -L, L) - c w
+
+    with ``I`` the yaw's effective inertia (the z row of the mass matrix with
+    the slides' coupling taken out), gear ``g``, gain ``kv``, force limit
+    ``L`` and damping ``c``. In each of its three regions (clamped below,
+    unclamped, clamped above) the ODE is linear, so w relaxes exponentially
+    toward that region's equilibrium; :meth:`advance` follows the trajectory
+    across at most two region boundaries. It is exact for any substep, where
+    MJX's ``implicitfast`` folds the servo's stiffness (time constant 0.3 ms)
+    into the substep even while the force is clamped and so spins the robot
+    up about 14 times too slowly at a 4 ms substep.
+    """
+
+    inertia: float
+    gear: float
+    kv: float
+    limit: float
+    damping: float
+    #: -d(v_xy)/dw at heading 0: how a yaw impulse moves the slides, since
+    #: the robot's mass centre is off the hinge (the pointer's mass).
+    lever: tuple[float, float] = (0.0, 0.0)
+
+    @classmethod
+    def from_mj_model(cls, m: mujoco.MjModel) -> TurnServo:
+        jz = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "z")
+        az = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, "z")
+        d = mujoco.MjData(m)
+        mujoco.mj_forward(m, d)
+        full = np.zeros((m.nv, m.nv))
+        mujoco.mj_fullM(m, d, full)
+        z = m.jnt_dofadr[jz]
+        rest = [i for i in range(m.nv) if i != z]
+        coupling = full[z, rest]
+        lever = np.linalg.solve(full[np.ix_(rest, rest)], coupling)
+        inertia = full[z, z] - coupling @ lever
+        return cls(inertia=float(inertia), gear=float(m.actuator_gear[az, 0]),
+                   kv=float(m.actuator_gainprm[az, 0]),
+                   limit=float(m.actuator_forcerange[az, 1]), damping=float(m.dof_damping[z]),
+                   lever=(float(lever[0]), float(lever[1])))
+
+    def apply(self, qpos: jax.Array, qvel: jax.Array, a: jax.Array, h: float) -> jax.Array:
+        """qvel [x, y, z] after the servo's and the hinge damping's impulse over ``h``.
+
+        The yaw rate follows :meth:`advance`; the slides take the impulse's
+        reaction (a torque on the hinge does not move the mass centre), as
+        the full mass matrix would give them.
+        """
+        w = self.advance(qvel[2], a, h)
+        c, s = jnp.cos(qpos[2]), jnp.sin(qpos[2])
+        lx, ly = self.lever
+        lever = jnp.stack([c * lx - s * ly, s * lx + c * ly])
+        vxy = qvel[:2] - lever * (w - qvel[2])
+        return jnp.concatenate([vxy, w[None]])
+
+    def advance(self, w: jax.Array, a: jax.Array, h: float) -> jax.Array:
+        """The yaw rate after ``h`` seconds at turn command ``a`` (clipped to [-1, 1])."""
+        g, kv, lim, c, inertia = self.gear, self.kv, self.limit, self.damping, self.inertia
+        a = jnp.clip(a, -1.0, 1.0)
+        lo, hi = (a - lim / kv) / g, (a + lim / kv) / g  # the unclamped band of w
+        # region 0: force +L (w < lo); 1: unclamped; 2: force -L (w > hi)
+        region = jnp.where(w < lo, 0, jnp.where(w > hi, 2, 1))
+        t = jnp.full_like(w, h)
+        for _ in range(3):  # at most two boundaries are crossed (w is monotone)
+            torque = jnp.where(region == 0, g * lim, jnp.where(region == 2, -g * lim, g * kv * a))
+            k = jnp.where(region == 1, g * g * kv + c, c)
+            eq, rate = torque / k, k / inertia
+            up = eq > w
+            bound = jnp.where(up, jnp.where(region == 0, lo, jnp.where(region == 1, hi, jnp.inf)),
+                              jnp.where(region == 2, hi, jnp.where(region == 1, lo, -jnp.inf)))
+            crosses = jnp.where(up, bound < eq, bound > eq)
+            ratio = jnp.where(crosses, (bound - eq) / jnp.where(w == eq, 1.0, w - eq), 0.0)
+            t_cross = jnp.where(crosses & (ratio > 0), -jnp.log(jnp.clip(ratio, 1e-30, 1.0)) / rate,
+                                jnp.inf)
+            done = t_cross >= t
+            w = jnp.where(done, eq + (w - eq) * jnp.exp(-rate * t), bound)
+            t = jnp.where(done, 0.0, t - t_cross)
+            region = jnp.where(done, region, region + jnp.where(up, 1, -1))
+        return w
 
 
 class PointMazeHoles(PipelineEnv):
@@ -158,11 +251,12 @@ class PointMazeHoles(PipelineEnv):
         hole_lidar: bool = False,
         lidar_bins: int = 16,
         lidar_max_dist: float = 3.0,
-        timestep: float = 0.004,
+        timestep: float = 0.01,
         solver_iterations: int = 2,
         ls_iterations: int = 4,
         episode_length: int | None = None,
         reward: str = "geodesic",
+        turn_servo: str = "exact",
         backend: str = "mjx",
         **kwargs,
     ):
@@ -183,6 +277,8 @@ class PointMazeHoles(PipelineEnv):
         self.reward_kind = reward
         self._field = self.maze.distance_field() if reward == "geodesic" else None
 
+        if turn_servo not in SERVOS:
+            raise ValueError(f"unknown turn_servo {turn_servo!r}; use one of {', '.join(SERVOS)}")
         mj_model = mujoco.MjModel.from_xml_string(build_mjcf(
             self.maze, goal_radius=goal_radius, timestep=timestep,
             solver_iterations=solver_iterations, ls_iterations=ls_iterations,
@@ -190,7 +286,19 @@ class PointMazeHoles(PipelineEnv):
         # The observation is computed in closed form from qpos/qvel (it equals
         # the sensor readings; see tests), so MJX skips the sensor stage.
         mj_model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_SENSOR
-        self.mj_model = mj_model  # host-side; the safety filter reads its dynamics from it
+        # Host-side, the whole robot: the safety filter reads its dynamics from it.
+        self.mj_model = mj_model
+        self.turn_servo = turn_servo
+        self._servo = TurnServo.from_mj_model(mj_model) if turn_servo == "exact" else None
+        if self._servo is not None:
+            # MJX steps everything but the servo and the hinge's damping, which
+            # TurnServo integrates exactly before each substep.
+            mj_model = copy.copy(mj_model)
+            az = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_ACTUATOR, "z")
+            jz = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_JOINT, "z")
+            mj_model.actuator_gainprm[az] = 0.0
+            mj_model.actuator_biasprm[az] = 0.0
+            mj_model.dof_damping[mj_model.jnt_dofadr[jz]] = 0.0
         sys = mjcf.load_model(mj_model)
         kwargs.setdefault("n_frames", n_frames)
         super().__init__(sys, backend=backend, **kwargs)
@@ -297,6 +405,21 @@ class PointMazeHoles(PipelineEnv):
         )
         state.info.update(xy=xy, unsafe=unsafe)
         return state.replace(pipeline_state=pipeline_state, obs=obs, reward=reward, done=done)
+
+    def pipeline_step(self, pipeline_state, action: jax.Array):
+        """``n_frames`` MJX substeps; with the exact servo, the yaw rate is
+        advanced in closed form (:class:`TurnServo`) before each substep, and
+        MJX integrates the heading with it (operator splitting: contacts
+        and the slides' coupling still act on the yaw inside MJX)."""
+        if self._servo is None:
+            return super().pipeline_step(pipeline_state, action)
+        h = float(self.sys.opt.timestep)
+
+        def sub(ps, _):
+            ps = ps.replace(qvel=self._servo.apply(ps.qpos, ps.qvel, action[1], h))
+            return self._pipeline.step(self.sys, ps, action, self._debug), None
+
+        return jax.lax.scan(sub, pipeline_state, (), self._n_frames)[0]
 
     @property
     def observation_size(self) -> int:

@@ -5,17 +5,34 @@ import json
 from brax_safe import benchmark
 
 
-def test_benchmark_writes_env_and_vae_hook_rows_with_device_and_versions(tmp_path, capsys):
+def test_benchmark_writes_its_rows_with_device_versions_and_train_flags(tmp_path, capsys):
     out = tmp_path / "bench.json"
-    assert benchmark.main(["--what", "env", "env_vae", "--num_envs", "4", "--steps", "5",
-                           "--maze", "tiny", "--json", str(out)]) == 0
+    assert benchmark.main(["--what", "env", "env_hook_filter", "--num_envs", "4", "--steps", "5",
+                           "--maze", "tiny", "--json", str(out), "--timestep", "0.02"]) == 0
     table = capsys.readouterr().out
-    assert "device:" in table and "env_vae" in table
+    assert "device:" in table and "env_hook_filter" in table
     doc = json.loads(out.read_text())
     assert {"jax", "brax", "mujoco"} <= set(doc["versions"])
-    assert doc["command"].startswith("python -m brax_safe.benchmark --what env env_vae")
+    assert doc["command"].startswith("python -m brax_safe.benchmark --what env env_hook_filter")
     rows = {r["what"]: r for r in doc["rows"]}
-    assert set(rows) == {"env", "env_vae"}, doc["rows"]
+    assert set(rows) == {"env", "env_hook_filter"}, doc["rows"]
     for r in rows.values():
         assert "error" not in r, r
         assert r["num_envs"] == 4 and r["steps_per_s"] > 0 and r["compile_s"] >= 0
+        # train.py's flags reach every row: one 20 ms substep per step
+        assert r["timestep"] == 0.02 and r["n_frames"] == 1
+
+
+def test_breakdown_splits_a_training_step_by_the_rows_rates():
+    rows = [{"what": w, "num_envs": 8, "steps_per_s": 1e6 / us} for w, us in
+            [("env", 1.0), ("env_hook", 1.1), ("env_hook_filter", 1.3), ("rollout", 1.6),
+             ("appo_filter", 2.5)]]
+    (b,) = benchmark.breakdown(rows)
+    assert b["physics"] == 1.0 and abs(b["vae_hook"] - 0.1) < 1e-9
+    assert abs(b["safety_filter"] - 0.2) < 1e-9 and abs(b["policy_and_wrappers"] - 0.3) < 1e-9
+    assert abs(b["learner"] - 0.9) < 1e-9 and b["total_us"] == 2.5
+    assert benchmark.breakdown(rows[:2]) == []  # incomplete rows: no breakdown
+
+
+def test_a_bad_train_flag_is_refused_with_exit_2(capsys):
+    assert benchmark.main(["--what", "env", "--timestep", "0.03"]) == 2

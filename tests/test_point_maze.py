@@ -230,6 +230,31 @@ def test_robot_moves_like_safety_gyms_point(open_room):
     assert gap < 0.03
 
 
+@pytest.fixture(scope="module")
+def against_peer():
+    """Ours next to Safety-Gymnasium's Point (2 ms Euler x 10, condim 6, floor
+    contact, rebuilt from our point.xml), 100 steps of four drives from rest."""
+    from envs import dynamics
+
+    env = PointMazeHoles(dynamics.open_room(), reset_noise=0.0)
+    return dynamics.compare(env, "peer")
+
+
+def test_robot_drives_and_turns_like_safety_gymnasiums_point(against_peer):
+    """Full forward and random controls stay within millimetres of the peer,
+    and a full turn starts with no lag (the exact servo)."""
+    fwd, rnd, turn, both = (against_peer[k] for k in ("forward", "random", "turn",
+                                                       "forward_turn"))
+    assert fwd["path_m"][1] > 2.0 and fwd["end_gap_m"] < 0.005
+    assert rnd["end_gap_m"] < 0.01 and abs(rnd["heading_gap_rad"]) < 0.12
+    assert abs(turn["heading_gap_10_rad"]) < 0.03 and abs(turn["heading_gap_rad"]) < 0.03
+    assert turn["end_gap_m"] < 0.005
+    # The peer's servo chatters at its force limit and turns slower than its
+    # own model; ours follows the model, so it turns faster, by under 20%.
+    ours, peer = both["turn_rad"]
+    assert 1.0 < ours / peer < 1.2
+
+
 def test_brax_training_wrappers_and_ppo_style_batching(env):
     wrapped = training.wrap(env, episode_length=20)
     reset = jax.jit(wrapped.reset)
