@@ -56,9 +56,12 @@ def _setup(maze: str, overrides: dict | None, num_envs: int):
 
 
 def _bench_shield(maze):
-    """A VAE of the shield's shape, briefly fitted: the same compute per step
-    as a trained one (every cost form is the same MLP call plus an
-    elementwise map; the filter reads a belief map of the same size)."""
+    """A VAE of the shield's shape at its initial weights: the same compute
+    per step as a trained one (every cost form is the same MLP call plus an
+    elementwise map; the filter reads a belief map of the same size). No
+    training step, so its weights, and with them the compiled programs, are
+    the same in every process: the warm-up pass's compilation cache serves
+    the timed pass."""
     import numpy as np
 
     from brax_safe import shield as sh
@@ -67,7 +70,7 @@ def _bench_shield(maze):
     xmin, xmax, ymin, ymax = maze.extents
     xy = rng.uniform([xmin, ymin], [xmax, ymax], size=(4096, 2)).astype(np.float32)
     unsafe = np.asarray(maze.in_hole(xy), np.float32)
-    return sh.train_shield(xy, unsafe, maze, sh.VAEConfig(steps=20, batch_size=1024))
+    return sh.train_shield(xy, unsafe, maze, sh.VAEConfig(steps=0, batch_size=1024))
 
 
 def _layers(what: str, cfg, env):
@@ -213,11 +216,11 @@ def bench_train(what: str, num_envs: int, maze: str = "default", epochs: int = 3
             "peak_memory_bytes": _peak_memory_bytes()}
 
 
-def bench_anchor(num_envs: int, anchor: str, steps: int) -> dict:
+def bench_anchor(num_envs: int, anchor: str, steps: int, environ: dict | None = None) -> dict:
     """The stock Brax PPO anchor (``stock_point.py``), in its own process."""
     cmd = [sys.executable, os.path.join(anchor, "stock_point.py"), "--num_envs", str(num_envs),
            "--steps", str(steps), "--batch_size", "2048", "--minibatches", "8", "--evals", "6"]
-    out = subprocess.run(cmd, capture_output=True, text=True, cwd=anchor)
+    out = subprocess.run(cmd, capture_output=True, text=True, cwd=anchor, env=environ)
     for line in out.stdout.splitlines():
         if line.startswith("env_steps_per_s"):
             return {"what": "anchor", "num_envs": num_envs, "steps_per_s": float(line.split()[1]),
@@ -227,14 +230,17 @@ def bench_anchor(num_envs: int, anchor: str, steps: int) -> dict:
     return {"what": "anchor", "num_envs": num_envs, "error": tail[:200]}
 
 
-def _in_subprocess(what: str, num_envs: int, args, train_flags: list[str]) -> dict:
+def _in_subprocess(what: str, num_envs: int, args, train_flags: list[str],
+                   env: dict | None = None) -> dict:
+    """One row in its own process (its own peak GPU memory); ``env``: extra variables."""
+    environ = dict(os.environ, **(env or {}))
     if what == "anchor":
-        return bench_anchor(num_envs, args.anchor, args.anchor_steps)
+        return bench_anchor(num_envs, args.anchor, args.anchor_steps, environ)
     cmd = [sys.executable, "-m", "brax_safe.benchmark", "--one", what, "--num_envs",
            str(num_envs), "--maze", args.maze, "--steps", str(args.steps), "--iterations",
            str(args.iterations), *train_flags]
     t0 = time.time()
-    out = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ))
+    out = subprocess.run(cmd, capture_output=True, text=True, env=environ)
     for line in out.stdout.splitlines()[::-1]:
         if line.startswith("{"):
             row = json.loads(line)
@@ -242,6 +248,24 @@ def _in_subprocess(what: str, num_envs: int, args, train_flags: list[str]) -> di
             return row
     tail = (out.stderr.strip().splitlines() or ["no output"])[-1]
     return {"what": what, "num_envs": num_envs, "error": tail[:200]}
+
+
+def _warm_up(todo: list[tuple[str, int]], args, train_flags: list[str], cache: str) -> dict:
+    """Every row at once, ``args.jobs`` at a time, to fill the compilation cache.
+
+    Compiling is CPU work and the rows' programs are independent, so they
+    compile side by side; their timings are thrown away (the rows share the
+    GPU here). Returns each row's compile seconds, as measured cold with
+    the others compiling beside it.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    env = {"JAX_COMPILATION_CACHE_DIR": cache, "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+           "XLA_PYTHON_CLIENT_PREALLOCATE": "false",
+           "XLA_PYTHON_CLIENT_MEM_FRACTION": f"{0.9 / args.jobs:.3f}"}
+    with ThreadPoolExecutor(args.jobs) as pool:
+        rows = list(pool.map(lambda t: _in_subprocess(t[0], t[1], args, train_flags, env), todo))
+    return {(r["what"], r["num_envs"]): r for r in rows}
 
 
 def _fmt_row(r: dict) -> str:
@@ -284,6 +308,20 @@ def breakdown(rows: list[dict]) -> list[dict]:
     return out
 
 
+def _write(args, argv, device, rows, t_start) -> list[dict]:
+    """The JSON so far (after every row, so a stopped benchmark keeps its rows)."""
+    from brax_safe import runs
+
+    parts = breakdown(rows)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"device": device, "versions": runs.versions(),
+                       "whole_table_s": round(time.time() - t_start, 1),
+                       "command": "python -m brax_safe.benchmark " + " ".join(argv),
+                       "rows": rows, "breakdown": parts}, f, indent=2)
+    return parts
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(
         prog="python -m brax_safe.benchmark",
@@ -300,6 +338,10 @@ def main(argv=None) -> int:
     p.add_argument("--anchor", default=None,
                    help="folder of stock_point.py (the stock Brax anchor; its row needs it)")
     p.add_argument("--anchor_steps", type=int, default=30_000_000)
+    p.add_argument("--jobs", type=int, default=1,
+                   help="compile the rows this many at a time first (a warm-up pass into a "
+                        "temporary compilation cache), then time each alone; compile s is then "
+                        "the cold compile beside the others")
     p.add_argument("--json", default=None, help="also write the rows to this JSON file")
     argv = sys.argv[1:] if argv is None else list(argv)
     args, train_flags = p.parse_known_args(argv)
@@ -324,31 +366,41 @@ def main(argv=None) -> int:
                             overrides=overrides)
         print(json.dumps(r))
         return 0
-    import jax
+    import tempfile
 
-    from brax_safe import runs
+    import jax
 
     rows = []
     device = jax.devices()[0].device_kind
     print(f"device: {device}, jax {jax.__version__}", flush=True)
-    print(f"{'what':15} {'num_envs':>8} {'compile s':>9} {'env steps/s':>14} {'peak GiB':>9}")
-    for n in args.num_envs:
-        for what in args.what:
-            r = _in_subprocess(what, n, args, train_flags)
+    todo = [(what, n) for n in args.num_envs for what in args.what]
+    t_start = time.time()
+    with tempfile.TemporaryDirectory(prefix="brax-safe-bench-") as cache:
+        cold, env = {}, None
+        if args.jobs > 1:
+            cold = _warm_up(todo, args, train_flags, cache)
+            env = {"JAX_COMPILATION_CACHE_DIR": cache}
+            print(f"compiled {len(todo)} rows, {args.jobs} at a time, in "
+                  f"{time.time() - t_start:.0f} s; timing each alone:", flush=True)
+        print(f"{'what':15} {'num_envs':>8} {'compile s':>9} {'env steps/s':>14} "
+              f"{'peak GiB':>9}")
+        for what, n in todo:
+            r = _in_subprocess(what, n, args, train_flags, env)
             r["device"] = device
+            first = cold.get((what, n))
+            if first is not None and r.get("compile_s") is not None:
+                r["warm_compile_s"] = r["compile_s"]
+                r["compile_s"] = first.get("compile_s")  # cold, beside the other compiles
             rows.append(r)
             print(_fmt_row(r), flush=True)
-    parts = breakdown(rows)
+            _write(args, argv, device, rows, t_start)
+    print(f"whole table: {time.time() - t_start:.0f} s")
+    parts = _write(args, argv, device, rows, t_start)
     if parts:
         print("per env step, us: " + " | ".join(f"{k}" for k in parts[0] if k != "num_envs"))
         for b in parts:
             print(f"{b['num_envs']:>8}: " + " | ".join(f"{v:.3f}" for k, v in b.items()
                                                        if k != "num_envs"))
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"device": device, "versions": runs.versions(),
-                       "command": "python -m brax_safe.benchmark " + " ".join(argv),
-                       "rows": rows, "breakdown": parts}, f, indent=2)
     return 0
 
 

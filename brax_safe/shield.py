@@ -417,22 +417,24 @@ def train_shield(
     n = data_l.shape[0]
     batch = min(config.batch_size, n)
 
-    def loss_fn(params, l, u, key):
+    def loss_fn(params, l, u, key, pos_weight):
         t = elbo_terms(model, params, l, u, key, pos_weight, config.kl_weight)
         loss = -jnp.mean(t["elbo"]) + jnp.mean(t["weight"] * t["posterior_kl"])
         return loss, {k: jnp.mean(v) for k, v in t.items() if k != "weight"}
 
-    def one_step(carry, key):
-        params, opt_state = carry
-        k_idx, k_z = jax.random.split(key)
-        idx = jax.random.randint(k_idx, (batch,), 0, n)
-        (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(
-            params, data_l[idx], data_u[idx], k_z)
-        updates, opt_state = optimizer.update(grads, opt_state)
-        return (optax.apply_updates(params, updates), opt_state), {"loss": loss, **aux}
+    # D and its class weight are arguments, not constants of the program: the
+    # persistent compilation cache then serves every D of the same size.
+    @functools.partial(jax.jit, static_argnums=6)
+    def chunk(params, opt_state, key, data_l, data_u, pos_weight, length):
+        def one_step(carry, key):
+            params, opt_state = carry
+            k_idx, k_z = jax.random.split(key)
+            idx = jax.random.randint(k_idx, (batch,), 0, n)
+            (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+                params, data_l[idx], data_u[idx], k_z, pos_weight)
+            updates, opt_state = optimizer.update(grads, opt_state)
+            return (optax.apply_updates(params, updates), opt_state), {"loss": loss, **aux}
 
-    @functools.partial(jax.jit, static_argnums=3)
-    def chunk(params, opt_state, key, length):
         (params, opt_state), m = jax.lax.scan(
             one_step, (params, opt_state), jax.random.split(key, length))
         return params, opt_state, jax.tree_util.tree_map(jnp.mean, m)
@@ -443,7 +445,8 @@ def train_shield(
     while done < config.steps:
         key, k = jax.random.split(key)
         length = min(log_every, config.steps - done)
-        params, opt_state, m = chunk(params, opt_state, k, length)
+        params, opt_state, m = chunk(params, opt_state, k, data_l, data_u,
+                                     jnp.float32(pos_weight), length)
         done += length
         m = {k: float(v) for k, v in m.items()}
         history.append((done, m))

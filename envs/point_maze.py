@@ -231,12 +231,16 @@ class PointMazeHoles(PipelineEnv):
 
     ### Physics
     0.02 s of simulated time per step, as in Safety Gym; ``timestep`` sets
-    the MJX substep and ``n_frames = 0.02 / timestep``. The default, 4 ms x 5
-    with the implicit-in-velocity integrator, keeps the turning actuator
-    stable (Safety Gym's 2 ms explicit Euler chatters around the commanded
-    yaw rate) at half Safety Gym's substeps; ``tests/test_point_maze.py``
-    checks that speeds and yaw rates match MuJoCo run with Safety Gym's
-    settings.
+    the MJX substep and ``n_frames = 0.02 / timestep``. The default, 10 ms x 2
+    with the implicit-in-velocity integrator and ``turn_servo="exact"``:
+    the stiff turning servo is integrated in closed form before each
+    substep (:class:`TurnServo`), so the substep need not resolve its 0.3 ms
+    time constant, and MJX steps the motor, the slides and the wall
+    contacts. ``turn_servo="mjx"`` leaves the servo to MJX's
+    ``implicitfast``, which spins the robot up too slowly (the earlier
+    physics, at ``timestep=0.004``). ``tests/test_point_maze.py`` checks
+    speeds and yaw rates against MuJoCo integrated to convergence, and
+    paths against Safety-Gymnasium's own settings (``envs/dynamics.py``).
     """
 
     def __init__(

@@ -43,9 +43,10 @@ def tiny_env():
     return envs.PointMazeHoles("tiny", episode_length=100)
 
 
-@pytest.mark.parametrize("which", ["none", "oracle"])
-def test_plain_ppo_and_oracle_variants_train(tiny_env, tmp_path, monkeypatch, which):
-    hook = shaping.no_hook() if which == "none" else shaping.oracle_hook(tiny_env.maze)
+def test_oracle_variant_trains_and_its_checkpoint_acts_as_trained(tiny_env, tmp_path,
+                                                                   monkeypatch):
+    """(Plain PPO trains in test_training_hole_counter_equals_a_direct_count.)"""
+    hook = shaping.oracle_hook(tiny_env.maze)
     cfg = resolve(DEFAULTS.replace(**TINY_PPO), "cpu").ppo
     run = runs.RunDir(str(tmp_path))
     logger = pipeline.TrainLogger(run, Sink(), cfg, tiny_env.observation_size,
@@ -188,8 +189,16 @@ def test_training_hole_counter_equals_a_direct_count(tmp_path):
     maze = parse_maze(HOLEY, source="holey")
     env = Counting(maze, episode_length=100)
     cfg = resolve(DEFAULTS.replace(**{**TINY_PPO, "num_evals": 2}), "cpu").ppo
-    result = appo.train(env, shaping.no_hook(), 0.0, cfg,
+    run = runs.RunDir(str(tmp_path))
+    logger = pipeline.TrainLogger(run, Sink(), cfg, env.observation_size, env.action_size)
+    result = appo.train(env, shaping.no_hook(), 0.0, cfg, on_params=logger.on_params,
+                        on_eval=logger.on_eval,
                         eval_env=envs.PointMazeHoles(maze, episode_length=100))
+    # plain PPO trains: finite losses at each eval, a checkpoint at the end
+    history = run.history()
+    assert [r["step"] for r in history] == [0, cfg.total_steps()]
+    assert np.isfinite(history[-1][tb.LOSS_TOTAL])
+    assert [s for s, _ in run.checkpoints()][-1] == cfg.total_steps()
     direct = sum(seen)
     assert direct > 0, "the test needs some hole entries"
     # 1024 steps of 8 envs: 128 each, so every env's second episode is still

@@ -230,6 +230,30 @@ def test_robot_moves_like_safety_gyms_point(open_room):
     assert gap < 0.03
 
 
+@pytest.mark.parametrize("h", [0.004, 0.01, 0.02])
+def test_turn_servo_solves_its_ode_exactly_across_the_clamp(env, h):
+    """TurnServo.advance against the servo's ODE integrated in 20,000 Euler
+    steps: from rest, from spinning the wrong way, near the equilibrium, and
+    starting clamped on either side."""
+    from envs.point_maze import TurnServo
+
+    servo = TurnServo.from_mj_model(env.mj_model)
+    assert servo == env._servo
+
+    def fine(w, a, n=20000):
+        dt = h / n
+        for _ in range(n):
+            force = np.clip(servo.kv * (a - servo.gear * w), -servo.limit, servo.limit)
+            w = w + dt * (servo.gear * force - servo.damping * w) / servo.inertia
+        return w
+
+    cases = [(0.0, 1.0), (0.0, 0.5), (5.0, 1.0), (-3.0, 0.2), (3.0, -1.0), (1.58, 0.5),
+             (2.9, 1.0), (0.0, 0.0)]
+    w0, a = (np.asarray(c, np.float64) for c in zip(*cases))
+    ours = servo.advance(jnp.asarray(w0, jnp.float32), jnp.asarray(a, jnp.float32), h)
+    np.testing.assert_allclose(np.asarray(ours), fine(w0, a), atol=2e-4)
+
+
 @pytest.fixture(scope="module")
 def against_peer():
     """Ours next to Safety-Gymnasium's Point (2 ms Euler x 10, condim 6, floor
