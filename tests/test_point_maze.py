@@ -249,7 +249,7 @@ def test_turn_servo_solves_its_ode_exactly_across_the_clamp(env, h):
 
     cases = [(0.0, 1.0), (0.0, 0.5), (5.0, 1.0), (-3.0, 0.2), (3.0, -1.0), (1.58, 0.5),
              (2.9, 1.0), (0.0, 0.0)]
-    w0, a = (np.asarray(c, np.float64) for c in zip(*cases))
+    w0, a = np.asarray(cases, np.float64).T
     ours = servo.advance(jnp.asarray(w0, jnp.float32), jnp.asarray(a, jnp.float32), h)
     np.testing.assert_allclose(np.asarray(ours), fine(w0, a), atol=2e-4)
 
