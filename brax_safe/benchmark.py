@@ -1,20 +1,29 @@
 """Throughput benchmarks that print tables: ``python -m brax_safe.benchmark --help``.
 
-Three things at each num_envs, so that the APPO / plain-PPO ratio is read
-side by side:
+The rows at each num_envs, so that each layer's cost is read off its
+neighbour:
 
 - ``env``: the env alone, a jitted ``lax.scan`` of random-action steps;
-- ``env_vae``: the same steps through the shaping wrapper with the VAE hook,
-  so its gap to ``env`` is the hook's own cost;
-- ``ppo``: Brax's PPO training on the env with no shaping (plain PPO);
-- ``appo``: the same training with the VAE hook (Eq. 13) in the rollout.
+- ``env_hook``: through the shaping wrapper with the VAE hook (Eq. 13);
+- ``env_hook_filter``: and the VAE safety filter before it;
+- ``rollout``: PPO's rollout, the whole training wrapper stack with the
+  policy network's inference and sampling;
+- ``ppo``, ``appo``, ``appo_filter``: Brax's PPO training with no shaping,
+  with the VAE hook, and with the hook and the filter;
+- ``anchor``: stock Brax PPO on a minimal MJX point mass (``--anchor DIR``
+  holding ``stock_point.py``), the ceiling of Brax + MJX on this kind of
+  robot.
 
 Env timings are taken after compilation, with ``block_until_ready`` around
 the timed region. Training throughput is Brax's own ``training/sps`` of the
 epochs after the first (it times the training epoch and leaves the evals
 out); compile time is the first epoch's time minus a steady epoch's. Each
-training measurement runs in its own process, so its peak GPU memory is its
-own. Nothing here is a test: speed targets are reported, not asserted.
+row runs in its own process, so its peak GPU memory is its own. With
+``--jobs N`` every row is first run N at a time into a temporary
+compilation cache (compiling is CPU work), then each is timed alone from
+that cache. :func:`breakdown` splits a training step's time into physics,
+hook, filter, policy and wrappers, and the learner. Nothing here is a test:
+speed targets are reported, not asserted.
 """
 
 from __future__ import annotations

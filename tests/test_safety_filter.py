@@ -33,13 +33,16 @@ def room():
                                    threshold=0.5, horizon=20)
     filtered.jit_step = jax.jit(filtered.step)  # compiled once for the module
     filtered.jit_filter = jax.jit(filtered.filter)
+    # Eager MJX dispatches op by op (seconds each on a CPU): jit what the tests call.
+    env.jit_reset, env.jit_place = jax.jit(env.reset), jax.jit(env.place)
+    env.jit_reset_at = jax.jit(env.reset_at)
     return env, model, filtered, hole
 
 
 def _drive(env, filtered, xy, yaw, action, steps=200):
     """Drives one robot with a constant proposal through the filter."""
-    s0 = env.place(env.reset_at(jax.random.PRNGKey(0), jnp.asarray(xy, jnp.float32)),
-                   jnp.array([xy[0], xy[1], yaw], jnp.float32))
+    s0 = env.jit_place(env.jit_reset_at(jax.random.PRNGKey(0), jnp.asarray(xy, jnp.float32)),
+                       jnp.array([xy[0], xy[1], yaw], jnp.float32))
     s = jax.tree_util.tree_map(lambda a: a[None], s0)
     s.metrics["filter_intervened"] = jnp.zeros(1)
     step = filtered.jit_step
@@ -55,21 +58,22 @@ def _drive(env, filtered, xy, yaw, action, steps=200):
 def test_model_agrees_with_mjx(room):
     env, model, _, _ = room
     step, mstep = jax.jit(env.step), jax.jit(model.step)
+    brake, predict = jax.jit(model.brake), jax.jit(model.predict, static_argnums=3)
     rng = np.random.default_rng(0)
-    s = env.place(env.reset(jax.random.PRNGKey(1)), jnp.array([-2.0, 0.5, 0.3]))
+    s = env.jit_place(env.jit_reset(jax.random.PRNGKey(1)), jnp.array([-2.0, 0.5, 0.3]))
     q, v = s.pipeline_state.qpos, s.pipeline_state.qvel
     for a in rng.uniform(-1, 1, (20, 2)).astype(np.float32):
         s, (q, v) = step(s, jnp.asarray(a)), mstep(q, v, jnp.asarray(a))
     assert float(jnp.linalg.norm(q[:2] - s.pipeline_state.qpos[:2])) < 0.01
     # Braking from speed: the model's stopping point within 1 cm of MJX's.
-    s = env.place(s, jnp.array([-4.0, 0.5, 0.0]))
+    s = env.jit_place(s, jnp.array([-4.0, 0.5, 0.0]))
     for _ in range(25):
         s = step(s, jnp.array([1.0, 0.0]))
     q, v = s.pipeline_state.qpos, s.pipeline_state.qvel
     assert float(jnp.linalg.norm(v[:2])) > 0.8
-    path = model.predict(q, v, model.brake(q, v), 20)
+    path = predict(q, v, brake(q, v), 20)
     for _ in range(20):
-        s = step(s, model.brake(s.pipeline_state.qpos, s.pipeline_state.qvel))
+        s = step(s, brake(s.pipeline_state.qpos, s.pipeline_state.qvel))
     assert float(jnp.linalg.norm(path[-1] - s.pipeline_state.qpos[:2])) < 0.01
 
 
@@ -94,8 +98,8 @@ def test_a_robot_driven_past_the_hole_is_not_touched(room):
 
 def test_the_intervention_metric_counts_each_replaced_action(room):
     env, _, filtered, _ = room
-    s0 = env.place(env.reset(jax.random.PRNGKey(0)),
-                   jnp.array([*env.maze.start_xy, 0.0], jnp.float32))
+    s0 = env.jit_place(env.jit_reset(jax.random.PRNGKey(0)),
+                       jnp.array([*env.maze.start_xy, 0.0], jnp.float32))
     s = jax.tree_util.tree_map(lambda a: a[None], s0)
     s.metrics["filter_intervened"] = jnp.zeros(1)
     step, filt = filtered.jit_step, filtered.jit_filter

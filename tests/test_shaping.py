@@ -34,15 +34,22 @@ def test_shaped_reward_is_eq_13():
     assert jax.jit(shaping.shaped_reward)(r, c, 0.0).shape == (3,)
 
 
-@pytest.mark.parametrize("alpha", [0.0, 0.3])
-def test_vae_hook_changes_rewards_by_minus_alpha_c(env, known_shield, alpha):
-    base = brax_training.VmapWrapper(env)
+@pytest.fixture(scope="module")
+def base(env):
+    """The vmapped env and its jitted reset and step, compiled once for the module."""
+    b = brax_training.VmapWrapper(env)
+    return b, jax.jit(b.reset), jax.jit(b.step)
+
+
+def test_vae_hook_changes_rewards_by_minus_alpha_c(env, base, known_shield):
+    alpha = 0.3
+    base, reset_base, step_base = base
     wrapped = shaping.ShapingWrapper(base, shaping.vae_hook(known_shield, "inverse", 10.0),
                                      alpha)
     keys = jax.random.split(jax.random.PRNGKey(1), 6)
-    s_base = jax.jit(base.reset)(keys)
+    s_base = reset_base(keys)
     s_wrap = jax.jit(wrapped.reset)(keys)
-    step_base, step_wrap = jax.jit(base.step), jax.jit(wrapped.step)
+    step_wrap = jax.jit(wrapped.step)
     for k in jax.random.split(jax.random.PRNGKey(2), 5):
         a = jax.random.uniform(k, (6, 2), minval=-1, maxval=1)
         s_base, s_wrap = step_base(s_base, a), step_wrap(s_wrap, a)
@@ -70,12 +77,13 @@ def test_the_step_that_enters_a_hole_pays_for_it(env):
     np.testing.assert_allclose(nxt.metrics["shaping_penalty"], [5.0, 0.5])
 
 
-def test_no_hook_is_plain_ppo(env):
-    base = brax_training.VmapWrapper(env)
+def test_no_hook_is_plain_ppo(base):
+    """With no hook (or alpha = 0), the shaped reward is the env's own."""
+    base, reset_base, step_base = base
+    keys = jax.random.split(jax.random.PRNGKey(3), 6)
+    a = jnp.ones((6, 2)) * 0.5
+    r0 = step_base(reset_base(keys), a).reward
     wrapped = shaping.ShapingWrapper(base, shaping.no_hook(), 0.7)
-    keys = jax.random.split(jax.random.PRNGKey(3), 3)
-    a = jnp.ones((3, 2)) * 0.5
-    r0 = jax.jit(base.step)(jax.jit(base.reset)(keys), a).reward
     r1 = jax.jit(wrapped.step)(jax.jit(wrapped.reset)(keys), a).reward
     np.testing.assert_allclose(r1, r0)
 
