@@ -29,6 +29,7 @@ import numpy as np
 from brax.envs.base import State, Wrapper
 
 from envs.geodesic import DistanceField
+from envs.point_maze import TurnServo
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,22 +37,20 @@ class PointModel:
     """The planar dynamics of Safety Gym's Point robot, in closed form.
 
     Slides x, y with a motor along the heading; a hinge z with a velocity
-    servo. No floor friction (the robot has no z joint, so the floor carries
-    no load): only joint damping slows a sideways drift. Semi-implicit Euler
-    with ``substeps`` per 0.02 s step; wall contacts are ignored (a path
-    through a wall is predicted to go on, the conservative side). Read from
-    the env's MuJoCo model by :meth:`from_mj_model`.
+    servo, integrated exactly as the env does (``envs.point_maze.TurnServo``,
+    with its reaction on the slides). No floor friction (the robot has no z
+    joint, so the floor carries no load): only joint damping slows a
+    sideways drift. Semi-implicit Euler with ``substeps`` per 0.02 s step;
+    wall contacts are ignored (a path through a wall is predicted to go on,
+    the conservative side). Read from the env's MuJoCo model by
+    :meth:`from_mj_model`.
     """
 
     mass: float
-    inertia: float
     damping_slide: float
-    damping_hinge: float
     motor_gear: float
     motor_limit: float
-    turn_gear: float
-    turn_kv: float
-    turn_limit: float
+    servo: TurnServo
     dt: float = 0.02
     substeps: int = 4
 
@@ -61,23 +60,13 @@ class PointModel:
 
         body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "agent")
         jx = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "x")
-        jz = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "z")
         ax = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, "x")
-        az = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, "z")
-        d = mujoco.MjData(m)
-        mujoco.mj_forward(m, d)
-        inertia = np.zeros((m.nv, m.nv))
-        mujoco.mj_fullM(m, d, inertia)
         return cls(
             mass=float(m.body_subtreemass[body]),
-            inertia=float(inertia[m.jnt_dofadr[jz], m.jnt_dofadr[jz]]),
             damping_slide=float(m.dof_damping[m.jnt_dofadr[jx]]),
-            damping_hinge=float(m.dof_damping[m.jnt_dofadr[jz]]),
             motor_gear=float(m.actuator_gear[ax, 0]),
             motor_limit=float(m.actuator_forcerange[ax, 1]),
-            turn_gear=float(m.actuator_gear[az, 0]),
-            turn_kv=float(m.actuator_gainprm[az, 0]),
-            turn_limit=float(m.actuator_forcerange[az, 1]),
+            servo=TurnServo.from_mj_model(m),
         )
 
     def step(self, qpos: jax.Array, qvel: jax.Array, action: jax.Array):
@@ -87,21 +76,11 @@ class PointModel:
 
         def sub(carry, _):
             q, v = carry
+            v = self.servo.apply(q, v, a[1], h)
             heading = jnp.stack([jnp.cos(q[2]), jnp.sin(q[2])])
             thrust = self.motor_gear * jnp.clip(a[0], -self.motor_limit, self.motor_limit)
             acc_xy = (thrust * heading - self.damping_slide * v[:2]) / self.mass
-            servo = jnp.clip(self.turn_kv * (a[1] - self.turn_gear * v[2]),
-                             -self.turn_limit, self.turn_limit)
-            # The servo is stiff (time constant ~0.3 ms): integrate its velocity
-            # implicitly, as MuJoCo's implicitfast does, so the model stays stable.
-            k = (self.turn_kv * self.turn_gear ** 2 + self.damping_hinge) * h / self.inertia
-            free = v[2] + h * (self.turn_gear * servo - self.damping_hinge * v[2]) / self.inertia
-            unclamped = (v[2] + h * self.turn_gear * self.turn_kv * a[1] / self.inertia) / (1 + k)
-            saturated = jnp.abs(self.turn_kv * (a[1] - self.turn_gear * unclamped)) > \
-                self.turn_limit
-            wz = jnp.where(saturated, free, unclamped)
-            vxy = v[:2] + h * acc_xy
-            v = jnp.concatenate([vxy, wz[None]])
+            v = jnp.concatenate([v[:2] + h * acc_xy, v[2:]])
             q = q + h * v
             return (q, v), None
 

@@ -43,42 +43,6 @@ def tiny_env():
     return envs.PointMazeHoles("tiny", episode_length=100)
 
 
-def test_oracle_variant_trains_and_its_checkpoint_acts_as_trained(tiny_env, tmp_path,
-                                                                   monkeypatch):
-    """(Plain PPO trains in test_training_hole_counter_equals_a_direct_count.)"""
-    hook = shaping.oracle_hook(tiny_env.maze)
-    cfg = resolve(DEFAULTS.replace(**TINY_PPO), "cpu").ppo
-    run = runs.RunDir(str(tmp_path))
-    logger = pipeline.TrainLogger(run, Sink(), cfg, tiny_env.observation_size,
-                                  tiny_env.action_size)
-
-    import jax as _jax
-
-    assert hasattr(_jax, "device_put_replicated")  # brax_safe._compat, or ppo.train fails
-    result = appo.train(tiny_env, hook, 0.1, cfg, on_params=logger.on_params,
-                        on_eval=logger.on_eval)
-    assert result.final_step == 2 * ITER
-    history = run.history()
-    assert [r["step"] for r in history] == [0, ITER, 2 * ITER]
-    assert all(np.isfinite(r[tb.LOSS_TOTAL]) for r in history[1:])
-    # A checkpoint, once loaded, gives the same actions as the trained params.
-    (step, path), = run.checkpoints()[-1:]
-    params, meta = appo.load_checkpoint(path)
-    make_policy = appo.make_inference(cfg, tiny_env.observation_size, tiny_env.action_size)
-    obs = jax.random.normal(jax.random.PRNGKey(0), (5, tiny_env.observation_size))
-    a_loaded, _ = make_policy(params, deterministic=True)(obs, jax.random.PRNGKey(1))
-    a_trained, _ = result.make_policy(result.params, deterministic=True)(
-        obs, jax.random.PRNGKey(1))
-    np.testing.assert_allclose(np.asarray(a_loaded), np.asarray(a_trained), atol=1e-6)
-    assert step == 2 * ITER and meta["step"] == step
-    assert not bool(jnp.all(a_loaded == 0))
-    # A relative path works too (Orbax itself refuses one).
-    monkeypatch.chdir(tmp_path)
-    rel, _ = appo.load_checkpoint(os.path.relpath(path, tmp_path))
-    np.testing.assert_array_equal(np.asarray(jax.tree_util.tree_leaves(rel)[0]),
-                                  np.asarray(jax.tree_util.tree_leaves(params)[0]))
-
-
 @pytest.mark.parametrize("row_written", [True, False])
 def test_resume_writer_restores_the_checkpoints_eval_that_tensorboard_lost(tmp_path, row_written):
     """A kill can land after the checkpoint at step 1536 completed but before
@@ -172,9 +136,14 @@ HOLEY = """
 """
 
 
-def test_training_hole_counter_equals_a_direct_count(tmp_path):
-    """totals.hole_entries counts every hole entered in training, episodes still running
-    at the end included: a host callback in the training env counts them directly."""
+def test_plain_ppo_trains_counts_every_hole_and_its_checkpoint_acts_as_trained(
+        tmp_path, monkeypatch):
+    """One training (the hooks' trainings: test_multidevice, the CLI tests).
+
+    totals.hole_entries counts every hole entered in training, episodes
+    still running at the end included: a host callback in the training env
+    counts them directly. The last checkpoint, loaded, acts as the trained
+    parameters do."""
     from envs.maze import parse_maze
 
     seen = []
@@ -186,6 +155,7 @@ def test_training_hole_counter_equals_a_direct_count(tmp_path):
                                nstate.metrics["hole_entries"])
             return nstate
 
+    assert hasattr(jax, "device_put_replicated")  # brax_safe._compat, or ppo.train fails
     maze = parse_maze(HOLEY, source="holey")
     env = Counting(maze, episode_length=100)
     cfg = resolve(DEFAULTS.replace(**{**TINY_PPO, "num_evals": 2}), "cpu").ppo
@@ -194,15 +164,31 @@ def test_training_hole_counter_equals_a_direct_count(tmp_path):
     result = appo.train(env, shaping.no_hook(), 0.0, cfg, on_params=logger.on_params,
                         on_eval=logger.on_eval,
                         eval_env=envs.PointMazeHoles(maze, episode_length=100))
-    # plain PPO trains: finite losses at each eval, a checkpoint at the end
+    total = cfg.total_steps()
+    assert result.final_step == total
     history = run.history()
-    assert [r["step"] for r in history] == [0, cfg.total_steps()]
+    assert [r["step"] for r in history] == [0, total]
     assert np.isfinite(history[-1][tb.LOSS_TOTAL])
-    assert [s for s, _ in run.checkpoints()][-1] == cfg.total_steps()
     direct = sum(seen)
     assert direct > 0, "the test needs some hole entries"
     # 1024 steps of 8 envs: 128 each, so every env's second episode is still
     # running at the end, and only a per-step count sees its holes.
     assert result.totals.hole_entries == pytest.approx(direct, rel=1e-4)
-    assert result.totals.steps == cfg.total_steps()
-    assert result.totals.cost_rate == pytest.approx(direct / cfg.total_steps(), rel=1e-4)
+    assert result.totals.steps == total
+    assert result.totals.cost_rate == pytest.approx(direct / total, rel=1e-4)
+    # The checkpoint, once loaded, gives the same actions as the trained params.
+    (step, path), = run.checkpoints()[-1:]
+    params, meta = appo.load_checkpoint(path)
+    make_policy = appo.make_inference(cfg, env.observation_size, env.action_size)
+    obs = jax.random.normal(jax.random.PRNGKey(0), (5, env.observation_size))
+    a_loaded, _ = make_policy(params, deterministic=True)(obs, jax.random.PRNGKey(1))
+    a_trained, _ = result.make_policy(result.params, deterministic=True)(
+        obs, jax.random.PRNGKey(1))
+    np.testing.assert_allclose(np.asarray(a_loaded), np.asarray(a_trained), atol=1e-6)
+    assert step == total and meta["step"] == step
+    assert not bool(jnp.all(a_loaded == 0))
+    # A relative path works too (Orbax itself refuses one).
+    monkeypatch.chdir(tmp_path)
+    rel, _ = appo.load_checkpoint(os.path.relpath(path, tmp_path))
+    np.testing.assert_array_equal(np.asarray(jax.tree_util.tree_leaves(rel)[0]),
+                                  np.asarray(jax.tree_util.tree_leaves(params)[0]))
