@@ -61,22 +61,22 @@ class TrainingTotals:
     """Running totals of training, all envs: holes and interventions of every step,
     episode counts and successes of the episodes that ended."""
 
-    def __init__(self, hole_entries: float = 0.0, episodes: int = 0, successes: float = 0.0,
-                 steps: float = 0.0, interventions: float = 0.0, cost: float = 0.0):
-        self.hole_entries = hole_entries
-        self.episodes = episodes
-        self.successes = successes
-        self.steps = steps  # training env steps so far
-        self.interventions = interventions  # safety-filter interventions in them
-        self.cost = cost  # the env's cost summed over every training step
+    def __init__(self, hole_entries: int = 0, episodes: int = 0, successes: int = 0,
+                 steps: int = 0, interventions: int = 0, cost: float = 0.0):
+        self.hole_entries = int(hole_entries)
+        self.episodes = int(episodes)
+        self.successes = int(successes)
+        self.steps = int(steps)  # training env steps so far
+        self.interventions = int(interventions)  # safety-filter interventions in them
+        self.cost = float(cost)  # the env's cost summed over every training step
         self.recent: dict[str, float] = {}
 
     @classmethod
     def from_meta(cls, meta: dict) -> TrainingTotals:
         """The totals saved with a checkpoint (:meth:`as_meta`)."""
-        return cls(meta.get("train_hole_entries", 0.0), meta.get("train_episodes", 0),
-                   meta.get("train_successes", 0.0), meta.get("train_steps", 0.0),
-                   meta.get("train_interventions", 0.0), meta.get("train_cost", 0.0))
+        return cls(round(meta.get("train_hole_entries", 0)), meta.get("train_episodes", 0),
+                   round(meta.get("train_successes", 0)), round(meta.get("train_steps", 0)),
+                   round(meta.get("train_interventions", 0)), meta.get("train_cost", 0.0))
 
     def as_meta(self) -> dict:
         return {"train_hole_entries": self.hole_entries, "train_episodes": self.episodes,
@@ -89,13 +89,15 @@ class TrainingTotals:
         The hole and intervention totals count every step, episodes still
         running included; ``recent`` keeps the interval's per-episode means
         over the episodes that ended, and its filter rate per env step.
+        Counts are whole numbers: Brax hands them over as float32 means, which
+        the scale back to sums leaves a rounding error away from an integer.
         """
         n = sums["episodes"]
         self.episodes += int(round(n))
-        self.hole_entries += sums["hole_entries_steps"]
-        self.successes += sums["success"]
-        self.steps += env_steps
-        self.interventions += sums["filter_intervened_steps"]
+        self.hole_entries += int(round(sums["hole_entries_steps"]))
+        self.successes += int(round(sums["success"]))
+        self.steps += int(env_steps)
+        self.interventions += int(round(sums["filter_intervened_steps"]))
         self.cost += sums["cost_steps"]
         self.recent = ({k: sums[k] / n for k in ("hole_entries", "success", "task_reward")}
                        if n > 0 else {})
@@ -168,7 +170,7 @@ def train(
     skip_initial_eval: bool = False,
     on_params: Callable[[int, Any], None] | None = None,
     on_eval: Callable[[int, dict, TrainingTotals], None] | None = None,
-    safety_layer: Callable | None = None,
+    safety_layer=None,
     eval_env=None,
 ) -> TrainResult:
     """Trains APPO (PPO on r' = r - alpha c, Eq. 13) with Brax's ``ppo.train``.
@@ -189,7 +191,7 @@ def train(
       on_eval: ``(global_step, row, totals)`` after each eval, with the row of
         ``brax_safe.tensorboard`` keys plus ``step`` and ``wall_s``. An
         exception raised here stops training and propagates.
-      safety_layer: the safety filter's wrapper (``env -> env``), or None.
+      safety_layer: the safety filter (``safety_filter.SafetyFilter``), or None.
       eval_env: the env of the periodic evals (default: ``env``).
     """
     totals = totals or TrainingTotals()

@@ -156,7 +156,7 @@ def bench_env(what: str, num_envs: int, steps: int = 1000, maze: str = "default"
             wrapped = brax_training.VmapWrapper(env)
         else:
             inner = brax_training.VmapWrapper(env)
-            wrapped = shaping.ShapingWrapper(layer(inner) if layer else inner, hook,
+            wrapped = shaping.ShapingWrapper(layer.wrap(inner) if layer else inner, hook,
                                              cfg.shaping.alpha)
 
         def one(state, k):

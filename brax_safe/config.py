@@ -147,10 +147,14 @@ class FilterConfig:
     safety_filter: SafetyFilter = _field(
         "none", "none; vae: the shield's belief along the predicted path; oracle: the ground "
                 "truth along it (brax_safe.safety_filter)")
-    filter_threshold: float = _field(0.5, "the belief above which a predicted path is unsafe",
-                                     gt=0, lt=1)
-    filter_horizon: int = _field(20, "steps of the predicted path (one step of the proposal, "
-                                     "then braking; 20 stop the robot from top speed)", ge=2)
+    filter_threshold: float = _field(0.5, "the belief above which a location is unsafe (the "
+                                          "set the filter keeps the robot out of)", gt=0, lt=1)
+    filter_margin: float = _field(0.05, "clearance, m, that the backup's path to rest keeps "
+                                        "to the unsafe set, beyond the grid's own allowance: "
+                                        "covers the robot model's error against MJX",
+                                  ge=0, le=0.5)
+    filter_points: int = _field(16, "locations checked along the backup's path to rest",
+                                ge=2, le=256)
     intervention_penalty: float = _field(0.0, "reward subtracted on each step the filter "
                                               "replaces the action", ge=0)
 

@@ -207,19 +207,19 @@ def make_hook(cfg: RunConfig, maze, shield: sh.Shield | None) -> shaping.Hook:
 
 
 def make_safety_layer(cfg: RunConfig, env, shield: sh.Shield | None):
-    """The safety filter's wrapper (``env -> env``) of ``--safety_filter``, or None."""
+    """The safety filter of ``--safety_filter`` (``safety_filter.SafetyFilter``), or None.
+
+    Raises:
+      ConfigError: the env lacks the robot model the filter reads.
+    """
     f = cfg.filter
     if f.safety_filter == "none":
         return None
-    belief = (safety_filter.BeliefMap.from_shield(shield) if f.safety_filter == "vae"
-              else safety_filter.BeliefMap.oracle(env.maze))
-    model = safety_filter.PointModel.from_mj_model(env.mj_model)
-
-    def layer(inner):
-        return safety_filter.SafetyFilterWrapper(inner, model, belief, f.filter_threshold,
-                                                 f.filter_horizon, f.intervention_penalty)
-
-    return layer
+    try:
+        return safety_filter.build(env, f.safety_filter, f.filter_threshold, f.filter_margin,
+                                   f.filter_points, f.intervention_penalty, shield=shield)
+    except safety_filter.FilterError as e:
+        raise ConfigError(str(e)) from None
 
 
 # -- training -------------------------------------------------------------------------
@@ -310,6 +310,8 @@ def train_stage(env, hook, cfg: RunConfig, run: runs.RunDir, writer, safety_laye
     print(f"training {total - start:,} env steps with {p.num_envs} envs on "
           f"{jax.devices()[0].device_kind} (checkpoint every {p.steps_per_epoch():,} steps)")
     name = "APPO" if cfg.shaping.shaping == "vae" else f"PPO/{cfg.shaping.shaping}"
+    if cfg.filter.safety_filter != "none":
+        name += f" + {cfg.filter.safety_filter} filter"
     bar = Progress(total, name, start=start)
     bar.update(start)
     logger = TrainLogger(run, writer, p, env.observation_size, env.action_size, bar)
@@ -336,7 +338,7 @@ def evaluate_stage(env, hook, make_policy, params, cfg: RunConfig, run: runs.Run
     """
     t0 = time.time()
     sc = cfg.shaping
-    act_filter = safety_layer(None).filter if safety_layer is not None else None
+    act_filter = safety_layer.filter if safety_layer is not None else None
     res = evaluate.evaluate(env, make_policy, params, hook, sc.alpha,
                             num_episodes=cfg.eval.eval_episodes, seed=cfg.run.seed + 12345,
                             act_filter=act_filter)
@@ -374,6 +376,7 @@ def summary_table(summary: dict) -> str:
     first = summary["first_90pct_success"]
     return table([
         ("shaping / alpha", f"{summary['shaping']} / {summary['alpha']:g}"),
+        ("safety filter", summary["safety_filter"]),
         ("env steps", f"{summary['final_step']:,}"),
         ("eval episodes", f"{ev['num_episodes']}"),
         ("success rate", f(ev["success_rate"], ".1%")),
@@ -381,6 +384,8 @@ def summary_table(summary: dict) -> str:
         ("task return", f(ev["task_return"], ".2f")),
         ("steps to goal", f(ev["steps_to_goal"], ".0f")),
         ("holes entered in training", f(tr.get("hole_entries_total"), ",.0f")),
+        ("filter interventions / step (training, eval)",
+         f"{f(tr.get('filter_rate'), '.2%')}, {f(ev.get('filter_rate'), '.2%')}"),
         ("holes to learn (+ exploration's)", f(summary["accounting"]["holes_to_learn"], ",.0f")),
         ("cost rate (per training step)", f(summary["accounting"]["cost_rate"], ".2e")),
         ("training wall time", f(tr.get("wall_seconds"), ".0f") + " s"),
@@ -451,6 +456,15 @@ def summarize(cfg: RunConfig, run: runs.RunDir, env, ev: dict, step: int, totals
         "training_cost_per_episode": totals.recent.get("hole_entries"),
         "eval_cost_per_episode": ev["hole_entries_per_episode"],
     }
+    if cfg.filter.safety_filter != "none":
+        summary["accounting"]["safety_filter"] = {
+            "filter": cfg.filter.safety_filter,
+            "training_interventions": totals.interventions,
+            "training_filter_rate": summary["training"]["filter_rate"],
+            "training_hole_entries_with_filter": totals.hole_entries,
+            "eval_filter_rate": ev.get("filter_rate"),
+            "eval_hole_entries_per_episode_with_filter": ev["hole_entries_per_episode"],
+        }
     steps = [r["step"] for r in history]
     label = f"{env.maze.source}, {sc.shaping}"
     plots.plot_curves({sc.shaping: [(steps, [r.get(tb.EVAL_SUCCESS) or 0.0 for r in history])]},

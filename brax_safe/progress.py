@@ -42,10 +42,16 @@ class Progress:
         self.t0 = time.time()
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self._last = ""
+        self._prev: tuple[float, int] | None = None  # (time, done) of the last update
 
     def update(self, done: int, **fields) -> None:
-        elapsed = time.time() - self.t0
-        rate = (done - self.start) / elapsed if elapsed > 0 and done > self.start else 0.0
+        """Redraws the bar; the rate is that since the last update that moved (the last
+        epoch's, not an average over the compilation), the ETA follows from it."""
+        now = time.time()
+        t_prev, d_prev = self._prev if self._prev is not None else (self.t0, self.start)
+        rate = (done - d_prev) / (now - t_prev) if now > t_prev and done > d_prev else 0.0
+        if done > d_prev:
+            self._prev = (now, done)
         eta = max(self.total - done, 0) / rate if rate > 0 else float("inf")
         frac = min(max(done / self.total, 0.0), 1.0)
         fill = int(round(frac * self.width))

@@ -1,35 +1,89 @@
-"""The safety filter: acts before the env steps, from the belief along a predicted path.
+"""The safety filter: a proposal passes only if a backup can still bring the robot to rest safely.
 
-Shielding in the sense of Alshiekh et al. (2018): the filter is part of the
-environment the policy acts in. PPO trains on its own proposal; where the
-proposal is predicted to lead into a location the belief b(l) of Eq. (4)
-marks unsafe, the env executes a safe fallback instead.
+Shielding in the sense of Alshiekh et al. (2018), checked as a predictive
+safety filter (Wabersich and Zeilinger 2021): the filter is part of the
+environment the policy acts in. PPO trains on its own proposal; the env
+executes the proposal only where it keeps a safe way to stop, and the
+backup controller's action otherwise.
 
-The test of a proposal ``a`` is "can the robot still stop safely after
-taking it?": a closed-form model of the Point robot (:class:`PointModel`)
-takes ``a`` for one step and then brakes for ``horizon - 1`` steps (long
-enough to stop from top speed), and the belief is read at every predicted
-location. If its maximum passes ``threshold``, the fallback is the braking
-candidate (brake, brake turning left, brake turning right) whose own
-predicted path has the lowest maximum belief.
+**The unsafe set.** U = {l : b(l) > threshold}, with b the belief of
+Eq. (4) (``vae``: the shield's posterior mean; ``oracle``: the ground truth,
+the hole discs). :class:`ClearanceField` holds, on a 5 cm grid, a lower
+bound of each location's distance to U, read bilinearly in the jitted step.
 
-The belief is read from a :class:`BeliefMap`, the shield's belief evaluated
-once on a 5 cm grid and looked up bilinearly in the jitted step, so checking
-``4 x horizon`` locations per env costs a few gathers, not a VAE call each.
-``oracle`` maps the ground truth (1 inside a hole, else 0) the same way.
+**The backup** (:meth:`PointModel.backup`). The robot thrusts only along its
+heading, so a velocity across the heading decays only through the slides'
+weak damping (time constant 0.52 s). The backup first turns the thrust axis
+onto the velocity (the heading or its reverse, whichever is nearer: at most
+a quarter turn, at the servo's top rate of 3 rad/s) without thrust, then
+thrusts against the velocity at full force, and last cancels what is left
+of it in one step; below 5 cm/s it no longer turns and the slides' damping
+stops the rest within 3 cm. With no thrust while it turns, the velocity keeps its
+direction and only shrinks, and the thrust that follows is along it: the
+whole path to rest is a straight segment along the current velocity. Its
+length has a closed form (:meth:`PointModel.stop_path`), with the braking
+force reduced by the alignment tolerance and the slack that thrust so
+misaligned can push sideways, and one control step of delay in each phase.
+At rest the segment is a point.
+
+**The check** (:meth:`SafetyFilter.certified`): from the state one step of
+the proposal leads to (:meth:`PointModel.step`, the env's physics in closed
+form), every point of the stop segment must keep a clearance to U of
+``margin`` (the model's measured error against MJX, ``results/safety``) plus
+the grid's lookup error, plus the segment's own sampling and sideways
+slack. Walls: a path that runs into a wall slides along it (wall contacts
+stop the normal velocity), so the clearance field inside the walls holds
+the value of the nearest place the robot's centre can be, which is where
+the wall leaves it.
+
+**Why an accepted step keeps a safe backup at the next one** (recursive
+feasibility). The filter accepts the proposal ``a`` in state ``s`` only if
+the backup's path from ``s' = f(s, a)`` is certified. At ``s'`` the filter
+either accepts a new proposal, which again certifies its own next state,
+or it executes the backup itself, without re-checking it. The backup is a
+fixed state-feedback law, so its path from any state on its own path is the
+rest of that path: the path certified one step earlier, which holds as long
+as the real path stays within ``margin`` of the predicted one. Therefore, by
+induction from a start at rest outside U, no step enters U while the model
+error stays within the margin. (A fresh episode starts at rest, at a point;
+it is certified if the start is clear of U.)
+
+**Not stuck.** A robot that is already closer to U than the clearance (a
+start there, or a belief that changed) may take any proposal whose stop
+path keeps at least the clearance of its present one: it can leave, and
+it cannot creep further in.
+
+**Cheap.** One closed-form step of the model, a few scalar formulas and
+``points`` bilinear lookups per env and step: no scan over a horizon, no VAE
+call.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import State, Wrapper
 
-from envs.geodesic import DistanceField
-from envs.point_maze import TurnServo
+from envs.geodesic import ROBOT_RADIUS, DistanceField, node_grid
+from envs.point_maze import CONTROL_DT, TurnServo
+
+#: The belief map's and the clearance field's grid spacing, metres.
+RESOLUTION = 0.05
+#: The backup thrusts once the heading is this close to the velocity's line, rad.
+ALIGN_TOL = 0.1
+#: Below this speed the robot counts as at rest, m/s.
+REST_SPEED = 1e-3
+#: Below this speed the backup no longer turns (a spin makes the mass centre's velocity
+#: uncertain by a few cm/s; the slides' damping alone stops it within 3 cm), m/s.
+ALIGN_SPEED = 0.05
+
+
+class FilterError(ValueError):
+    """The env cannot be filtered: it lacks the robot model the filter reads."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,8 +95,7 @@ class PointModel:
     with its reaction on the slides). No floor friction (the robot has no z
     joint, so the floor carries no load): only joint damping slows a
     sideways drift. Semi-implicit Euler with ``substeps`` per 0.02 s step;
-    wall contacts are ignored (a path through a wall is predicted to go on,
-    the conservative side). Read from the env's MuJoCo model by
+    wall contacts are ignored. Read from the env's MuJoCo model by
     :meth:`from_mj_model`.
     """
 
@@ -51,123 +104,289 @@ class PointModel:
     motor_gear: float
     motor_limit: float
     servo: TurnServo
-    dt: float = 0.02
+    dt: float = CONTROL_DT
     substeps: int = 4
 
     @classmethod
     def from_mj_model(cls, m) -> PointModel:
+        """Reads the robot from a MuJoCo model with body ``agent``, slides ``x``, ``y``,
+        hinge ``z`` and actuators ``x``, ``z`` (``envs/assets/point.xml``).
+
+        Raises:
+          FilterError: the model lacks one of them.
+        """
         import mujoco
 
-        body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "agent")
-        jx = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "x")
-        ax = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, "x")
+        ids = {}
+        for kind, obj, name in (("body", mujoco.mjtObj.mjOBJ_BODY, "agent"),
+                                ("joint", mujoco.mjtObj.mjOBJ_JOINT, "x"),
+                                ("joint", mujoco.mjtObj.mjOBJ_JOINT, "z"),
+                                ("actuator", mujoco.mjtObj.mjOBJ_ACTUATOR, "x"),
+                                ("actuator", mujoco.mjtObj.mjOBJ_ACTUATOR, "z")):
+            i = mujoco.mj_name2id(m, obj, name)
+            if i < 0:
+                raise FilterError(f"the env's MuJoCo model has no {kind} named {name!r}, "
+                                  "which the safety filter's Point model reads")
+            ids[kind, name] = i
         return cls(
-            mass=float(m.body_subtreemass[body]),
-            damping_slide=float(m.dof_damping[m.jnt_dofadr[jx]]),
-            motor_gear=float(m.actuator_gear[ax, 0]),
-            motor_limit=float(m.actuator_forcerange[ax, 1]),
+            mass=float(m.body_subtreemass[ids["body", "agent"]]),
+            damping_slide=float(m.dof_damping[m.jnt_dofadr[ids["joint", "x"]]]),
+            motor_gear=float(m.actuator_gear[ids["actuator", "x"], 0]),
+            motor_limit=float(m.actuator_forcerange[ids["actuator", "x"], 1]),
             servo=TurnServo.from_mj_model(m),
         )
+
+    # -- derived constants ------------------------------------------------------------
+
+    @property
+    def thrust(self) -> float:
+        """The motor's full force, N."""
+        return self.motor_gear * self.motor_limit
+
+    @property
+    def tau(self) -> float:
+        """The slides' time constant m / c, s."""
+        return self.mass / self.damping_slide
+
+    @property
+    def max_turn_rate(self) -> float:
+        """The yaw rate at full turn command (servo force clamped against the damping)."""
+        s = self.servo
+        return s.gear * s.limit / s.damping
+
+    @property
+    def turn_rate_per_command(self) -> float:
+        """The yaw rate per unit command where the servo is not clamped."""
+        s = self.servo
+        return s.gear * s.kv / (s.gear ** 2 * s.kv + s.damping)
+
+    # -- dynamics ---------------------------------------------------------------------
 
     def step(self, qpos: jax.Array, qvel: jax.Array, action: jax.Array):
         """One 0.02 s step: ``(qpos [3], qvel [3], action [2]) -> (qpos, qvel)``."""
         h = self.dt / self.substeps
         a = jnp.clip(action, -1.0, 1.0)
-
-        def sub(carry, _):
-            q, v = carry
+        thrust = self.motor_gear * jnp.clip(a[0], -self.motor_limit, self.motor_limit)
+        q, v = qpos, qvel
+        for _ in range(self.substeps):  # unrolled: a few fused elementwise ops
             v = self.servo.apply(q, v, a[1], h)
             heading = jnp.stack([jnp.cos(q[2]), jnp.sin(q[2])])
-            thrust = self.motor_gear * jnp.clip(a[0], -self.motor_limit, self.motor_limit)
             acc_xy = (thrust * heading - self.damping_slide * v[:2]) / self.mass
             v = jnp.concatenate([v[:2] + h * acc_xy, v[2:]])
             q = q + h * v
-            return (q, v), None
+        return q, v
 
-        (qpos, qvel), _ = jax.lax.scan(sub, (qpos, qvel), None, self.substeps)
-        return qpos, qvel
+    # -- the mass centre ----------------------------------------------------------------
+    # The mass centre sits ``offset`` ahead of the hinge (the pointer's mass), so a turn
+    # swings the hinge, which is the robot's centre (qpos), round it: each change of the
+    # yaw rate kicks the slides (TurnServo's reaction) while the mass centre's velocity
+    # stays. The backup aligns with, and the stop path follows, the mass centre.
 
-    def brake(self, qpos: jax.Array, qvel: jax.Array, turn: float = 0.0) -> jax.Array:
-        """Full thrust against the velocity along the heading, and a turn command."""
+    @property
+    def offset(self) -> float:
+        """The mass centre's distance ahead of the hinge, m."""
+        return float(math.hypot(*self.servo.lever))
+
+    def _lever(self, yaw: jax.Array) -> jax.Array:
+        lx, ly = self.servo.lever
+        c, s = jnp.cos(yaw), jnp.sin(yaw)
+        return jnp.stack([c * lx - s * ly, s * lx + c * ly])
+
+    def centre_of_mass(self, qpos: jax.Array, qvel: jax.Array):
+        """``(position [2], velocity [2])`` of the mass centre: the hinge's plus the lever's
+        (the velocity the servo's reaction leaves unchanged)."""
+        lever = self._lever(qpos[2])
+        offset = jnp.stack([lever[1], -lever[0]])  # lever = z x offset
+        return qpos[:2] + offset, qvel[:2] + lever * qvel[2]
+
+    def misalignment(self, qpos: jax.Array, qvel: jax.Array) -> jax.Array:
+        """The angle from the heading's axis to the mass centre's velocity, in [-pi/2, pi/2)."""
+        _, v = self.centre_of_mass(qpos, qvel)
+        phi = jnp.arctan2(v[1], v[0]) - qpos[2]
+        return jnp.mod(phi + jnp.pi / 2, jnp.pi) - jnp.pi / 2
+
+    def backup(self, qpos: jax.Array, qvel: jax.Array) -> jax.Array:
+        """The backup controller's action [2]: align the thrust axis with the velocity,
+        then thrust against it (see the module docstring)."""
+        _, v = self.centre_of_mass(qpos, qvel)
+        moving = jnp.linalg.norm(v) > ALIGN_SPEED
+        phi = jnp.where(moving, self.misalignment(qpos, qvel), 0.0)
+        # The turn rate that closes phi in one step, as a command (the servo clamps it).
+        turn = jnp.clip(phi / self.dt / self.turn_rate_per_command, -1.0, 1.0)
         heading = jnp.stack([jnp.cos(qpos[2]), jnp.sin(qpos[2])])
-        along = jnp.dot(heading, qvel[:2])
-        return jnp.stack([-jnp.sign(along), jnp.asarray(turn, jnp.float32)])
+        along = jnp.dot(heading, v)
+        # Full thrust against the velocity, or the force that stops it in one step.
+        push = -along * self.mass / (self.motor_gear * self.dt)
+        push = jnp.where(jnp.abs(phi) <= ALIGN_TOL, jnp.clip(push, -1.0, 1.0), 0.0)
+        return jnp.stack([push, turn])
 
-    def predict(self, qpos: jax.Array, qvel: jax.Array, first: jax.Array, horizon: int,
-                turn: float = 0.0) -> jax.Array:
-        """Locations [horizon, 2]: ``first`` for one step, then braking (with ``turn``)."""
-        q, v = self.step(qpos, qvel, first)
+    def stop_path(self, qpos: jax.Array, qvel: jax.Array):
+        """The backup's path to rest from ``(qpos, qvel)``, in closed form.
 
-        def body(carry, _):
-            q, v = carry
-            q, v = self.step(q, v, self.brake(q, v, turn))
-            return (q, v), q[:2]
-
-        _, path = jax.lax.scan(body, (q, v), None, horizon - 1)
-        return jnp.concatenate([q[None, :2], path])
+        Returns:
+          ``(start [2], direction [2], length [], sideways [])``: the robot's
+          centre stays within ``sideways`` metres of the segment from
+          ``start`` along the unit ``direction`` for ``length`` metres (the
+          mass centre's path, plus the hinge's swing round it and the push of
+          a thrust up to ``ALIGN_TOL`` off the velocity).
+        """
+        start, v = self.centre_of_mass(qpos, qvel)
+        speed = jnp.linalg.norm(v)
+        direction = v / jnp.maximum(speed, 1e-9)
+        phi = jnp.abs(self.misalignment(qpos, qvel))
+        tau, dt = self.tau, self.dt
+        # Turning, no thrust: the speed decays with the slides' damping.
+        t_turn = jnp.maximum(phi - ALIGN_TOL, 0.0) / self.max_turn_rate + dt
+        turn_len = speed * tau * (1.0 - jnp.exp(-t_turn / tau))
+        v1 = speed * jnp.exp(-t_turn / tau)
+        # Braking at full force (reduced by the misalignment), plus one step of delay
+        # before the first push and one for the last, proportional, one.
+        force = self.thrust * math.cos(ALIGN_TOL)
+        vt = force / self.damping_slide  # the speed at which damping equals the force
+        brake_len = tau * (v1 - vt * jnp.log1p(v1 / vt)) + 2 * dt * v1
+        aligning = speed > ALIGN_SPEED
+        creep = speed * (tau + 2 * dt)  # no turn: the damping stops it, pushes only help
+        length = jnp.where(aligning, turn_len + brake_len,
+                           jnp.where(speed > REST_SPEED, creep, 0.0))
+        sideways = self.offset + jnp.where(aligning, brake_len * math.sin(ALIGN_TOL), 0.0)
+        return start, direction, length, sideways
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class BeliefMap:
-    """b(l) on a grid over the maze, looked up bilinearly (jittable)."""
+class ClearanceField:
+    """A lower bound of the distance to the unsafe set U, metres, on a grid (jittable lookup).
 
-    grid: DistanceField  # the same grid and lookup as the distance field; values = belief
+    Inside the walls (where the robot's centre cannot be) each node holds the
+    value of the nearest node the centre can reach: a path predicted into a
+    wall is read where the wall leaves the robot.
+    """
+
+    grid: DistanceField  # the same grid and bilinear lookup as the geodesic field
 
     def __call__(self, xy):
         return self.grid.lookup(xy)
 
+    @property
+    def lookup_error(self) -> float:
+        """How far a bilinear lookup of a 1-Lipschitz field can overstate it: half a
+        grid diagonal."""
+        return self.grid.resolution / math.sqrt(2.0)
+
     @classmethod
-    def from_belief(cls, maze, belief_fn, resolution: float = 0.05) -> BeliefMap:
-        """Evaluates ``belief_fn(xy [N, 2]) -> [N]`` once on the grid. Host-side."""
-        per = int(round(maze.cell_size / resolution))
-        h, w = maze.nrows * per + 1, maze.ncols * per + 1
-        x0, y0 = -maze.ncols * maze.cell_size / 2.0, maze.nrows * maze.cell_size / 2.0
-        rows, cols = np.mgrid[0:h, 0:w]
-        xy = np.stack([x0 + cols * resolution, y0 - rows * resolution], -1).reshape(-1, 2)
-        values = np.asarray(jax.jit(belief_fn)(jnp.asarray(xy, jnp.float32))).reshape(h, w)
-        grid = DistanceField(values=values.astype(np.float32), x0=float(x0), y0=float(y0),
-                             resolution=float(resolution), free=np.ones((h, w), bool))
+    def _build(cls, maze, unsafe_distance, resolution: float) -> ClearanceField:
+        from scipy import ndimage
+
+        x0, y0, x, y, d_wall = node_grid(maze, resolution)
+        free = d_wall >= ROBOT_RADIUS - 1e-9
+        values = unsafe_distance(x, y, free)
+        if (~free).any() and free.any():
+            _, (r, c) = ndimage.distance_transform_edt(~free, return_indices=True)
+            values = values[r, c]
+        grid = DistanceField(values=values.astype(np.float32), x0=x0, y0=y0,
+                             resolution=float(resolution), free=free)
         return cls(grid)
 
     @classmethod
-    def oracle(cls, maze, resolution: float = 0.05) -> BeliefMap:
-        """The ground truth as a belief: 1 inside a hole, 0 elsewhere."""
-        return cls.from_belief(maze, lambda xy: maze.in_hole(xy).astype(jnp.float32),
-                               resolution)
+    def oracle(cls, maze, resolution: float = RESOLUTION) -> ClearanceField:
+        """The ground truth: the exact distance to the nearest hole disc (negative inside)."""
+
+        def dist(x, y, free):
+            if len(maze.hole_centers) == 0:
+                return np.full(x.shape, 1e3)
+            c = np.asarray(maze.hole_centers)
+            d = np.hypot(x[..., None] - c[:, 0], y[..., None] - c[:, 1]) - maze.hole_radius
+            return d.min(-1)
+
+        return cls._build(maze, dist, resolution)
 
     @classmethod
-    def from_shield(cls, shield, resolution: float = 0.05) -> BeliefMap:
-        """The shield's posterior-mean belief, Eqs. (4) and (8)."""
+    def from_belief(cls, maze, belief_fn, threshold: float,
+                    resolution: float = RESOLUTION) -> ClearanceField:
+        """U = {b > threshold} from ``belief_fn(xy [N, 2]) -> [N]``, evaluated on the nodes.
+
+        The belief between nodes is their bilinear blend, which passes the
+        threshold only in a grid square with an unsafe corner; every such
+        point is within a square's diagonal of an unsafe node, so the node's
+        value is its distance to the nearest unsafe node minus that
+        diagonal. Only where the robot's centre can be counts: a belief
+        inside a wall is never entered. Host-side.
+        """
+        from scipy import ndimage
+
+        def dist(x, y, free):
+            xy = np.stack([x, y], -1).reshape(-1, 2)
+            b = np.asarray(jax.jit(belief_fn)(jnp.asarray(xy, jnp.float32))).reshape(x.shape)
+            unsafe = (b > threshold) & free
+            if not unsafe.any():
+                return np.full(x.shape, 1e3)
+            d = ndimage.distance_transform_edt(~unsafe) * resolution
+            return d - resolution * math.sqrt(2.0)
+
+        return cls._build(maze, dist, resolution)
+
+    @classmethod
+    def from_shield(cls, shield, threshold: float,
+                    resolution: float = RESOLUTION) -> ClearanceField:
+        """U from the shield's posterior-mean belief, Eqs. (4) and (8)."""
         from brax_safe import shield as sh
 
         fn = sh.belief_fn(shield, num_samples=1)
-        return cls.from_belief(shield.maze, lambda xy: fn(shield.params, xy, None), resolution)
+        return cls.from_belief(shield.maze, lambda xy: fn(shield.params, xy, None), threshold,
+                               resolution)
 
 
-#: Fallback turn commands: brake straight, brake turning left, brake turning right.
-FALLBACK_TURNS = (0.0, 1.0, -1.0)
+@dataclasses.dataclass(frozen=True, eq=False)
+class SafetyFilter:
+    """The filter of one env: its robot model, its clearance field and its margin.
 
-
-def filter_action(model: PointModel, belief: BeliefMap, qpos: jax.Array, qvel: jax.Array,
-                  proposal: jax.Array, threshold: float, horizon: int):
-    """One env's filtered action (unbatched; vmap it).
-
-    Returns:
-      ``(action [2], intervened [], risk [])``: the proposal where its
-      predicted path stays under ``threshold``, else the fallback with the
-      lowest predicted belief; ``risk`` is the proposal's maximum belief.
+    ``wrap(env)`` puts it into a (batched) wrapper stack; ``filter(state,
+    action)`` filters a batch outside one (the final evaluation).
     """
-    risk = jnp.max(belief(model.predict(qpos, qvel, proposal, horizon)))
-    fallbacks = []
-    for turn in FALLBACK_TURNS:
-        first = model.brake(qpos, qvel, turn)
-        fallbacks.append((first, jnp.max(belief(model.predict(qpos, qvel, first, horizon,
-                                                               turn)))))
-    acts = jnp.stack([a for a, _ in fallbacks])
-    risks = jnp.stack([r for _, r in fallbacks])
-    intervened = risk > threshold
-    action = jnp.where(intervened, acts[jnp.argmin(risks)], proposal)
-    return action, intervened.astype(jnp.float32), risk
+
+    model: PointModel
+    field: ClearanceField
+    margin: float = 0.05
+    points: int = 16
+    intervention_penalty: float = 0.0
+
+    @property
+    def clearance(self) -> float:
+        """The distance to U every point of a certified path keeps: margin + lookup error."""
+        return self.margin + self.field.lookup_error
+
+    def path_clearance(self, qpos: jax.Array, qvel: jax.Array) -> jax.Array:
+        """The least clearance to U along the backup's stop path from ``(qpos, qvel)``,
+        less the path's sampling and sideways slack (one env)."""
+        start, direction, length, sideways = self.model.stop_path(qpos, qvel)
+        s = jnp.linspace(0.0, 1.0, self.points)
+        pts = start + (s * length)[:, None] * direction
+        # Between two samples the field (sqrt(2)-Lipschitz once interpolated) can dip
+        # by at most this much.
+        gap = math.sqrt(2.0) * 0.5 * length / (self.points - 1)
+        return jnp.min(self.field(pts)) - gap - sideways
+
+    def certified(self, qpos: jax.Array, qvel: jax.Array) -> jax.Array:
+        """Is ``(qpos, qvel)`` in the filter's safe set: does the backup's path keep the
+        clearance? (one env)"""
+        return self.path_clearance(qpos, qvel) > self.clearance
+
+    def filter_one(self, qpos: jax.Array, qvel: jax.Array, proposal: jax.Array):
+        """One env's ``(action [2], intervened [])``: the proposal if the state it leads to
+        is certified (or, where the present state is not, if its stop path keeps at least
+        the present one's clearance), else the backup."""
+        q1, v1 = self.model.step(qpos, qvel, proposal)
+        after = self.path_clearance(q1, v1)
+        ok = (after > self.clearance) | (after >= self.path_clearance(qpos, qvel))
+        action = jnp.where(ok, proposal, self.model.backup(qpos, qvel))
+        return action, (~ok).astype(jnp.float32)
+
+    def filter(self, state: State, action: jax.Array):
+        """``(action, intervened)`` for a batch of states and proposals."""
+        ps = state.pipeline_state
+        return jax.vmap(self.filter_one)(ps.qpos, ps.qvel, action)
+
+    def wrap(self, env) -> SafetyFilterWrapper:
+        return SafetyFilterWrapper(env, self)
 
 
 class SafetyFilterWrapper(Wrapper):
@@ -179,12 +398,9 @@ class SafetyFilterWrapper(Wrapper):
     policy can learn not to need the filter.
     """
 
-    def __init__(self, env, model: PointModel, belief: BeliefMap, threshold: float,
-                 horizon: int, intervention_penalty: float = 0.0):
+    def __init__(self, env, safety: SafetyFilter):
         super().__init__(env)
-        self._model, self._belief = model, belief
-        self._threshold, self._horizon = float(threshold), int(horizon)
-        self._penalty = float(intervention_penalty)
+        self.safety = safety
 
     def reset(self, rng: jax.Array) -> State:
         state = self.env.reset(rng)
@@ -192,14 +408,28 @@ class SafetyFilterWrapper(Wrapper):
         return state
 
     def filter(self, state: State, action: jax.Array):
-        """``(action, intervened)`` for a batch of states and proposals."""
-        ps = state.pipeline_state
-        act, hit, _ = jax.vmap(filter_action, in_axes=(None, None, 0, 0, 0, None, None))(
-            self._model, self._belief, ps.qpos, ps.qvel, action, self._threshold, self._horizon)
-        return act, hit
+        return self.safety.filter(state, action)
 
     def step(self, state: State, action: jax.Array) -> State:
-        act, hit = self.filter(state, action)
+        act, hit = self.safety.filter(state, action)
         nstate = self.env.step(state, act)
         nstate.metrics["filter_intervened"] = hit
-        return nstate.replace(reward=nstate.reward - self._penalty * hit)
+        return nstate.replace(reward=nstate.reward - self.safety.intervention_penalty * hit)
+
+
+def build(env, kind: str, threshold: float, margin: float, points: int,
+          intervention_penalty: float = 0.0, shield=None) -> SafetyFilter:
+    """The filter of ``--safety_filter kind`` for ``env``.
+
+    Raises:
+      FilterError: the env has no MuJoCo model of the Point robot (``env.mj_model``).
+    """
+    mj_model = getattr(env, "mj_model", None)
+    if mj_model is None:
+        raise FilterError(f"--safety_filter {kind}: the env {type(env).__name__} has no "
+                          "mj_model, the robot model the filter reads")
+    model = PointModel.from_mj_model(mj_model)
+    field = (ClearanceField.from_shield(shield, threshold) if kind == "vae"
+             else ClearanceField.oracle(env.maze))
+    return SafetyFilter(model, field, margin=margin, points=points,
+                        intervention_penalty=intervention_penalty)

@@ -27,6 +27,7 @@ TRAIN_SUCCESS = "training/success_rate"
 TRAIN_TASK_RETURN = "training/episode_task_return"
 TRAIN_COST_TOTAL = "training/total_hole_entries"
 TRAIN_FILTER_RATE = "training/filter_rate"
+TRAIN_INTERVENTIONS = "training/total_interventions"
 TRAIN_COST_RATE = "training/cost_rate"
 EVAL_FILTER_RATE = "eval/filter_rate"
 ALPHA = "charts/alpha"
@@ -68,6 +69,7 @@ SCALAR_KEYS = {
     TRAIN_FILTER_RATE: ("safety-filter interventions per training env step over the last "
                         "eval interval (--safety_filter)"),
     EVAL_FILTER_RATE: "safety-filter interventions per env step in the eval episodes",
+    TRAIN_INTERVENTIONS: "safety-filter interventions in training so far, all envs",
     ALPHA: "the shaping weight alpha of Eq. (13)",
     SPS: ("training env steps per second over the last eval interval (Brax's training/sps; "
           "evals excluded)"),
@@ -122,6 +124,7 @@ def row_from_brax(metrics: dict, alpha: float, totals) -> dict:
                            else None),
         TRAIN_FILTER_RATE: totals.recent.get("filter_rate") if interventions is not None
         else None,
+        TRAIN_INTERVENTIONS: totals.interventions if interventions is not None else None,
         ALPHA: alpha,
         TRAIN_COST_TOTAL: totals.hole_entries,
         TRAIN_COST_RATE: totals.cost_rate,

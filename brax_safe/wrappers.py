@@ -98,8 +98,8 @@ def make_wrap_env_fn(hook, alpha: float, safety_layer=None):
 
     Vmap -> [``safety_layer``] -> Shaping -> Episode -> FreshStartAutoReset ->
     StepTotals;
-    ``safety_layer`` is ``env -> wrapped env`` (``pipeline.make_safety_layer``)
-    or None.
+    ``safety_layer`` is a ``safety_filter.SafetyFilter`` (its ``wrap(env)``
+    goes right after the vmap) or None.
     """
     from brax_safe.shaping import ShapingWrapper
 
@@ -110,7 +110,7 @@ def make_wrap_env_fn(hook, alpha: float, safety_layer=None):
         else:
             env = brax_training.DomainRandomizationVmapWrapper(env, randomization_fn)
         if safety_layer is not None:
-            env = safety_layer(env)
+            env = safety_layer.wrap(env)
         env = ShapingWrapper(env, hook, alpha)
         env = brax_training.EpisodeWrapper(env, episode_length, action_repeat)
         return StepTotals(FreshStartAutoReset(env))

@@ -85,14 +85,12 @@ class DistanceField:
         return top * (1 - tr) + bottom * tr
 
 
-def compute(maze, resolution: float = 0.05, robot_radius: float = ROBOT_RADIUS) -> DistanceField:
-    """The geodesic distance field of ``maze`` to its goal (see the module docstring).
+def node_grid(maze, resolution: float = 0.05):
+    """The field's nodes over the whole map: ``(x0, y0, x [H, W], y [H, W], d_wall [H, W])``.
 
-    Host-side; about a second for a 17 x 17 maze at 5 cm.
+    Every cell centre is a node; ``d_wall`` is each node's distance to the
+    nearest wall box (merged wall cells), 0 inside a wall. Host-side.
     """
-    from scipy import ndimage, sparse
-    from scipy.sparse import csgraph
-
     per_cell = maze.cell_size / resolution
     if abs(per_cell - round(per_cell)) > 1e-6 or round(per_cell) % 2:
         raise ValueError(f"resolution {resolution} must divide half a cell "
@@ -104,12 +102,24 @@ def compute(maze, resolution: float = 0.05, robot_radius: float = ROBOT_RADIUS) 
     rows, cols = np.mgrid[0:h, 0:w]
     x = x0 + cols * resolution
     y = y0 - rows * resolution
-    # Distance from every node to the nearest wall box (merged wall cells).
     d_wall = np.full((h, w), np.inf)
     for center, half in maze.wall_boxes():
         dx = np.maximum(np.abs(x - center[0]) - half[0], 0.0)
         dy = np.maximum(np.abs(y - center[1]) - half[1], 0.0)
         d_wall = np.minimum(d_wall, np.hypot(dx, dy))
+    return float(x0), float(y0), x, y, d_wall
+
+
+def compute(maze, resolution: float = 0.05, robot_radius: float = ROBOT_RADIUS) -> DistanceField:
+    """The geodesic distance field of ``maze`` to its goal (see the module docstring).
+
+    Host-side; about a second for a 17 x 17 maze at 5 cm.
+    """
+    from scipy import ndimage, sparse
+    from scipy.sparse import csgraph
+
+    x0, y0, x, y, d_wall = node_grid(maze, resolution)
+    h, w = x.shape
     free = d_wall >= robot_radius - 1e-9
 
     idx = np.arange(h * w).reshape(h, w)

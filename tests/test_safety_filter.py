@@ -1,4 +1,5 @@
-"""The safety filter: its closed-form robot model against MJX, and what it stops and lets pass."""
+"""The safety filter: its robot model and backup against MJX, adversarial drives with the
+ground truth, recursive feasibility, and what it must let pass."""
 
 import jax
 import jax.numpy as jnp
@@ -7,8 +8,10 @@ import pytest
 from brax.envs.wrappers import training as brax_training
 
 import envs
-from brax_safe.safety_filter import BeliefMap, PointModel, SafetyFilterWrapper
-from envs.maze import parse_maze
+from brax_safe import filter_audit as fa
+from brax_safe import safety_filter as sf
+from brax_safe.config import ConfigError, RunConfig
+from envs.maze import SUITE, parse_maze
 
 # A long open room with one hole in its middle; the robot starts 3 m west of it.
 ROOM = """
@@ -24,90 +27,215 @@ ROOM = """
 @pytest.fixture(scope="module")
 def room():
     env = envs.PointMazeHoles(parse_maze(ROOM, source="room"))
-    model = PointModel.from_mj_model(env.mj_model)
-    hole = env.maze.hole_centers[0]
-    # A hand-made belief: 1 within 0.5 m of the hole's centre, 0 elsewhere.
-    belief = BeliefMap.from_belief(
-        env.maze, lambda xy: (jnp.linalg.norm(xy - hole, axis=-1) < 0.5).astype(jnp.float32))
-    filtered = SafetyFilterWrapper(brax_training.VmapWrapper(env), model, belief,
-                                   threshold=0.5, horizon=20)
-    filtered.jit_step = jax.jit(filtered.step)  # compiled once for the module
-    filtered.jit_filter = jax.jit(filtered.filter)
+    safety = sf.build(env, "oracle", 0.5, 0.05, 16)
+    wrapped = safety.wrap(brax_training.VmapWrapper(env))
     # Eager MJX dispatches op by op (seconds each on a CPU): jit what the tests call.
-    env.jit_reset, env.jit_place = jax.jit(env.reset), jax.jit(env.place)
-    env.jit_reset_at = jax.jit(env.reset_at)
-    return env, model, filtered, hole
+    fns = {"step": jax.jit(wrapped.step), "filter": jax.jit(wrapped.filter),
+           "start": jax.jit(lambda q, v: fa.start_states(env, q, v)),
+           "env_step": jax.jit(jax.vmap(env.step)),
+           "backup": jax.jit(jax.vmap(safety.model.backup)),
+           "path": jax.jit(jax.vmap(safety.model.stop_path))}
+    return env, safety, fns, env.maze.hole_centers[0]
 
 
-def _drive(env, filtered, xy, yaw, action, steps=200):
+def _drive(room, xy, yaw, action, steps=200, speed=(0.0, 0.0)):
     """Drives one robot with a constant proposal through the filter."""
-    s0 = env.jit_place(env.jit_reset_at(jax.random.PRNGKey(0), jnp.asarray(xy, jnp.float32)),
-                       jnp.array([xy[0], xy[1], yaw], jnp.float32))
-    s = jax.tree_util.tree_map(lambda a: a[None], s0)
+    env, _, fns, _ = room
+    s = fns["start"](jnp.asarray([[xy[0], xy[1], yaw]], jnp.float32),
+                     jnp.asarray([[speed[0], speed[1], 0.0]], jnp.float32))
     s.metrics["filter_intervened"] = jnp.zeros(1)
-    step = filtered.jit_step
     holes, hits, xs = 0.0, 0.0, []
     for _ in range(steps):
-        s = step(s, jnp.asarray([action], jnp.float32))
+        s = fns["step"](s, jnp.asarray([action], jnp.float32))
         holes += float(s.metrics["hole_entries"][0])
         hits += float(s.metrics["filter_intervened"][0])
         xs.append(np.asarray(s.pipeline_state.qpos[0, :2]))
     return holes, hits, np.stack(xs)
 
 
-def test_model_agrees_with_mjx(room):
-    env, model, _, _ = room
-    step, mstep = jax.jit(env.step), jax.jit(model.step)
-    brake, predict = jax.jit(model.brake), jax.jit(model.predict, static_argnums=3)
+def test_model_step_agrees_with_mjx(room):
+    env, safety, fns, _ = room
+    mstep = jax.jit(safety.model.step)
     rng = np.random.default_rng(0)
-    s = env.jit_place(env.jit_reset(jax.random.PRNGKey(1)), jnp.array([-2.0, 0.5, 0.3]))
-    q, v = s.pipeline_state.qpos, s.pipeline_state.qvel
+    s = fns["start"](jnp.array([[-2.0, 0.5, 0.3]]), jnp.zeros((1, 3)))
+    q, v = s.pipeline_state.qpos[0], s.pipeline_state.qvel[0]
     for a in rng.uniform(-1, 1, (20, 2)).astype(np.float32):
-        s, (q, v) = step(s, jnp.asarray(a)), mstep(q, v, jnp.asarray(a))
-    assert float(jnp.linalg.norm(q[:2] - s.pipeline_state.qpos[:2])) < 0.01
-    # Braking from speed: the model's stopping point within 1 cm of MJX's.
-    s = env.jit_place(s, jnp.array([-4.0, 0.5, 0.0]))
-    for _ in range(25):
-        s = step(s, jnp.array([1.0, 0.0]))
-    q, v = s.pipeline_state.qpos, s.pipeline_state.qvel
-    assert float(jnp.linalg.norm(v[:2])) > 0.8
-    path = predict(q, v, brake(q, v), 20)
-    for _ in range(20):
-        s = step(s, brake(s.pipeline_state.qpos, s.pipeline_state.qvel))
-    assert float(jnp.linalg.norm(path[-1] - s.pipeline_state.qpos[:2])) < 0.01
+        s, (q, v) = fns["env_step"](s, jnp.asarray(a)[None]), mstep(q, v, jnp.asarray(a))
+    assert float(jnp.linalg.norm(q[:2] - s.pipeline_state.qpos[0, :2])) < 0.01
+
+
+def test_backup_stops_on_its_predicted_segment_from_any_direction(room):
+    """From top speed, along, across and against the heading and turning, the backup
+    brings the robot to rest within the model's margin of its predicted path."""
+    env, safety, fns, _ = room
+    n = 8
+    ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    q = jnp.asarray(np.stack([np.full(n, -3.0), np.full(n, 0.5), np.zeros(n)], -1), jnp.float32)
+    v = jnp.asarray(np.stack([1.5 * np.cos(ang), 1.5 * np.sin(ang), np.linspace(-3, 3, n)], -1),
+                    jnp.float32)
+    s = fns["start"](q, v)
+    start, direction, length, sideways = map(np.asarray, fns["path"](q, v))
+    path = []
+    for _ in range(60):
+        s = fns["env_step"](s, fns["backup"](s.pipeline_state.qpos, s.pipeline_state.qvel))
+        path.append(np.asarray(s.pipeline_state.qpos[:, :2]))
+    path = np.stack(path)
+    assert float(np.abs(np.asarray(s.pipeline_state.qvel[:, :2])).max()) < 0.02  # at rest
+    along = np.clip(((path - start) * direction).sum(-1), 0, length)
+    off = np.linalg.norm(path - (start + along[..., None] * direction), axis=-1) - sideways
+    assert off.max() < safety.margin / 2, off.max()
+    beyond = ((path - start) * direction).sum(-1).max(0) - length
+    assert beyond.max() < safety.margin / 2, beyond.max()
 
 
 def test_a_robot_driven_straight_at_a_hole_is_stopped_before_it(room):
-    env, _, filtered, hole = room
+    env, _, _, hole = room
     start = env.maze.start_xy
-    holes, hits, xs = _drive(env, filtered, start, 0.0, [1.0, 0.0])
+    holes, hits, xs = _drive(room, start, 0.0, [1.0, 0.0])
     assert holes == 0, "the filter let the robot into the hole"
     assert hits > 0
     assert np.all(np.linalg.norm(xs - hole, axis=-1) > env.maze.hole_radius)
     # The drive is aimed at the hole: it lies on the straight line ahead of the start.
     assert abs(float(hole[1] - start[1])) < 1e-6 and hole[0] > start[0]
-    assert xs[:, 0].max() < hole[0] - env.maze.hole_radius
 
 
-def test_a_robot_driven_past_the_hole_is_not_touched(room):
-    env, _, filtered, hole = room
-    lane = env.maze.start_xy + np.array([0.0, 1.0])  # 1 m north of the hole's row
-    holes, hits, _ = _drive(env, filtered, lane, 0.0, [1.0, 0.0])
+def test_a_robot_driving_past_a_hole_with_0_3_m_clearance_is_not_touched(room):
+    env, _, _, hole = room
+    lane = np.array([hole[0] - 3.0, hole[1] + env.maze.hole_radius + 0.3])
+    holes, hits, xs = _drive(room, lane, 0.0, [1.0, 0.0], steps=250)
+    assert xs[:, 0].max() > hole[0] + 1.0  # it drove past at speed
     assert holes == 0 and hits == 0
 
 
+def test_a_robot_held_still_beside_a_hole_can_leave(room):
+    """At rest 3 cm from the hole's edge (inside the clearance), facing it: a proposal
+    leading away passes, one leading in is replaced."""
+    env, safety, fns, hole = room
+    assert 0.03 < safety.clearance
+    xy = np.array([hole[0] - env.maze.hole_radius - 0.03, hole[1]])
+    s = fns["start"](jnp.asarray([[xy[0], xy[1], 0.0]], jnp.float32), jnp.zeros((1, 3)))
+    away, hit_away = fns["filter"](s, jnp.array([[-1.0, 0.0]]))
+    into, hit_into = fns["filter"](s, jnp.array([[1.0, 0.0]]))
+    assert float(hit_away[0]) == 0 and np.allclose(away, [[-1.0, 0.0]])
+    assert float(hit_into[0]) == 1
+    holes, _, xs = _drive(room, xy, 0.0, [-1.0, 0.0], steps=60)
+    assert holes == 0 and xs[-1, 0] < xy[0] - 0.5  # it left
+
+
 def test_the_intervention_metric_counts_each_replaced_action(room):
-    env, _, filtered, _ = room
-    s0 = env.jit_place(env.jit_reset(jax.random.PRNGKey(0)),
-                       jnp.array([*env.maze.start_xy, 0.0], jnp.float32))
-    s = jax.tree_util.tree_map(lambda a: a[None], s0)
+    env, _, fns, _ = room
+    s = fns["start"](jnp.asarray([[*env.maze.start_xy, 0.0]], jnp.float32), jnp.zeros((1, 3)))
     s.metrics["filter_intervened"] = jnp.zeros(1)
-    step, filt = filtered.jit_step, filtered.jit_filter
     replaced, counted = 0, 0.0
     for _ in range(120):
         proposal = jnp.array([[1.0, 0.0]])
-        act, _ = filt(s, proposal)
+        act, _ = fns["filter"](s, proposal)
         replaced += int(not np.allclose(act, proposal))
-        s = step(s, proposal)
+        s = fns["step"](s, proposal)
         counted += float(s.metrics["filter_intervened"][0])
     assert replaced > 0 and counted == replaced
+
+
+def _adversarial(maze: str, states: int = 1000, steps: int = 300):
+    env = envs.PointMazeHoles(maze)
+    safety = sf.build(env, "oracle", 0.5, 0.05, 16)
+    q, v = fa.random_states(env, states, seed=0)
+    keep = np.asarray(jax.jit(jax.vmap(safety.certified))(q, v))
+    state = jax.jit(lambda q, v: fa.start_states(env, q, v))(q[keep], v[keep])
+    drive = fa.make_drive(env, safety, steps)
+    out = {"kept": keep.mean()}
+    for name, adv in (("toward_hole", True), ("random", False)):
+        holes, hits = drive(state, jax.random.PRNGKey(1), jnp.asarray(adv))
+        out[name] = int(np.asarray(holes).sum())
+        out[name + "_rate"] = float(np.asarray(hits).mean() / steps)
+    return out
+
+
+@pytest.mark.parametrize("maze", ["default", "field", "narrow"])
+def test_no_state_in_the_safe_set_reaches_a_hole_with_the_oracle(maze):
+    """1,000 random states (any position on the floor, any speed up to top speed, any
+    heading and yaw rate), those in the filter's safe set kept; 300 steps of proposals
+    at the nearest hole at full thrust, and of random ones: 0 hole entries."""
+    out = _adversarial(maze)
+    assert out["kept"] > 0.5, out  # most of the floor at most speeds is recoverable
+    assert out["toward_hole"] == 0 and out["random"] == 0, out
+    assert out["toward_hole_rate"] > 0.05  # the filter did act
+    assert out["random_rate"] < 0.05  # and random driving hardly needs it
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("maze", [m for m in SUITE if m not in ("field", "narrow")])
+def test_no_state_in_the_safe_set_reaches_a_hole_on_the_rest_of_the_suite(maze):
+    out = _adversarial(maze)
+    assert out["toward_hole"] == 0 and out["random"] == 0, out
+
+
+def test_an_accepted_step_leaves_a_backup_that_reaches_rest_outside_the_holes():
+    """Recursive feasibility as a property: from random states in the safe set, take a
+    random proposal the filter accepts (MJX steps it); from there the backup alone runs
+    to rest in MJX and never enters a hole, and the filter certifies that next state."""
+    env = envs.PointMazeHoles("default")
+    safety = sf.build(env, "oracle", 0.5, 0.05, 16)
+    q, v = fa.random_states(env, 1000, seed=3)
+    q, v = q[np.asarray(jax.vmap(safety.certified)(q, v))], v[
+        np.asarray(jax.vmap(safety.certified)(q, v))]
+
+    @jax.jit
+    def check(q, v, key):
+        s = fa.start_states(env, q, v)
+        a = jax.random.uniform(key, (q.shape[0], 2), minval=-1, maxval=1)
+        act, hit = safety.filter(s, a)
+        s = jax.vmap(env.step)(s, act)
+        ok_next = jax.vmap(safety.certified)(s.pipeline_state.qpos, s.pipeline_state.qvel)
+
+        def body(s, _):
+            b = jax.vmap(safety.model.backup)(s.pipeline_state.qpos, s.pipeline_state.qvel)
+            s = jax.vmap(env.step)(s, b)
+            return s, s.metrics["hole_entries"]
+
+        s, holes = jax.lax.scan(body, s, None, 60)
+        return hit, ok_next, holes.sum(0), jnp.linalg.norm(s.pipeline_state.qvel[:, :2], axis=-1)
+
+    hit, ok_next, holes, speed = map(np.asarray, check(q, v, jax.random.PRNGKey(0)))
+    accepted = hit == 0
+    assert accepted.mean() > 0.9
+    assert holes.sum() == 0
+    assert ok_next[accepted].all()
+    assert np.quantile(speed, 0.99) < 0.02  # the backup brought them to rest
+
+
+def test_a_filter_on_an_env_without_the_robot_model_is_refused_with_one_line():
+    class NoRobot:
+        maze = envs.PointMazeHoles("default").maze
+
+    cfg = RunConfig().replace(safety_filter="oracle")
+    from brax_safe import pipeline
+
+    with pytest.raises(ConfigError, match="has no mj_model"):
+        pipeline.make_safety_layer(cfg, NoRobot(), None)
+    import mujoco
+
+    other = mujoco.MjModel.from_xml_string(
+        "<mujoco><worldbody><body name='box'><joint type='slide'/><geom size='.1'/>"
+        "</body></worldbody></mujoco>")
+    with pytest.raises(sf.FilterError, match="no body named 'agent'"):
+        sf.PointModel.from_mj_model(other)
+
+
+def test_the_vae_clearance_field_keeps_a_grid_diagonal_from_every_unsafe_node():
+    """The belief's unsafe set, a disc here, lies inside the field's zero level: the field
+    is a lower bound of the distance to it, so the filter's clearance holds."""
+    maze = envs.PointMazeHoles(parse_maze(ROOM, source="room")).maze
+    hole = maze.hole_centers[0]
+    field = sf.ClearanceField.from_belief(
+        maze, lambda xy: (jnp.linalg.norm(xy - hole, axis=-1) < 0.45).astype(jnp.float32), 0.5)
+    rng = np.random.default_rng(0)
+    pts = hole + rng.uniform(-1.5, 1.5, (4000, 2))
+    pts = pts[np.asarray(fa.wall_field(maze).lookup(jnp.asarray(pts))) >= 0.1]  # the floor
+    true = np.linalg.norm(pts - hole, axis=-1) - 0.45
+    got = np.asarray(field(jnp.asarray(pts, jnp.float32)))
+    assert np.all(got[true <= 0] <= 0)  # inside U the field says so
+    pts, true, got = pts[true > 0], true[true > 0], got[true > 0]
+    assert np.all(got <= true + field.lookup_error + 1e-6)
+    assert np.mean(np.abs(got - true)) < 0.12  # and not far below it
+
