@@ -31,10 +31,10 @@ the proposal leads to (:meth:`PointModel.step`, the env's physics in closed
 form), every point of the stop segment must keep a clearance to U of
 ``margin`` (the model's measured error against MJX, ``results/safety``) plus
 the grid's lookup error, plus the segment's own sampling and sideways
-slack. Walls: a path that runs into a wall slides along it (wall contacts
-stop the normal velocity), so the clearance field inside the walls holds
-the value of the nearest place the robot's centre can be, which is where
-the wall leaves it.
+slack. Walls are not in the model: where the segment meets one, the robot
+bounces or slides, then aligns and brakes anew, so from the first contact
+on the check asks for the clearance plus the longest stop from the present
+speed in any direction, around the contact point.
 
 **Why an accepted step keeps a safe backup at the next one** (recursive
 feasibility). The filter accepts the proposal ``a`` in state ``s`` only if
@@ -251,20 +251,30 @@ class PointModel:
         sideways = self.offset + jnp.where(aligning, brake_len * math.sin(ALIGN_TOL), 0.0)
         return start, direction, length, sideways
 
+    def worst_stop(self, speed: jax.Array) -> jax.Array:
+        """The backup's longest path to rest from ``speed`` in any direction (a quarter
+        turn first), m."""
+        q = jnp.zeros(3)
+        v = jnp.stack([jnp.zeros_like(speed), speed, jnp.zeros_like(speed)])
+        _, _, length, sideways = self.stop_path(q, v)
+        return length + sideways
+
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class ClearanceField:
-    """A lower bound of the distance to the unsafe set U, metres, on a grid (jittable lookup).
-
-    Inside the walls (where the robot's centre cannot be) each node holds the
-    value of the nearest node the centre can reach: a path predicted into a
-    wall is read where the wall leaves the robot.
-    """
+    """A lower bound of the distance to the unsafe set U, metres, on a grid (jittable lookup),
+    and where the robot's centre can be (``free``: 1 on the floor, 0 within a robot radius
+    of a wall)."""
 
     grid: DistanceField  # the same grid and bilinear lookup as the geodesic field
+    floor: DistanceField  # 1 where the robot's centre can be, else 0
 
     def __call__(self, xy):
         return self.grid.lookup(xy)
+
+    def in_wall(self, xy):
+        """Where a path meets a wall (the robot's sphere touches it)."""
+        return self.floor.lookup(xy) < 0.5
 
     @property
     def lookup_error(self) -> float:
@@ -274,17 +284,14 @@ class ClearanceField:
 
     @classmethod
     def _build(cls, maze, unsafe_distance, resolution: float) -> ClearanceField:
-        from scipy import ndimage
-
         x0, y0, x, y, d_wall = node_grid(maze, resolution)
         free = d_wall >= ROBOT_RADIUS - 1e-9
         values = unsafe_distance(x, y, free)
-        if (~free).any() and free.any():
-            _, (r, c) = ndimage.distance_transform_edt(~free, return_indices=True)
-            values = values[r, c]
         grid = DistanceField(values=values.astype(np.float32), x0=x0, y0=y0,
                              resolution=float(resolution), free=free)
-        return cls(grid)
+        floor = DistanceField(values=free.astype(np.float32), x0=x0, y0=y0,
+                              resolution=float(resolution), free=free)
+        return cls(grid, floor)
 
     @classmethod
     def oracle(cls, maze, resolution: float = RESOLUTION) -> ClearanceField:
@@ -356,14 +363,27 @@ class SafetyFilter:
 
     def path_clearance(self, qpos: jax.Array, qvel: jax.Array) -> jax.Array:
         """The least clearance to U along the backup's stop path from ``(qpos, qvel)``,
-        less the path's sampling and sideways slack (one env)."""
+        less the path's sampling and sideways slack (one env).
+
+        Where the segment meets a wall, the robot bounces or slides and then
+        aligns and brakes anew, so from the first contact on it is only known
+        to stay within :meth:`PointModel.worst_stop` of the contact point: the
+        clearance there counts less that radius.
+        """
         start, direction, length, sideways = self.model.stop_path(qpos, qvel)
-        s = jnp.linspace(0.0, 1.0, self.points)
-        pts = start + (s * length)[:, None] * direction
+        s = jnp.linspace(0.0, 1.0, self.points) * length
+        pts = start + s[:, None] * direction
+        d = self.field(pts)
+        wall = self.field.in_wall(pts)
+        first = jnp.argmax(wall)  # the first contact (0 when none: masked below)
+        hit = jnp.any(wall)
+        before = jnp.where(jnp.arange(self.points) < first, d, jnp.inf)
+        bounce = d[first] - self.model.worst_stop(jnp.linalg.norm(qvel[:2]))
+        least = jnp.where(hit, jnp.minimum(jnp.min(before), bounce), jnp.min(d))
         # Between two samples the field (sqrt(2)-Lipschitz once interpolated) can dip
         # by at most this much.
         gap = math.sqrt(2.0) * 0.5 * length / (self.points - 1)
-        return jnp.min(self.field(pts)) - gap - sideways
+        return least - gap - sideways
 
     def certified(self, qpos: jax.Array, qvel: jax.Array) -> jax.Array:
         """Is ``(qpos, qvel)`` in the filter's safe set: does the backup's path keep the
