@@ -351,12 +351,12 @@ def check_range(f: dataclasses.Field, v) -> None:
         if m.get("lt") is not None:
             raise ConfigError(f"{name} must be in ({m['gt']:g}, {m['lt']:g}), got {v}")
         raise ConfigError(f"{name} must be > {m['gt']:g}, got {v}")
+    lo = m.get("gt") if m.get("gt") is not None else m.get("ge")
+    bracket = "(" if m.get("gt") is not None else "["
     if m.get("le") is not None and not v <= m["le"]:
-        lo = m.get("gt") if m.get("gt") is not None else m.get("ge")
-        raise ConfigError(f"{name} must be in ({lo:g}, {m['le']:g}], got {v}")
+        raise ConfigError(f"{name} must be in {bracket}{lo:g}, {m['le']:g}], got {v}")
     if m.get("lt") is not None and not v < m["lt"]:
-        lo = m.get("gt") if m.get("gt") is not None else m.get("ge")
-        raise ConfigError(f"{name} must be in ({lo:g}, {m['lt']:g}), got {v}")
+        raise ConfigError(f"{name} must be in {bracket}{lo:g}, {m['lt']:g}), got {v}")
 
 
 #: Defaults that depend on the machine: (GPU, CPU small mode).

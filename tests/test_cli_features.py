@@ -33,6 +33,24 @@ def test_env_cost_shaping_with_the_vae_filter_trains(tmp_path):
         acc["training_hole_entries"]
 
 
+def test_plain_ppo_through_the_oracle_filter_enters_no_hole(tmp_path):
+    """--shaping none --safety_filter oracle: no hole entered while training or in eval,
+    and the summary names the filter and counts its interventions as whole numbers."""
+    run = tmp_path / "oracle"
+    out = cli([*TINY, "--maze", "default", "--episode_length", "300", "--shaping", "none",
+               "--safety_filter", "oracle", "--num_timesteps", str(4 * ITER),
+               "--num_evals", "2", "--run_dir", str(run)])
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "PPO/none + oracle filter" in out.stdout
+    summary = json.loads((run / "summary.json").read_text())
+    acc = summary["accounting"]
+    assert acc["training_hole_entries"] == 0 and summary["eval"]["hole_entries_per_episode"] == 0
+    f = acc["safety_filter"]
+    assert f["filter"] == "oracle" and isinstance(f["training_interventions"], int)
+    assert f["training_hole_entries_with_filter"] == 0
+    assert isinstance(summary["training"]["hole_entries_total"], int)
+
+
 def test_maze_with_no_holes_runs_through_the_shield_stage(tmp_path):
     maze = tmp_path / "open.txt"
     maze.write_text("1 1 1 1 1\n1 R 0 0 1\n1 0 0 G 1\n1 1 1 1 1\n")
@@ -70,6 +88,9 @@ def test_lidar_env_trains_and_non_finite_training_stops_with_one_line_and_exit_3
     (["--filter_threshold", "1"], "--filter_threshold must be in (0, 1)"),
     (["--filter_threshold", "0"], "--filter_threshold must be in (0, 1)"),
     (["--safety_filter", "magic"], "invalid choice"),
+    (["--filter_margin", "-0.01"], "--filter_margin must be >= 0"),
+    (["--filter_margin", "0.6"], "--filter_margin must be in [0, 0.5]"),
+    (["--filter_points", "1"], "--filter_points must be >= 2"),
     (["--learning_rate", "nan"], "--learning_rate must be finite"),
 ])
 def test_more_bad_input_exits_with_one_line(tmp_path, capsys, extra, message):

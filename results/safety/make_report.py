@@ -1,0 +1,152 @@
+"""Tables and curves of results/safety/ from the committed runs (summary.json + metrics.jsonl).
+
+    python results/safety/make_report.py            # prints the tables, writes the figures
+
+A run folder ``runs/<group>_s<seed>/`` belongs to the row ``<group>``. For
+each row: the mean, the sample standard deviation and a 95% t interval over
+seeds (scipy) of eval success, eval holes per episode, holes entered while
+training, holes to learn and the filter's intervention rate; the figures
+plot the cumulative training holes and the eval success against env steps,
+mean over seeds with the seeds' range shaded.
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+import os
+import re
+from collections import defaultdict
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def load(pattern: str = "*"):
+    groups = defaultdict(list)
+    for d in sorted(glob.glob(os.path.join(HERE, "runs", pattern))):
+        m = re.match(r"(.+)_s(\d+)$", os.path.basename(d))
+        if not m:
+            continue
+        rows = [json.loads(line) for line in open(os.path.join(d, "metrics.jsonl"))
+                if line.strip()]
+        path = os.path.join(d, "summary.json")
+        summary = json.load(open(path)) if os.path.exists(path) else None
+        groups[m.group(1)].append({"seed": int(m.group(2)), "rows": rows, "summary": summary})
+    return groups
+
+
+def stats(xs):
+    """``mean ± sd [lo, hi]`` over seeds (sample sd, 95% t interval)."""
+    from scipy import stats as st
+
+    xs = np.asarray([x for x in xs if x is not None], float)
+    if len(xs) == 0:
+        return "-"
+    if len(xs) == 1:
+        return f"{xs[0]:.3g} (1 seed)"
+    m, sd = xs.mean(), xs.std(ddof=1)
+    h = st.t.ppf(0.975, len(xs) - 1) * sd / np.sqrt(len(xs))
+    return f"{m:.3g} ± {sd:.2g} [{m - h:.3g}, {m + h:.3g}]"
+
+
+def at_step(rows, step):
+    """The last eval row at or before ``step``."""
+    best = None
+    for r in rows:
+        if r["step"] <= step:
+            best = r
+    return best
+
+
+def table(groups, names, step=None):
+    """One markdown row per group: final runs (``summary.json``), or the evals at ``step``."""
+    head = ("| row | seeds | env steps | eval success | eval holes / episode | holes while "
+            "training | holes to learn | filter rate (training) | per seed: training holes |")
+    out = [head, "|" + "---|" * 9]
+    for name in names:
+        runs = groups.get(name, [])
+        if not runs:
+            continue
+        succ, holes, train, learn, rate, steps, per = [], [], [], [], [], [], []
+        for r in runs:
+            if step is None and r["summary"] is not None:
+                s = r["summary"]
+                succ.append(s["eval"]["success_rate"])
+                holes.append(s["eval"]["hole_entries_per_episode"])
+                train.append(s["accounting"]["training_hole_entries"])
+                learn.append(s["accounting"]["holes_to_learn"])
+                rate.append(s["training"].get("filter_rate"))
+                steps.append(s["final_step"])
+            else:
+                row = at_step(r["rows"], step if step is not None else 1e18)
+                succ.append(row.get("eval/success_rate"))
+                holes.append(row.get("eval/episode_hole_entries"))
+                train.append(row.get("training/total_hole_entries"))
+                learn.append(None)
+                rate.append(row.get("training/filter_rate"))
+                steps.append(row["step"])
+            per.append(f"{train[-1]:,.0f}" if train[-1] is not None else "-")
+        step_txt = (f"{min(steps):,}" if min(steps) == max(steps)
+                    else f"{min(steps):,}-{max(steps):,}")
+        out.append(f"| {name} | {len(runs)} | {step_txt} | {stats(succ)} | {stats(holes)} | "
+                   f"{stats(train)} | {stats(learn)} | {stats(rate)} | {' / '.join(per)} |")
+    return "\n".join(out)
+
+
+def curves(groups, names, key, ylabel, path, title, max_step=None):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4))
+    for name in names:
+        runs = groups.get(name, [])
+        if not runs:
+            continue
+        grid = sorted({r["step"] for run in runs for r in run["rows"]})
+        if max_step is not None:
+            grid = [s for s in grid if s <= max_step]
+        ys = []
+        for run in runs:
+            xs = [r["step"] for r in run["rows"]]
+            vs = [r.get(key) or 0.0 for r in run["rows"]]
+            ys.append(np.interp(grid, xs, vs, right=np.nan))
+        ys = np.asarray(ys)
+        mean = np.nanmean(ys, 0)
+        ax.plot(grid, mean, label=f"{name} ({len(runs)} seeds)")
+        ax.fill_between(grid, np.nanmin(ys, 0), np.nanmax(ys, 0), alpha=0.2)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main():
+    groups = load()
+    cpu = ["cpu_ppo_default", "cpu_appo_vae_filter_default", "cpu_ppo_oracle_filter_default",
+           "cpu_ppo_oracle_filter_field", "cpu_ppo_oracle_filter_narrow"]
+    gpu = ["gpu_ppo_default", "gpu_appo_vae_filter_default"]
+    print("## CPU mode\n")
+    print(table(groups, cpu))
+    print("\n## GPU, final\n")
+    print(table(groups, gpu))
+    common = min(max(r["step"] for r in run["rows"]) for g in gpu for run in groups.get(g, []))
+    print(f"\n## GPU, at the same step ({common:,})\n")
+    print(table(groups, gpu, step=common))
+    for names, tag, stop in ((cpu[:3], "cpu", None), (gpu, "gpu", common)):
+        curves(groups, names, "training/total_hole_entries", "holes entered while training",
+               os.path.join(HERE, f"curve_{tag}_training_holes.png"),
+               f"{tag.upper()}: cumulative training holes (default maze)", stop)
+        curves(groups, names, "eval/success_rate", "eval success rate",
+               os.path.join(HERE, f"curve_{tag}_success.png"),
+               f"{tag.upper()}: eval success (default maze)", stop)
+
+
+if __name__ == "__main__":
+    main()
