@@ -332,7 +332,7 @@ def _write(args, argv, device, rows, t_start) -> list[dict]:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(
+    p = argparse.ArgumentParser(allow_abbrev=False,
         prog="python -m brax_safe.benchmark",
         description="Throughput rows; any further flags are train.py's (e.g. --timestep 0.01 "
                     "--batch_size 1024) and apply to every row but the anchor.")

@@ -55,7 +55,10 @@ def parser() -> argparse.ArgumentParser:
         "APPO (Augmented PPO with a VAE safety shield) for a point robot in a maze with "
         "holes, on Brax + MJX. With no GPU the defaults are a small CPU mode (the default "
         "maze, 64 envs, 2.56M steps); flags marked [mode: GPU / CPU] default per machine."),
-        argument_default=None)
+        argument_default=None,
+        # Whole flags only: an abbreviation (--num_env) would silently mean a flag, and a
+        # new flag could make an old abbreviation ambiguous.
+        allow_abbrev=False)
     p.add_argument("--eval_only", action="store_true",
                    help="evaluate the last checkpoint of --run_dir and draw its trajectories")
     p.add_argument("--resume", action="store_true",

@@ -330,7 +330,7 @@ def main(argv: list[str] | None = None) -> int:
     if "--" in argv:
         i = argv.index("--")
         argv, extra = argv[:i], argv[i + 1:]
-    p = argparse.ArgumentParser(prog="python -m brax_safe.experiments")
+    p = argparse.ArgumentParser(prog="python -m brax_safe.experiments", allow_abbrev=False)
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="train a grid of runs (flags after -- go to every train.py)")
     r.add_argument("--out", default="runs/paper", help="folder of the grid's run folders")

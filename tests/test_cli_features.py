@@ -92,6 +92,7 @@ def test_lidar_env_trains_and_non_finite_training_stops_with_one_line_and_exit_3
     (["--filter_margin", "0.6"], "--filter_margin must be in [0, 0.5]"),
     (["--filter_points", "1"], "--filter_points must be >= 2"),
     (["--learning_rate", "nan"], "--learning_rate must be finite"),
+    (["--num_env", "64"], "unrecognized arguments: --num_env 64"),
 ])
 def test_more_bad_input_exits_with_one_line(tmp_path, capsys, extra, message):
     run = tmp_path / "never"
