@@ -332,8 +332,8 @@ def _write(args, argv, device, rows, t_start) -> list[dict]:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(allow_abbrev=False,
-        prog="python -m brax_safe.benchmark",
+    p = argparse.ArgumentParser(
+        prog="python -m brax_safe.benchmark", allow_abbrev=False,
         description="Throughput rows; any further flags are train.py's (e.g. --timestep 0.01 "
                     "--batch_size 1024) and apply to every row but the anchor.")
     p.add_argument("--what", nargs="+", choices=WHAT, default=WHAT[:-1])

@@ -100,7 +100,8 @@ def make_drive(env, safety: sf.SafetyFilter, steps: int):
             a = jnp.where(adversarial, toward_hole(env, s.pipeline_state.qpos, k),
                           jax.random.uniform(k, (n, 2), minval=-1, maxval=1))
             s = wrapped.step(s, a)
-            return (s, holes + s.metrics["hole_entries"], hits + s.metrics["filter_intervened"]), None
+            holes = holes + s.metrics["hole_entries"]
+            return (s, holes, hits + s.metrics["filter_intervened"]), None
 
         n = state.reward.shape[0]
         (s, holes, hits), _ = jax.lax.scan(body, (state, jnp.zeros(n), jnp.zeros(n)),

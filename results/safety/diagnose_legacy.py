@@ -27,8 +27,7 @@ import numpy as np
 from brax.envs.wrappers import training as brax_training
 
 import envs
-from brax_safe.safety_filter import (FALLBACK_TURNS, BeliefMap, PointModel,
-                                     SafetyFilterWrapper)
+from brax_safe.safety_filter import FALLBACK_TURNS, BeliefMap, PointModel, SafetyFilterWrapper
 
 
 def main():
@@ -60,7 +59,7 @@ def main():
         firsts = [prop] + [model.brake(q, v, t) for t in FALLBACK_TURNS]
         turns = [0.0, *FALLBACK_TURNS]
         risks, ends = [], []
-        for first, turn in zip(firsts, turns):
+        for first, turn in zip(firsts, turns, strict=True):
             risks.append(jnp.max(belief(model.predict(q, v, first, h, turn))))
             qq, vv = model.step(q, v, first)
             for _ in range(h - 1):
