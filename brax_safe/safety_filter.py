@@ -49,9 +49,11 @@ error stays within the margin. (A fresh episode starts at rest, at a point;
 it is certified if the start is clear of U.)
 
 **Not stuck.** A robot that is already closer to U than the clearance (a
-start there, or a belief that changed) may take any proposal whose stop
-path keeps at least the clearance of its present one: it can leave, and
-it cannot creep further in.
+start there, a belief that changed, or the model's error at the boundary)
+may take a proposal only if its stop path improves on the clearance of its
+present one by ``IMPROVE`` (1 cm): it can leave, and the policy cannot
+push it further in (accepting merely equal proposals let the model's small
+errors ratchet a robot pushed against the boundary into a hole).
 
 **Cheap.** One closed-form step of the model, a few scalar formulas and
 ``points`` bilinear lookups per env and step: no scan over a horizon, no VAE
@@ -75,6 +77,10 @@ from envs.point_maze import CONTROL_DT, TurnServo
 RESOLUTION = 0.05
 #: The backup thrusts once the heading is this close to the velocity's line, rad.
 ALIGN_TOL = 0.1
+#: Closer to U than the clearance, a proposal must improve the stop path's clearance by
+#: this much, m: accepting merely equal ones let the model's small errors ratchet a robot
+#: pushed against the boundary into a hole (1 entry per ~100k steps in training).
+IMPROVE = 0.01
 #: Below this speed the robot counts as at rest, m/s.
 REST_SPEED = 1e-3
 #: Below this speed the backup no longer turns (a spin makes the mass centre's velocity
@@ -392,11 +398,11 @@ class SafetyFilter:
 
     def filter_one(self, qpos: jax.Array, qvel: jax.Array, proposal: jax.Array):
         """One env's ``(action [2], intervened [])``: the proposal if the state it leads to
-        is certified (or, where the present state is not, if its stop path keeps at least
-        the present one's clearance), else the backup."""
+        is certified (or, where the present state is not, if its stop path improves on the
+        present one's clearance by ``IMPROVE``), else the backup."""
         q1, v1 = self.model.step(qpos, qvel, proposal)
         after = self.path_clearance(q1, v1)
-        ok = (after > self.clearance) | (after >= self.path_clearance(qpos, qvel))
+        ok = (after > self.clearance) | (after >= self.path_clearance(qpos, qvel) + IMPROVE)
         action = jnp.where(ok, proposal, self.model.backup(qpos, qvel))
         return action, (~ok).astype(jnp.float32)
 
