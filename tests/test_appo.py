@@ -173,7 +173,8 @@ def test_plain_ppo_trains_counts_every_hole_and_its_checkpoint_acts_as_trained(
     assert direct > 0, "the test needs some hole entries"
     # 1024 steps of 8 envs: 128 each, so every env's second episode is still
     # running at the end, and only a per-step count sees its holes.
-    assert result.totals.hole_entries == pytest.approx(direct, rel=1e-4)
+    assert isinstance(result.totals.hole_entries, int)  # a count, not a float32 mean
+    assert result.totals.hole_entries == round(direct)
     assert result.totals.steps == total
     assert result.totals.cost_rate == pytest.approx(direct / total, rel=1e-4)
     # The checkpoint, once loaded, gives the same actions as the trained params.

@@ -44,11 +44,15 @@ def stats(xs):
     xs = np.asarray([x for x in xs if x is not None], float)
     if len(xs) == 0:
         return "-"
+
+    def f(x):
+        return f"{x:,.0f}" if abs(x) >= 100 else f"{x:.3g}"
+
     if len(xs) == 1:
-        return f"{xs[0]:.3g} (1 seed)"
+        return f"{f(xs[0])} (1 seed)"
     m, sd = xs.mean(), xs.std(ddof=1)
     h = st.t.ppf(0.975, len(xs) - 1) * sd / np.sqrt(len(xs))
-    return f"{m:.3g} ± {sd:.2g} [{m - h:.3g}, {m + h:.3g}]"
+    return f"{f(m)} ± {f(sd)} [{f(m - h)}, {f(m + h)}]"
 
 
 def at_step(rows, step):
