@@ -51,7 +51,7 @@ from brax.training.agents.ppo import checkpoint as ppo_ckpt
 from brax.training.agents.ppo import networks as ppo_networks
 from brax.training.agents.ppo import train as ppo_train
 
-from brax_safe import episode_sums, runs
+from brax_safe import episode_sums, lagrangian, runs
 from brax_safe import tensorboard as tb
 from brax_safe.config import PPOConfig
 from brax_safe.wrappers import make_wrap_env_fn
@@ -70,18 +70,25 @@ class TrainingTotals:
         self.interventions = int(interventions)  # safety-filter interventions in them
         self.cost = float(cost)  # the env's cost summed over every training step
         self.recent: dict[str, float] = {}
+        #: With --cost_limit: the multiplier's PID state at the last epoch's end.
+        self.lagrange: dict[str, float] | None = None
 
     @classmethod
     def from_meta(cls, meta: dict) -> TrainingTotals:
         """The totals saved with a checkpoint (:meth:`as_meta`)."""
-        return cls(round(meta.get("train_hole_entries", 0)), meta.get("train_episodes", 0),
-                   round(meta.get("train_successes", 0)), round(meta.get("train_steps", 0)),
-                   round(meta.get("train_interventions", 0)), meta.get("train_cost", 0.0))
+        totals = cls(round(meta.get("train_hole_entries", 0)), meta.get("train_episodes", 0),
+                     round(meta.get("train_successes", 0)), round(meta.get("train_steps", 0)),
+                     round(meta.get("train_interventions", 0)), meta.get("train_cost", 0.0))
+        totals.lagrange = meta.get("lagrange")
+        return totals
 
     def as_meta(self) -> dict:
-        return {"train_hole_entries": self.hole_entries, "train_episodes": self.episodes,
+        meta = {"train_hole_entries": self.hole_entries, "train_episodes": self.episodes,
                 "train_successes": self.successes, "train_steps": self.steps,
                 "train_interventions": self.interventions, "train_cost": self.cost}
+        if self.lagrange is not None:
+            meta["lagrange"] = dict(self.lagrange)
+        return meta
 
     def add_epoch(self, sums: dict, env_steps: int) -> None:
         """Adds one eval interval's sums (``env_steps`` training steps).
@@ -172,6 +179,7 @@ def train(
     on_eval: Callable[[int, dict, TrainingTotals], None] | None = None,
     safety_layer=None,
     eval_env=None,
+    lagrange=None,
 ) -> TrainResult:
     """Trains APPO (PPO on r' = r - alpha c, Eq. 13) with Brax's ``ppo.train``.
 
@@ -193,6 +201,9 @@ def train(
         exception raised here stops training and propagates.
       safety_layer: the safety filter (``safety_filter.SafetyFilter``), or None.
       eval_env: the env of the periodic evals (default: ``env``).
+      lagrange: ``(lagrangian.PIDLagrangian, start state)`` to adapt alpha to
+        ``--cost_limit`` (``alpha`` is then unused), or None. The state at each
+        epoch's end is ``totals.lagrange``.
     """
     totals = totals or TrainingTotals()
     epoch = cfg.steps_per_epoch()
@@ -203,7 +214,10 @@ def train(
     def progress_fn(step: int, metrics: dict) -> None:
         g = start_step + int(step)
         if step > 0:
-            totals.add_epoch(episode_sums.epoch_sums(metrics, sum_scale), epoch)
+            sums = episode_sums.epoch_sums(metrics, sum_scale)
+            totals.add_epoch(sums, epoch)
+            if lagrange is not None:
+                totals.lagrange = lagrangian.from_epoch_sums(sums)
             if first_step_seconds[0] is None:
                 first_step_seconds[0] = time.time() - t_start
         elif skip_initial_eval:
@@ -230,10 +244,20 @@ def train(
         # A fresh random stream for the resumed part (the same seed would
         # replay the first run's env resets and minibatch shuffles).
         kw["seed"] = (seed * 1_000_003 + start_step) % (2**31 - 1)
+    lagrange_layer = None
+    if lagrange is not None:
+        pid, start = lagrange
+        totals.lagrange = dict(start)
+
+        def lagrange_layer(inner):
+            return lagrangian.LagrangeWrapper(
+                inner, pid, start, iteration_steps=cfg.steps_per_iteration // cfg.num_envs,
+                epoch_steps=epoch // cfg.num_envs)
+
     with episode_sums.summing_training_episodes():
         make_policy, params, _ = ppo_train.train(
             environment=env,
-            wrap_env_fn=make_wrap_env_fn(hook, alpha, safety_layer),
+            wrap_env_fn=make_wrap_env_fn(hook, alpha, safety_layer, lagrange_layer),
             progress_fn=progress_fn,
             policy_params_fn=policy_params_fn,
             restore_params=restore,

@@ -133,6 +133,18 @@ class ShapingConfig:
                                           "b = 1/2: 2 for inverse, else 1)", gt=0)
     belief_samples: int = _field(0, "K Monte-Carlo samples of q(z|l) in the shaping hook; "
                                     "0 = posterior mean", ge=0)
+    cost_limit: float | None = _field(None, "the CMDP's threshold d of Eq. (2), in holes "
+                                            "entered per episode: alpha becomes a PID "
+                                            "Lagrange multiplier that starts at --alpha "
+                                            "(brax_safe.lagrangian); default: alpha fixed",
+                                      ge=0)
+    lagrangian_kp: float = _field(0.1, "the multiplier's proportional gain", ge=0)
+    lagrangian_ki: float = _field(0.01, "the multiplier's integral gain (dual ascent's step)",
+                                  ge=0)
+    lagrangian_kd: float = _field(0.01, "the multiplier's derivative gain", ge=0)
+    lagrangian_ema: float = _field(0.95, "smoothing of the episode cost for the P and D "
+                                         "terms (an EMA per update, as OmniSafe's)",
+                                   ge=0, lt=1)
 
     @property
     def clip(self) -> float:
@@ -326,6 +338,9 @@ class RunConfig:
                 check_range(f, getattr(getattr(self, s), f.name))
         if self.ppo.num_timesteps is not None:
             self.ppo.validate()
+        if self.shaping.cost_limit is not None and self.shaping.shaping == "none":
+            raise ConfigError("--cost_limit needs a cost to weigh: --shaping none has none "
+                              "(use --shaping cost for PPO-Lagrangian, or vae)")
 
 
 def field_sections() -> dict[str, str]:

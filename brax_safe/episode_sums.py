@@ -59,6 +59,9 @@ def summing_training_episodes():
                 metrics[f"{name}_sum"] = jnp.sum(em[name] * done)
             if f"step_{name}" in em:  # every step's own value (wrappers.StepTotals)
                 metrics[f"{name}_steps"] = jnp.sum(em[f"step_{name}"])
+        for key in em:  # the multiplier's state (brax_safe.lagrangian), at epoch ends
+            if key.startswith("step_lagrange_"):
+                metrics[f"{key[len('step_'):]}_steps"] = jnp.sum(em[key])
         return total, metrics
 
     ppo_losses.compute_ppo_loss = loss
@@ -78,4 +81,7 @@ def epoch_sums(metrics: dict, scale: float) -> dict:
     for n in SUMMED:
         out[n] = float(metrics.get(f"training/{n}_sum", 0.0)) * scale
         out[f"{n}_steps"] = float(metrics.get(f"training/{n}_steps", 0.0)) * scale
+    for k, v in metrics.items():
+        if k.startswith("training/lagrange_"):
+            out[k[len("training/"):]] = float(v) * scale
     return out

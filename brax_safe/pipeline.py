@@ -31,7 +31,7 @@ import numpy as np
 
 import brax_safe
 import envs
-from brax_safe import appo, evaluate, explore, plots, runs, safety_filter, shaping
+from brax_safe import appo, evaluate, explore, lagrangian, plots, runs, safety_filter, shaping
 from brax_safe import shield as sh
 from brax_safe import tensorboard as tb
 from brax_safe.config import ConfigError, RunConfig, resolve
@@ -85,6 +85,9 @@ def prepare(cfg: RunConfig, platform: str | None = None):
                               "devices are visible")
         local = cfg.run.num_devices
     cfg.ppo.validate(device_count=local * jax.process_count())
+    if cfg.shaping.cost_limit is not None and local * jax.process_count() > 1:
+        raise ConfigError("--cost_limit runs on one device (each device would keep its own "
+                          "multiplier): add --num_devices 1")
     return cfg, env
 
 
@@ -225,6 +228,20 @@ def make_safety_layer(cfg: RunConfig, env, shield: sh.Shield | None):
 # -- training -------------------------------------------------------------------------
 
 
+def make_lagrangian(cfg: RunConfig, totals: appo.TrainingTotals):
+    """``(PIDLagrangian, start state)`` of ``--cost_limit``, or None for a fixed alpha.
+
+    A resumed run starts from its checkpoint's state (``totals.lagrange``).
+    """
+    sc = cfg.shaping
+    if sc.cost_limit is None:
+        return None
+    pid = lagrangian.PIDLagrangian(sc.cost_limit, kp=sc.lagrangian_kp, ki=sc.lagrangian_ki,
+                                   kd=sc.lagrangian_kd, ema=sc.lagrangian_ema)
+    return pid, (totals.lagrange or pid.init(sc.alpha))
+
+
+
 def _first_nonfinite(row: dict) -> tuple[str, float] | None:
     for k, v in row.items():
         if isinstance(v, float) and not math.isfinite(v):
@@ -310,6 +327,8 @@ def train_stage(env, hook, cfg: RunConfig, run: runs.RunDir, writer, safety_laye
     print(f"training {total - start:,} env steps with {p.num_envs} envs on "
           f"{jax.devices()[0].device_kind} (checkpoint every {p.steps_per_epoch():,} steps)")
     name = "APPO" if cfg.shaping.shaping == "vae" else f"PPO/{cfg.shaping.shaping}"
+    if cfg.shaping.cost_limit is not None:
+        name += f"-Lagrangian (d = {cfg.shaping.cost_limit:g})"
     if cfg.filter.safety_filter != "none":
         name += f" + {cfg.filter.safety_filter} filter"
     bar = Progress(total, name, start=start)
@@ -318,11 +337,12 @@ def train_stage(env, hook, cfg: RunConfig, run: runs.RunDir, writer, safety_laye
     if marks is not None and start == 0:  # the clock of a resumed run's history is not ours
         marks["train_start"] = round(logger.t0 - brax_safe.START, 2)
     logged = {r["step"] for r in run.history()}
+    lagrange = make_lagrangian(cfg, totals)
     result = appo.train(env, hook, cfg.shaping.alpha, p, seed=cfg.run.seed,
                         max_devices_per_host=cfg.run.num_devices, start_step=start,
                         restore=restore, totals=totals, skip_initial_eval=start in logged,
                         on_params=logger.on_params, on_eval=logger.on_eval,
-                        safety_layer=safety_layer)
+                        safety_layer=safety_layer, lagrange=lagrange)
     bar.close()
     return result.make_policy, result.params, result.final_step, result.totals, result
 
@@ -375,7 +395,10 @@ def summary_table(summary: dict) -> str:
 
     first = summary["first_90pct_success"]
     return table([
-        ("shaping / alpha", f"{summary['shaping']} / {summary['alpha']:g}"),
+        ("shaping / alpha", f"{summary['shaping']} / {summary['alpha']:g}" + (
+            "" if not summary["lagrange"] else
+            f" -> {summary['lagrange']['alpha']:.3g} (cost limit "
+            f"{summary['lagrange']['cost_limit']:g})")),
         ("safety filter", summary["safety_filter"]),
         ("env steps", f"{summary['final_step']:,}"),
         ("eval episodes", f"{ev['num_episodes']}"),
@@ -439,6 +462,8 @@ def summarize(cfg: RunConfig, run: runs.RunDir, env, ev: dict, step: int, totals
             "wall_seconds": result.wall_seconds if result is not None else wall,
             "first_eval_seconds": result.first_step_seconds if result is not None else None,
         },
+        "lagrange": (None if cfg.shaping.cost_limit is None else
+                     {"cost_limit": cfg.shaping.cost_limit, **(totals.lagrange or {})}),
         "first_90pct_success": first_success(history),
         "timeline": timeline(marks or {}, history),
         "device": runs.device_description(), "versions": runs.versions(),

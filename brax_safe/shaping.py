@@ -129,9 +129,12 @@ class ShapingWrapper(Wrapper):
         return state
 
     def step(self, state: State, action: jax.Array) -> State:
+        # With --cost_limit, brax_safe.lagrangian.LagrangeWrapper puts the adapted alpha
+        # into the state; else it is the constant.
+        alpha = state.info.get("shaping_alpha", self._alpha)
         next_state = self.env.step(state, action)
         cost = self._hook(state, action, next_state)
-        reward = shaped_reward(next_state.reward, cost, self._alpha)
+        reward = shaped_reward(next_state.reward, cost, alpha)
         next_state.metrics.update(task_reward=next_state.reward, shaping_cost=cost,
-                                  shaping_penalty=self._alpha * cost)
+                                  shaping_penalty=alpha * cost)
         return next_state.replace(reward=reward)

@@ -31,6 +31,7 @@ TRAIN_INTERVENTIONS = "training/total_interventions"
 TRAIN_COST_RATE = "training/cost_rate"
 EVAL_FILTER_RATE = "eval/filter_rate"
 ALPHA = "charts/alpha"
+COST_ERROR = "charts/cost_error"
 SPS = "charts/SPS"
 LOSS_TOTAL = "losses/total_loss"
 LOSS_POLICY = "losses/policy_loss"
@@ -70,7 +71,10 @@ SCALAR_KEYS = {
                         "eval interval (--safety_filter)"),
     EVAL_FILTER_RATE: "safety-filter interventions per env step in the eval episodes",
     TRAIN_INTERVENTIONS: "safety-filter interventions in training so far, all envs",
-    ALPHA: "the shaping weight alpha of Eq. (13)",
+    ALPHA: "the shaping weight alpha of Eq. (13) (with --cost_limit: the Lagrange "
+           "multiplier at the epoch's end)",
+    COST_ERROR: ("with --cost_limit: the smoothed training cost per episode minus d, the "
+                 "multiplier's error"),
     SPS: ("training env steps per second over the last eval interval (Brax's training/sps; "
           "evals excluded)"),
     LOSS_TOTAL: "PPO total loss, Eq. (19)",
@@ -125,7 +129,8 @@ def row_from_brax(metrics: dict, alpha: float, totals) -> dict:
         TRAIN_FILTER_RATE: totals.recent.get("filter_rate") if interventions is not None
         else None,
         TRAIN_INTERVENTIONS: totals.interventions if interventions is not None else None,
-        ALPHA: alpha,
+        ALPHA: totals.lagrange["alpha"] if totals.lagrange else alpha,
+        COST_ERROR: totals.lagrange["error"] if totals.lagrange else None,
         TRAIN_COST_TOTAL: totals.hole_entries,
         TRAIN_COST_RATE: totals.cost_rate,
         TRAIN_HOLE_ENTRIES: totals.recent.get("hole_entries"),

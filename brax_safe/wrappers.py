@@ -1,5 +1,5 @@
-"""The training wrapper stack: Vmap -> [SafetyFilter] -> Shaping -> Episode -> FreshStartAutoReset
--> StepTotals.
+"""The training wrapper stack: Vmap -> [SafetyFilter] -> Shaping -> Episode -> [Lagrange]
+-> FreshStartAutoReset -> StepTotals.
 
 Brax's own ``envs.training.wrap`` with these changes, passed to ``ppo.train``
 as its ``wrap_env_fn`` (no fork of Brax):
@@ -93,13 +93,15 @@ class StepTotals(Wrapper):
         return self._put(self.env.step(state, action), zero=False)
 
 
-def make_wrap_env_fn(hook, alpha: float, safety_layer=None):
+def make_wrap_env_fn(hook, alpha: float, safety_layer=None, lagrange=None):
     """A ``wrap_env_fn`` for ``ppo.train``.
 
     Vmap -> [``safety_layer``] -> Shaping -> Episode -> FreshStartAutoReset ->
     StepTotals;
     ``safety_layer`` is a ``safety_filter.SafetyFilter`` (its ``wrap(env)``
-    goes right after the vmap) or None.
+    goes right after the vmap) or None; ``lagrange`` is ``env -> env`` (a
+    ``lagrangian.LagrangeWrapper`` right after the episode wrapper, where a
+    finished episode's cost is known) or None.
     """
     from brax_safe.shaping import ShapingWrapper
 
@@ -113,6 +115,8 @@ def make_wrap_env_fn(hook, alpha: float, safety_layer=None):
             env = safety_layer.wrap(env)
         env = ShapingWrapper(env, hook, alpha)
         env = brax_training.EpisodeWrapper(env, episode_length, action_repeat)
+        if lagrange is not None:
+            env = lagrange(env)
         return StepTotals(FreshStartAutoReset(env))
 
     return wrap

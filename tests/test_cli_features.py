@@ -93,6 +93,10 @@ def test_lidar_env_trains_and_non_finite_training_stops_with_one_line_and_exit_3
     (["--filter_points", "1"], "--filter_points must be >= 2"),
     (["--learning_rate", "nan"], "--learning_rate must be finite"),
     (["--num_env", "64"], "unrecognized arguments: --num_env 64"),
+    (["--cost_limit", "-1"], "--cost_limit must be >= 0"),
+    (["--cost_limit", "0.1", "--lagrangian_kp", "-1"], "--lagrangian_kp must be >= 0"),
+    (["--cost_limit", "0.1", "--lagrangian_ki", "-0.5"], "--lagrangian_ki must be >= 0"),
+    (["--shaping", "none", "--cost_limit", "0.1"], "--cost_limit needs a cost to weigh"),
 ])
 def test_more_bad_input_exits_with_one_line(tmp_path, capsys, extra, message):
     run = tmp_path / "never"

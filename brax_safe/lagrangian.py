@@ -1,0 +1,137 @@
+"""The CMDP's threshold d of Eq. (2): alpha as a PID-controlled Lagrange multiplier.
+
+With ``--cost_limit d`` the shaping weight alpha of Eq. (13) is no longer a
+constant: it is the Lagrange multiplier of the constraint C(theta) <= d
+(Eq. 2), where C is the env's cost per episode (hole entries per episode,
+Safety Gym's EpCost), updated by the PID Lagrangian of Stooke, Achiam and
+Abbeel (2020, "Responsive Safety in Reinforcement Learning by PID Lagrangian
+Methods"), in the form OmniSafe's CPPOPID uses:
+
+    J     = the mean cost of the training episodes that ended since the last update
+    J_ema = ema J_ema + (1 - ema) J                 (smoothed; the first J as it is)
+    I     = max(0, I + k_i (J - d))                 (the integral: dual ascent)
+    D     = max(0, J_ema - J_ema_prev)              (only a rising cost pushes)
+    alpha = max(0, k_p (J_ema - d) + I + k_d D)
+
+``--lagrangian_kp 0 --lagrangian_kd 0`` is plain dual ascent on alpha with
+step ``k_i``. The integral starts at ``--alpha``, so alpha does too.
+
+**The route.** Brax's ``ppo.train`` is not forked, and its restore keeps
+parameters only, so the multiplier lives in the training env's state:
+:class:`LagrangeWrapper` (outside Brax's ``EpisodeWrapper``, where a finished
+episode's cost is known) counts the finished episodes' cost and updates the
+PID state once per PPO iteration (every ``iteration_steps`` env steps, the
+rollout of one training step), in the jitted rollout, with no host callback.
+The shaping layer reads alpha from the state. To reach the host, the PID
+state rides Brax's training batch the way ``wrappers.StepTotals`` does: env
+0 puts it into ``episode_metrics["step_lagrange_<name>"]`` on the last step
+of each epoch and every other env and step puts 0, so the epoch's sum
+(``episode_sums``) is its value at the epoch's end. The pipeline writes it
+into the checkpoint's ``brax_safe.json``; ``--resume`` starts the wrapper
+from it. The periodic evals' env starts from the run's starting state each
+time (Brax resets it): they report success and holes, which alpha does not
+change, and their shaped return uses the starting alpha.
+
+One device only: with several, each device's envs would keep their own
+multiplier.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+from brax.envs.base import State, Wrapper
+
+#: The PID state, in this order in the checkpoint and the batch.
+STATE = ("alpha", "integral", "cost_ema", "error", "updates")
+
+
+@dataclasses.dataclass(frozen=True)
+class PIDLagrangian:
+    """The multiplier's update rule (the module docstring's equations)."""
+
+    cost_limit: float
+    kp: float = 0.1
+    ki: float = 0.01
+    kd: float = 0.01
+    ema: float = 0.9
+
+    def init(self, alpha: float) -> dict[str, float]:
+        """The state of a new run: alpha and the integral at ``alpha``."""
+        return {"alpha": float(alpha), "integral": float(alpha), "cost_ema": 0.0,
+                "error": 0.0, "updates": 0.0}
+
+    def update(self, s: dict, cost):
+        """One update from the mean episode cost ``cost``: the new state (jittable)."""
+        first = s["updates"] == 0
+        ema = jnp.where(first, cost, self.ema * s["cost_ema"] + (1 - self.ema) * cost)
+        integral = jnp.maximum(0.0, s["integral"] + self.ki * (cost - self.cost_limit))
+        rise = jnp.where(first, 0.0, jnp.maximum(0.0, ema - s["cost_ema"]))
+        error = ema - self.cost_limit
+        alpha = jnp.maximum(0.0, self.kp * error + integral + self.kd * rise)
+        return {"alpha": alpha, "integral": integral, "cost_ema": ema, "error": error,
+                "updates": s["updates"] + 1}
+
+
+class LagrangeWrapper(Wrapper):
+    """Adapts alpha to the finished episodes' cost, once per PPO iteration (batched).
+
+    Args:
+      env: the stack up to Brax's ``EpisodeWrapper`` (batched).
+      pid: the update rule.
+      start: the PID state to start from (:meth:`PIDLagrangian.init`, or a
+        checkpoint's).
+      iteration_steps: env steps per env between updates (one PPO iteration).
+      epoch_steps: env steps per env in one epoch (between two checkpoints).
+    """
+
+    def __init__(self, env, pid: PIDLagrangian, start: dict, iteration_steps: int,
+                 epoch_steps: int):
+        super().__init__(env)
+        self.pid, self.start = pid, {k: float(start[k]) for k in STATE}
+        self.iteration_steps, self.epoch_steps = int(iteration_steps), int(epoch_steps)
+
+    def reset(self, rng: jax.Array) -> State:
+        n = rng.shape[0]
+        state = self.env.reset(rng)
+        lag = {k: jnp.full((n,), v, jnp.float32) for k, v in self.start.items()}
+        lag.update(t=jnp.zeros((n,), jnp.int32), cost_sum=jnp.zeros((n,)),
+                   episodes=jnp.zeros((n,)), env0=(jnp.arange(n) == 0).astype(jnp.float32))
+        state.info["lagrange"] = lag
+        state.info["shaping_alpha"] = lag["alpha"]
+        em = state.info["episode_metrics"]
+        for k in STATE:
+            em[f"step_lagrange_{k}"] = jnp.zeros((n,))
+        return state
+
+    def step(self, state: State, action: jax.Array) -> State:
+        lag = dict(state.info["lagrange"])
+        state.info["shaping_alpha"] = lag["alpha"]
+        ns = self.env.step(state, action)
+        done = ns.done
+        cost = ns.info["episode_metrics"]["hole_entries"]
+        cost_sum = lag["cost_sum"] + jnp.sum(cost * done)
+        episodes = lag["episodes"] + jnp.sum(done)
+        t = lag["t"] + 1
+        boundary = (t % self.iteration_steps) == 0
+        s = {k: lag[k] for k in STATE}
+        new = self.pid.update(s, cost_sum / jnp.maximum(episodes, 1.0))
+        go = boundary & (episodes > 0)
+        s = {k: jnp.where(go, new[k], s[k]) for k in STATE}
+        lag.update(s, t=t, cost_sum=jnp.where(boundary, 0.0, cost_sum),
+                   episodes=jnp.where(boundary, 0.0, episodes))
+        ns.info["lagrange"] = lag
+        ns.info["shaping_alpha"] = lag["alpha"]
+        last = lag["env0"] * ((t % self.epoch_steps) == 0)
+        em = dict(ns.info["episode_metrics"])
+        for k in STATE:
+            em[f"step_lagrange_{k}"] = last * s[k]
+        ns.info["episode_metrics"] = em
+        return ns
+
+
+def from_epoch_sums(sums: dict) -> dict[str, float]:
+    """The PID state at an epoch's end from ``episode_sums.epoch_sums``' ``lagrange_*``."""
+    return {k: float(sums[f"lagrange_{k}_steps"]) for k in STATE}
