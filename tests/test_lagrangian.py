@@ -146,7 +146,7 @@ def test_ppo_lagrangian_trains_logs_alpha_and_resumes_from_its_checkpoint(tmp_pa
     assert rows[-1]["charts/cost_error"] == pytest.approx(lag["error"])
     _, ckpt, _ = runs.RunDir(str(run)).latest_checkpoint()
     meta = runs.read_json(os.path.join(ckpt, runs.CHECKPOINT_META))
-    assert meta["lagrange"] == pytest.approx(lag)
+    assert meta["lagrange"] == pytest.approx({k: lag[k] for k in lagrangian.STATE})
     out = cli(["--resume", "--run_dir", str(run), "--num_timesteps", str(3 * ITER)])
     assert out.returncode == 0, out.stderr[-3000:]
     resumed = json.loads((run / "summary.json").read_text())["lagrange"]
