@@ -51,7 +51,7 @@ it is certified if the start is clear of U.)
 **Not stuck.** A robot that is already closer to U than the clearance (a
 start there, a belief that changed, or the model's error at the boundary)
 may take a proposal only if its stop path improves on the clearance of its
-present one by ``IMPROVE`` (1 cm): it can leave, and the policy cannot
+present one by ``IMPROVE`` (0.1 mm): it can leave, and the policy cannot
 push it further in (accepting merely equal proposals let the model's small
 errors ratchet a robot pushed against the boundary into a hole).
 
@@ -79,8 +79,9 @@ RESOLUTION = 0.05
 ALIGN_TOL = 0.1
 #: Closer to U than the clearance, a proposal must improve the stop path's clearance by
 #: this much, m: accepting merely equal ones let the model's small errors ratchet a robot
-#: pushed against the boundary into a hole (1 entry per ~100k steps in training).
-IMPROVE = 0.01
+#: pushed against the boundary into a hole (1 entry per ~100k steps in training); a
+#: step from rest away from U improves it by about 0.3 mm.
+IMPROVE = 1e-4
 #: Below this speed the robot counts as at rest, m/s.
 REST_SPEED = 1e-3
 #: Below this speed the backup no longer turns (a spin makes the mass centre's velocity
@@ -232,11 +233,15 @@ class PointModel:
         Returns:
           ``(start [2], direction [2], length [], sideways [])``: the robot's
           centre stays within ``sideways`` metres of the segment from
-          ``start`` along the unit ``direction`` for ``length`` metres (the
-          mass centre's path, plus the hinge's swing round it and the push of
-          a thrust up to ``ALIGN_TOL`` off the velocity).
+          ``start`` (the centre itself) along the unit ``direction`` for
+          ``length`` metres. The mass centre runs along the segment shifted by
+          its offset; the centre differs from that shift only by the offset's
+          turn, at most ``offset x`` the angle the backup still turns (what is
+          left to align, or the spin the servo stops within a few ms), plus
+          the push of a thrust up to ``ALIGN_TOL`` off the velocity.
         """
-        start, v = self.centre_of_mass(qpos, qvel)
+        _, v = self.centre_of_mass(qpos, qvel)
+        start = qpos[:2]
         speed = jnp.linalg.norm(v)
         direction = v / jnp.maximum(speed, 1e-9)
         phi = jnp.abs(self.misalignment(qpos, qvel))
@@ -254,7 +259,10 @@ class PointModel:
         creep = speed * (tau + 2 * dt)  # no turn: the damping stops it, pushes only help
         length = jnp.where(aligning, turn_len + brake_len,
                            jnp.where(speed > REST_SPEED, creep, 0.0))
-        sideways = self.offset + jnp.where(aligning, brake_len * math.sin(ALIGN_TOL), 0.0)
+        turn = jnp.where(aligning, phi + 0.02, 0.0) + 0.01 * jnp.abs(qvel[2])
+        swing = self.offset * jnp.minimum(turn, 2.0)
+        push = brake_len * jnp.sin(jnp.minimum(phi, ALIGN_TOL))  # thrust off the velocity
+        sideways = swing + jnp.where(aligning, push, 0.0)
         return start, direction, length, sideways
 
     def worst_stop(self, speed: jax.Array) -> jax.Array:
