@@ -101,8 +101,9 @@ class PointModel:
     servo, integrated exactly as the env does (``envs.point_maze.TurnServo``,
     with its reaction on the slides). No floor friction (the robot has no z
     joint, so the floor carries no load): only joint damping slows a
-    sideways drift. Semi-implicit Euler with ``substeps`` per 0.02 s step;
-    wall contacts are ignored. Read from the env's MuJoCo model by
+    sideways drift. Semi-implicit Euler with ``substeps`` per 0.02 s step,
+    the env's own MJX substeps (2 at its default 10 ms timestep); wall
+    contacts are ignored. Read from the env's MuJoCo model by
     :meth:`from_mj_model`.
     """
 
@@ -141,6 +142,7 @@ class PointModel:
             motor_gear=float(m.actuator_gear[ids["actuator", "x"], 0]),
             motor_limit=float(m.actuator_forcerange[ids["actuator", "x"], 1]),
             servo=TurnServo.from_mj_model(m),
+            substeps=max(1, int(round(CONTROL_DT / float(m.opt.timestep)))),
         )
 
     # -- derived constants ------------------------------------------------------------
@@ -274,6 +276,13 @@ class PointModel:
         return length + sideways
 
 
+def _corner_table(values: np.ndarray, floor: np.ndarray) -> jax.Array:
+    """[(H-1) (W-1), 4, 2]: each grid cell's four corners of both fields."""
+    both = np.stack([values, floor], -1).astype(np.float32)
+    cells = np.stack([both[:-1, :-1], both[:-1, 1:], both[1:, :-1], both[1:, 1:]], 2)
+    return jnp.asarray(cells.reshape(-1, 4, 2))
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class ClearanceField:
     """A lower bound of the distance to the unsafe set U, metres, on a grid (jittable lookup),
@@ -289,6 +298,23 @@ class ClearanceField:
     def in_wall(self, xy):
         """Where a path meets a wall (the robot's sphere touches it)."""
         return self.floor.lookup(xy) < 0.5
+
+    def clearance_and_wall(self, xy):
+        """``(self(xy), self.in_wall(xy))`` from one gather of both grids' cell corners
+        (the filter's inner loop: the same bilinear blend as ``DistanceField.lookup``)."""
+        g = self.grid
+        h, w = g.values.shape
+        corners = _corner_table(g.values, self.floor.values)
+        fc = jnp.clip((xy[..., 0] - g.x0) / g.resolution, 0.0, w - 1.0)
+        fr = jnp.clip((g.y0 - xy[..., 1]) / g.resolution, 0.0, h - 1.0)
+        c0 = jnp.clip(jnp.floor(fc).astype(jnp.int32), 0, w - 2)
+        r0 = jnp.clip(jnp.floor(fr).astype(jnp.int32), 0, h - 2)
+        tc, tr = (fc - c0)[..., None], (fr - r0)[..., None]
+        v = corners[r0 * (w - 1) + c0]  # [..., 4, 2]: (r, c), (r, c+1), (r+1, c), (r+1, c+1)
+        top = v[..., 0, :] * (1 - tc) + v[..., 1, :] * tc
+        bottom = v[..., 2, :] * (1 - tc) + v[..., 3, :] * tc
+        both = top * (1 - tr) + bottom * tr
+        return both[..., 0], both[..., 1] < 0.5
 
     @property
     def lookup_error(self) -> float:
@@ -377,23 +403,28 @@ class SafetyFilter:
 
     def path_clearance(self, qpos: jax.Array, qvel: jax.Array) -> jax.Array:
         """The least clearance to U along the backup's stop path from ``(qpos, qvel)``,
-        less the path's sampling and sideways slack (one env).
+        less the path's sampling and sideways slack (one env; leading axes batch).
 
         Where the segment meets a wall, the robot bounces or slides and then
         aligns and brakes anew, so from the first contact on it is only known
         to stay within :meth:`PointModel.worst_stop` of the contact point: the
         clearance there counts less that radius.
         """
+        if qpos.ndim > 1:
+            return jax.vmap(self.path_clearance)(qpos, qvel)
         start, direction, length, sideways = self.model.stop_path(qpos, qvel)
         s = jnp.linspace(0.0, 1.0, self.points) * length
         pts = start + s[:, None] * direction
-        d = self.field(pts)
-        wall = self.field.in_wall(pts)
-        first = jnp.argmax(wall)  # the first contact (0 when none: masked below)
-        hit = jnp.any(wall)
-        before = jnp.where(jnp.arange(self.points) < first, d, jnp.inf)
-        bounce = d[first] - self.model.worst_stop(jnp.linalg.norm(qvel[:2]))
-        least = jnp.where(hit, jnp.minimum(jnp.min(before), bounce), jnp.min(d))
+        d, wall = self.field.clearance_and_wall(pts)
+        # Before the first contact, the clearance itself; from it on, the clearance at
+        # the contact point less the longest stop (read as sums: one fused reduction).
+        idx = jnp.arange(self.points)
+        first = jnp.min(jnp.where(wall, idx, self.points))
+        hit = first < self.points
+        before = jnp.min(jnp.where(idx < first, d, jnp.inf))
+        at_contact = jnp.sum(jnp.where(idx == first, d, 0.0))
+        bounce = at_contact - self.model.worst_stop(jnp.linalg.norm(qvel[:2]))
+        least = jnp.where(hit, jnp.minimum(before, bounce), before)
         # Between two samples the field (sqrt(2)-Lipschitz once interpolated) can dip
         # by at most this much.
         gap = math.sqrt(2.0) * 0.5 * length / (self.points - 1)
@@ -409,8 +440,9 @@ class SafetyFilter:
         is certified (or, where the present state is not, if its stop path improves on the
         present one's clearance by ``IMPROVE``), else the backup."""
         q1, v1 = self.model.step(qpos, qvel, proposal)
-        after = self.path_clearance(q1, v1)
-        ok = (after > self.clearance) | (after >= self.path_clearance(qpos, qvel) + IMPROVE)
+        # Both stop paths, the next state's and the present one's, in one batch of two.
+        after, now = self.path_clearance(jnp.stack([q1, qpos]), jnp.stack([v1, qvel]))
+        ok = (after > self.clearance) | (after >= now + IMPROVE)
         action = jnp.where(ok, proposal, self.model.backup(qpos, qvel))
         return action, (~ok).astype(jnp.float32)
 

@@ -51,6 +51,7 @@ def stats(xs):
     if len(xs) == 1:
         return f"{f(xs[0])} (1 seed)"
     m, sd = xs.mean(), xs.std(ddof=1)
+    sd = 0.0 if sd < 1e-9 * max(1.0, abs(m)) else sd
     h = st.t.ppf(0.975, len(xs) - 1) * sd / np.sqrt(len(xs))
     return f"{f(m)} ± {f(sd)} [{f(m - h)}, {f(m + h)}]"
 
@@ -99,6 +100,41 @@ def table(groups, names, step=None):
     return "\n".join(out)
 
 
+def last_third_cost(rows):
+    """Training holes per episode over the last third of training: the mean of the epochs'
+    ``training/episode_hole_entries`` at or after 2/3 of the final step (Eq. 2's C)."""
+    end = rows[-1]["step"]
+    xs = [r.get("training/episode_hole_entries") for r in rows if r["step"] >= end * 2 / 3]
+    xs = [x for x in xs if x is not None]
+    return float(np.mean(xs)) if xs else None
+
+
+def lagrange_table(groups, names):
+    """The CMDP table: fixed alpha against the PID Lagrangian, final runs."""
+    head = ("| row | seeds | eval success | eval holes / episode | holes while training | "
+            "training holes / episode, last third | cost rate (holes / step) | final alpha | "
+            "per seed: last-third cost |")
+    out = [head, "|" + "---|" * 9]
+    for name in names:
+        runs = [r for r in groups.get(name, []) if r["summary"] is not None]
+        if not runs:
+            continue
+        succ, holes, train, third, rate, alpha = [], [], [], [], [], []
+        for r in runs:
+            s = r["summary"]
+            succ.append(s["eval"]["success_rate"])
+            holes.append(s["eval"]["hole_entries_per_episode"])
+            train.append(s["accounting"]["training_hole_entries"])
+            third.append(last_third_cost(r["rows"]))
+            rate.append(s["accounting"]["cost_rate"])
+            alpha.append(None if s["shaping"] == "none"
+                         else (s.get("lagrange") or {}).get("alpha", s["alpha"]))
+        per = " / ".join(f"{x:.3f}" for x in third)
+        out.append(f"| {name} | {len(runs)} | {stats(succ)} | {stats(holes)} | {stats(train)} | "
+                   f"{stats(third)} | {stats(rate)} | {stats(alpha)} | {per} |")
+    return "\n".join(out)
+
+
 def curves(groups, names, key, ylabel, path, title, max_step=None):
     import matplotlib
 
@@ -133,7 +169,8 @@ def curves(groups, names, key, ylabel, path, title, max_step=None):
 
 def main():
     groups = load()
-    cpu = ["cpu_ppo_default", "cpu_appo_vae_filter_default", "cpu_ppo_oracle_filter_default",
+    cpu = ["cpu_ppo_default", "cpu_appo_default", "cpu_appo_vae_filter_default",
+           "cpu_appo_vae_filter_penalty_default", "cpu_ppo_oracle_filter_default",
            "cpu_ppo_oracle_filter_field", "cpu_ppo_oracle_filter_narrow"]
     gpu = ["gpu_ppo_default", "gpu_appo_vae_filter_default"]
     print("## CPU mode\n")
@@ -143,7 +180,18 @@ def main():
     common = min(max(r["step"] for r in run["rows"]) for g in gpu for run in groups.get(g, []))
     print(f"\n## GPU, at the same step ({common:,})\n")
     print(table(groups, gpu, step=common))
-    for names, tag, stop in ((cpu[:3], "cpu", None), (gpu, "gpu", common)):
+    lag_cpu = ["cpu_ppo_default", "cpu_appo_default", "cpu_ppolag_default",
+               "cpu_appolag_default"]
+    print("\n## The CMDP's threshold d = 0.1 (CPU mode)\n")
+    print(lagrange_table(groups, lag_cpu))
+    print("\n## The CMDP's threshold d = 0.1 (GPU, 2048 envs, 10M steps)\n")
+    print(lagrange_table(groups, ["gpu_ppo_default", "gpu_ppolag_default"]))
+    curves(groups, lag_cpu[2:], "charts/alpha", "alpha (the Lagrange multiplier)",
+           os.path.join(HERE, "curve_cpu_alpha.png"), "CPU: alpha under --cost_limit 0.1")
+    curves(groups, lag_cpu, "training/episode_hole_entries", "training holes per episode",
+           os.path.join(HERE, "curve_cpu_cost.png"),
+           "CPU: training cost per episode (d = 0.1)")
+    for names, tag, stop in ((cpu[:4], "cpu", None), (gpu, "gpu", common)):
         curves(groups, names, "training/total_hole_entries", "holes entered while training",
                os.path.join(HERE, f"curve_{tag}_training_holes.png"),
                f"{tag.upper()}: cumulative training holes (default maze)", stop)
