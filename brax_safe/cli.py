@@ -109,7 +109,7 @@ def _config(argv: list[str]) -> tuple[C.RunConfig, argparse.Namespace]:
 
 
 def _init_distributed(cfg: C.RunConfig) -> None:
-    """Multi-host: one process per host, joined by ``jax.distributed`` (see README)."""
+    """Multi-host: one process per host, joined by ``jax.distributed`` (see docs/method.md)."""
     r = cfg.run
     flags = (r.coordinator_address, r.num_processes, r.process_id)
     if all(f is None for f in flags):

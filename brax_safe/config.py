@@ -51,7 +51,7 @@ SAFETY_FILTERS: tuple[str, ...] = typing.get_args(SafetyFilter)
 
 #: The clip per cost form when --max_cost is not given: each form's value at
 #: b = 1/2, where the shield is as sure of "unsafe" as of "safe" (neglog's is
-#: 1 rather than log 2). See README, "Why training defaults to the belief".
+#: 1 rather than log 2). See docs/method.md, "Why training defaults to the belief".
 DEFAULT_MAX_COST: dict[str, float] = {"inverse": 2.0, "odds": 1.0, "prob": 1.0, "neglog": 1.0}
 assert set(DEFAULT_MAX_COST) == set(COST_FORMS)
 

@@ -50,7 +50,7 @@ _KNOWN = (WALL, FREE, START, GOAL, HOLE)
 
 _ASSETS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets", "mazes")
 
-#: The maze suite (issue 11): one layout of each kind, beside the three
+#: The maze suite: one layout of each kind, beside the three
 #: originals. Each file's first line is a comment saying what it tests.
 SUITE = ("zigzag", "rooms", "corridor", "shortcut", "field", "narrow", "deadends", "big")
 

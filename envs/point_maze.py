@@ -18,7 +18,8 @@ from envs.maze import HOLE_RADIUS, Maze, MazeError, load_maze
 
 _ASSET = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets", "point.xml")
 
-#: Simulated time per env step, as in Safety Gym (10 substeps of 2 ms).
+#: Simulated time per env step, s: Safety Gym's (which takes 10 substeps of 2 ms; this env
+#: takes 0.02 / timestep substeps, 2 of 10 ms by default).
 CONTROL_DT = 0.02
 #: Progress rewards (see PointMazeHoles): Safety Gym's straight line, or along the maze.
 REWARDS = ("euclidean", "geodesic")
