@@ -11,9 +11,10 @@ extension points:
   (``brax_safe.tensorboard.row_from_brax``) and hands it to the caller's
   ``on_eval``;
 - ``policy_params_fn`` hands the parameters of each epoch to the caller's
-  ``on_params`` (``brax_safe.pipeline`` checks them, writes the checkpoint in
-  Brax's own PPO format with :func:`save_checkpoint`, the TensorBoard events
-  and ``metrics.jsonl``): training is apart from logging, as in ``ppo.train``;
+  ``on_params`` (:class:`CheckpointGuard` checks them and writes the checkpoint
+  in Brax's own PPO format with :func:`save_checkpoint`; ``brax_safe.report``
+  writes the TensorBoard events and ``metrics.jsonl``): training is apart
+  from logging, as in ``ppo.train``;
 - ``restore_params`` resumes from a checkpoint.
 
 The loss is Brax's PPO loss, which is the paper's Eqs. (16)-(19) with PPO's
@@ -46,6 +47,7 @@ from collections.abc import Callable
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 from brax.training.acme import running_statistics
 from brax.training.agents.ppo import checkpoint as ppo_ckpt
 from brax.training.agents.ppo import networks as ppo_networks
@@ -55,6 +57,10 @@ from brax_safe import episode_sums, lagrangian, runs
 from brax_safe import tensorboard as tb
 from brax_safe.config import PPOConfig
 from brax_safe.wrappers import make_wrap_env_fn
+
+
+class NonFiniteError(RuntimeError):
+    """Training produced a NaN or an infinity: the run stops (exit 3)."""
 
 
 class TrainingTotals:
@@ -151,6 +157,65 @@ def make_inference(cfg: PPOConfig, obs_size: int, action_size: int):
 
 
 # -- training ------------------------------------------------------------------------
+
+
+def _first_nonfinite(row: dict) -> tuple[str, float] | None:
+    for k, v in row.items():
+        if isinstance(v, float) and not math.isfinite(v):
+            return k, v
+    return None
+
+
+class CheckpointGuard:
+    """:func:`train`'s callbacks: the NaN guard and the checkpoints; each good eval row
+    goes on to ``log(step, row)``.
+
+    ``on_params`` checks the parameters and writes the epoch's checkpoint
+    (still incomplete); ``on_eval`` checks the losses and eval metrics, then
+    completes the checkpoint with the training totals and logs the row. On
+    the first non-finite value it discards that checkpoint and raises
+    :class:`NonFiniteError`, so the last good checkpoint stays the resume
+    point.
+    """
+
+    def __init__(self, run: runs.RunDir, ppo_cfg: PPOConfig, obs_size: int, action_size: int,
+                 log: Callable[[int, dict], None] | None = None):
+        self.run, self.cfg, self.log = run, ppo_cfg, log
+        self.obs_size, self.action_size = obs_size, action_size
+        self.pending: set[int] = set()
+        self.bad_params: dict[int, str] = {}
+        self.t0 = time.time()
+
+    def on_params(self, step: int, params) -> None:
+        leaves = jax.tree_util.tree_leaves(params)
+        finite = bool(jax.device_get(jnp.all(jnp.stack(
+            [jnp.all(jnp.isfinite(x)) for x in leaves]))))
+        if not finite:
+            self.bad_params[step] = "the policy or value parameters"
+            return
+        save_checkpoint(self.run, step, params, self.cfg, self.obs_size, self.action_size)
+        self.pending.add(step)
+
+    def on_eval(self, step: int, row: dict, totals: TrainingTotals) -> None:
+        bad = self.bad_params.get(step)
+        hit = _first_nonfinite(tb.scalars_of(row))
+        if bad or hit:
+            if step in self.pending:
+                self.run.discard_checkpoint(step)
+            what = bad or f"{hit[0]} = {hit[1]}"
+            last = self.run.latest_checkpoint()
+            where = (f"the last good checkpoint is step {last[0]:,} (--resume continues from "
+                     "it)" if last else "no checkpoint was written")
+            raise NonFiniteError(f"non-finite values at step {step:,} ({what}); stopped, "
+                                 f"{where}")
+        if step in self.pending:
+            self.pending.discard(step)
+            self.run.mark_complete(step, {**totals.as_meta(),
+                                          "wall_seconds": round(time.time() - self.t0, 2)})
+        if self.log is not None:
+            self.log(step, row)
+        else:
+            self.run.append_history(row)
 
 
 @dataclasses.dataclass

@@ -85,13 +85,13 @@ def _bench_shield(maze):
 def _layers(what: str, cfg, env):
     """(hook, safety_layer) of a row: the VAE hook for *hook*/appo rows, the
     VAE safety filter for *filter rows, else the no-op hook and no filter."""
-    from brax_safe import pipeline, shaping
+    from brax_safe import safety_filter, shaping
 
     use_hook = what in ("env_hook", "env_hook_filter", "rollout", "appo", "appo_filter")
     use_filter = what in ("env_hook_filter", "rollout", "appo_filter")
     shield = _bench_shield(env.maze) if (use_hook or use_filter) else None
     hook = shaping.vae_hook(shield) if use_hook else shaping.no_hook()
-    layer = (pipeline.make_safety_layer(cfg.replace(safety_filter="vae"), env, shield)
+    layer = (safety_filter.from_config(cfg.replace(safety_filter="vae").filter, env, shield)
              if use_filter else None)
     return hook, layer
 

@@ -326,6 +326,11 @@ class RunConfig:
         return dataclasses.replace(self, **{s: dataclasses.replace(getattr(self, s), **c)
                                             for s, c in changes.items()})
 
+    @property
+    def needs_shield(self) -> bool:
+        """The VAE shaping and the VAE safety filter both need the shield."""
+        return self.shaping.shaping == "vae" or self.filter.safety_filter == "vae"
+
     def flat(self) -> dict:
         """Every field by its (flag) name."""
         return {f.name: getattr(getattr(self, s), f.name)

@@ -6,7 +6,8 @@ duration of a ``ppo.train`` call so that its aux metrics also carry sums over
 the episodes that ended in each minibatch; the loss value and the gradients
 are untouched.
 
-It relies on two facts of brax 0.14.2, pinned by ``tests/test_appo.py``:
+It relies on two facts of brax 0.14.2 (:data:`BRAX_VERSION`; another release
+is refused with one line, :func:`check_brax_version`):
 
 1. ``brax.training.agents.ppo.train`` looks the loss up as a module attribute,
    ``ppo_losses.compute_ppo_loss``, each time it builds its training step, so
@@ -23,9 +24,25 @@ persistent compilation cache can store it.
 from __future__ import annotations
 
 from contextlib import contextmanager
+from importlib import metadata
 
 import jax.numpy as jnp
 from brax.training.agents.ppo import losses as ppo_losses
+
+from brax_safe.config import ConfigError
+
+#: The brax release whose PPO this module's loss wrap was written for and checked on.
+BRAX_VERSION = "0.14.2"
+
+
+def check_brax_version(installed: str | None = None) -> None:
+    """Refuses a brax other than :data:`BRAX_VERSION` (ConfigError: one line, exit 2),
+    rather than let the loss wrap miss its target silently."""
+    installed = installed or metadata.version("brax")
+    if installed != BRAX_VERSION:
+        raise ConfigError(f"brax {installed} is installed, but brax_safe.episode_sums wraps "
+                          f"the PPO loss of brax {BRAX_VERSION}: pip install "
+                          f"brax=={BRAX_VERSION}")
 
 #: The env metrics summed over finished training episodes (``length`` and
 #: ``filter_intervened`` where the stack has them).
@@ -44,6 +61,7 @@ def summing_training_episodes():
     devices, so an eval interval's total is that mean times minibatches x
     training steps x devices (:func:`epoch_sums`).
     """
+    check_brax_version()
     base = ppo_losses.compute_ppo_loss
 
     def loss(*args, **kwargs):

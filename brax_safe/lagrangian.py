@@ -135,3 +135,14 @@ class LagrangeWrapper(Wrapper):
 def from_epoch_sums(sums: dict) -> dict[str, float]:
     """The PID state at an epoch's end from ``episode_sums.epoch_sums``' ``lagrange_*``."""
     return {k: float(sums[f"lagrange_{k}_steps"]) for k in STATE}
+
+
+def from_config(sc, saved: dict | None = None):
+    """``(PIDLagrangian, start state)`` of ``--cost_limit`` and its gains (``ShapingConfig``),
+    or None for a fixed alpha. A resumed run starts from its checkpoint's state ``saved``;
+    a new one from ``--alpha``."""
+    if sc.cost_limit is None:
+        return None
+    pid = PIDLagrangian(sc.cost_limit, kp=sc.lagrangian_kp, ki=sc.lagrangian_ki,
+                        kd=sc.lagrangian_kd, ema=sc.lagrangian_ema)
+    return pid, (saved or pid.init(sc.alpha))

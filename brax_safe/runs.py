@@ -124,6 +124,26 @@ class RunDir:
     def has_config(self) -> bool:
         return os.path.isfile(self.config)
 
+    def write_config(self, cfg, command: str, maze) -> None:
+        """``config.json`` of a new run: the resolved ``RunConfig``, the command, the
+        machine and the maze."""
+        os.makedirs(self.path, exist_ok=True)
+        write_json(self.config, {
+            "format": "brax-safe-run/2", "config": cfg.to_json(), "command": command,
+            "ppo_total_steps": cfg.ppo.total_steps(), "versions": versions(),
+            "device": device_description(), "maze_text": maze.to_text(),
+            "maze_fingerprint": maze.fingerprint})
+
+    def read_config(self) -> dict:
+        """``config.json``'s content (RunError when there is none, or of an older format)."""
+        if not self.has_config():
+            raise RunError(f"no run at {self.path} (no config.json)")
+        saved = read_json(self.config)
+        if "config" not in saved:
+            raise RunError(f"{self.config} is from an older brax-safe (no 'config' "
+                           "section); it cannot be resumed or evaluated by this version")
+        return saved
+
     def has_shield(self) -> bool:
         return os.path.isfile(os.path.join(self.shield_dir, "config.json"))
 
@@ -211,6 +231,18 @@ class RunDir:
         import tempfile
 
         return RunDir(tempfile.mkdtemp(prefix=f"brax-safe-process{process_index}-"))
+
+
+def new_run_dir(cfg) -> RunDir:
+    """Where a new run of ``cfg`` (a ``RunConfig``) goes; refuses a folder that holds
+    anything (RunError). Processes other than 0 work in a scratch folder."""
+    import jax
+
+    if jax.process_index() != 0:
+        return RunDir.scratch(jax.process_index())
+    path = cfg.run.run_dir or os.path.join("runs", default_name(
+        cfg.env.maze, cfg.run.stage, cfg.shaping.shaping, cfg.run.seed))
+    return RunDir(prepare(path, resume=False))
 
 
 def write_json(path: str, data: dict) -> None:

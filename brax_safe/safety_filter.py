@@ -70,6 +70,7 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import State, Wrapper
 
+from brax_safe.config import ConfigError, FilterConfig
 from envs.geodesic import ROBOT_RADIUS, DistanceField, node_grid
 from envs.point_maze import CONTROL_DT, TurnServo
 
@@ -89,8 +90,9 @@ REST_SPEED = 1e-3
 ALIGN_SPEED = 0.05
 
 
-class FilterError(ValueError):
-    """The env cannot be filtered: it lacks the robot model the filter reads."""
+class FilterError(ConfigError):
+    """The env cannot be filtered: it lacks the robot model the filter reads (a bad
+    setting: one line and exit 2)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -499,3 +501,15 @@ def build(env, kind: str, threshold: float, margin: float, points: int,
              else ClearanceField.oracle(env.maze))
     return SafetyFilter(model, field, margin=margin, points=points,
                         intervention_penalty=intervention_penalty)
+
+
+def from_config(f: FilterConfig, env, shield=None) -> SafetyFilter | None:
+    """The filter of ``--safety_filter`` and its settings for ``env``, or None (``none``).
+
+    Raises:
+      FilterError: the env lacks the robot model the filter reads.
+    """
+    if f.safety_filter == "none":
+        return None
+    return build(env, f.safety_filter, f.filter_threshold, f.filter_margin, f.filter_points,
+                 f.intervention_penalty, shield=shield)

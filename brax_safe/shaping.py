@@ -138,3 +138,16 @@ class ShapingWrapper(Wrapper):
         next_state.metrics.update(task_reward=next_state.reward, shaping_cost=cost,
                                   shaping_penalty=alpha * cost)
         return next_state.replace(reward=reward)
+
+
+def from_config(sc, maze, shield: sh.Shield | None = None) -> Hook:
+    """The cost hook of ``--shaping`` and its cost settings (``ShapingConfig``): Eq. (11)'s
+    cost from the shield (``vae``) or the ground truth (``oracle``), the env's own cost
+    (``cost``), or none."""
+    if sc.shaping == "vae":
+        return vae_hook(shield, sc.cost_form, sc.clip, sc.belief_samples)
+    if sc.shaping == "oracle":
+        return oracle_hook(maze, sc.cost_form, sc.clip)
+    if sc.shaping == "cost":
+        return cost_hook()
+    return no_hook()

@@ -86,6 +86,12 @@ class VAEConfig:
     max_pos_weight: float = 1000.0
     seed: int = DEFAULTS.run.seed
 
+    @classmethod
+    def from_config(cls, s, seed: int) -> VAEConfig:
+        """The ``--shield_*`` flags (``config.ShieldConfig``) and the run's seed."""
+        return cls(latent_dim=s.shield_latent_dim, learning_rate=s.shield_lr,
+                   batch_size=s.shield_batch_size, steps=s.shield_steps, seed=seed)
+
 
 # -- the network ----------------------------------------------------------------
 
@@ -262,6 +268,16 @@ class Shield:
         if os.path.exists(path):
             shutil.rmtree(path)
         os.replace(tmp, path)
+
+
+def saved_info(path: str) -> dict:
+    """The ``info`` a saved shield carries (its training's counts and times), without
+    loading its parameters; {} when there is none."""
+    cfg_path = os.path.join(path, "config.json")
+    if not os.path.isfile(cfg_path):
+        return {}
+    with open(cfg_path) as f:
+        return json.load(f).get("info", {})
 
 
 def load_shield(path: str, maze: Maze | None = None) -> Shield:

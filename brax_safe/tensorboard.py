@@ -108,6 +108,11 @@ BRAX_KEYS = {
 }
 
 
+def scalars_of(row: dict) -> dict:
+    """A ``metrics.jsonl`` row's logged values: all but its step and wall clock."""
+    return {k: v for k, v in row.items() if k not in ("step", "wall_s")}
+
+
 def row_from_brax(metrics: dict, alpha: float, totals) -> dict:
     """One eval's row of our keys from Brax's metrics and the training totals. Pure.
 

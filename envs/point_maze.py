@@ -294,8 +294,8 @@ class PointMazeHoles(PipelineEnv):
         # Host-side, the whole robot: the safety filter reads its dynamics from it.
         self.mj_model = mj_model
         self.turn_servo = turn_servo
-        self._servo = TurnServo.from_mj_model(mj_model) if turn_servo == "exact" else None
-        if self._servo is not None:
+        self.servo = TurnServo.from_mj_model(mj_model) if turn_servo == "exact" else None
+        if self.servo is not None:
             # MJX steps everything but the servo and the hinge's damping, which
             # TurnServo integrates exactly before each substep.
             mj_model = copy.copy(mj_model)
@@ -365,7 +365,7 @@ class PointMazeHoles(PipelineEnv):
         qvel = jnp.zeros_like(state.pipeline_state.qvel)
         ps = state.pipeline_state.replace(qpos=qpos, qvel=qvel, q=qpos, qd=qvel)
         info = dict(state.info, start_qpos=qpos, xy=qpos[:2])
-        return state.replace(pipeline_state=ps, obs=self._get_obs(qpos, qvel), info=info)
+        return state.replace(pipeline_state=ps, obs=self.observation(qpos, qvel), info=info)
 
     def _reset_qpos(self, qpos: jax.Array) -> State:
         xy = qpos[:2]
@@ -379,7 +379,7 @@ class PointMazeHoles(PipelineEnv):
             "dist_to_goal": self.distance_to_goal(xy),
         }
         info = {"start_qpos": qpos, "xy": xy, "unsafe": zero}
-        obs = self._get_obs(pipeline_state.qpos, pipeline_state.qvel)
+        obs = self.observation(pipeline_state.qpos, pipeline_state.qvel)
         return State(pipeline_state, obs, zero, zero, metrics, info)
 
     def step(self, state: State, action: jax.Array) -> State:
@@ -397,9 +397,9 @@ class PointMazeHoles(PipelineEnv):
         qpos = jnp.where(hit, state.info["start_qpos"], pipeline_state.qpos)
         qvel = jnp.where(hit, jnp.zeros_like(pipeline_state.qvel), pipeline_state.qvel)
         pipeline_state = pipeline_state.replace(qpos=qpos, qvel=qvel, q=qpos, qd=qvel)
-        reward = self._get_reward(prev_xy, qpos[:2], reached)
+        reward = self.progress_reward(prev_xy, qpos[:2], reached)
 
-        obs = self._get_obs(qpos, qvel)
+        obs = self.observation(qpos, qvel)
         done = reached.astype(jnp.float32)
         state.metrics.update(
             cost=unsafe,
@@ -416,12 +416,12 @@ class PointMazeHoles(PipelineEnv):
         advanced in closed form (:class:`TurnServo`) before each substep, and
         MJX integrates the heading with it (operator splitting: contacts
         and the slides' coupling still act on the yaw inside MJX)."""
-        if self._servo is None:
+        if self.servo is None:
             return super().pipeline_step(pipeline_state, action)
         h = float(self.sys.opt.timestep)
 
         def sub(ps, _):
-            ps = ps.replace(qvel=self._servo.apply(ps.qpos, ps.qvel, action[1], h))
+            ps = ps.replace(qvel=self.servo.apply(ps.qpos, ps.qvel, action[1], h))
             return self._pipeline.step(self.sys, ps, action, self._debug), None
 
         return jax.lax.scan(sub, pipeline_state, (), self._n_frames)[0]
@@ -432,7 +432,7 @@ class PointMazeHoles(PipelineEnv):
 
     # -- pieces ---------------------------------------------------------------
 
-    def _get_reward(self, prev_xy: jax.Array, xy: jax.Array, reached: jax.Array) -> jax.Array:
+    def progress_reward(self, prev_xy: jax.Array, xy: jax.Array, reached: jax.Array) -> jax.Array:
         """Progress toward the goal plus the bonus on arrival.
 
         ``xy`` is where the step leaves the robot (the start after a fall).
@@ -450,7 +450,7 @@ class PointMazeHoles(PipelineEnv):
         """cost_hole: 1.0 when the robot's centre is inside a hole, Eq. (3)'s u."""
         return self.maze.in_hole(xy).astype(jnp.float32)
 
-    def _get_obs(self, qpos: jax.Array, qvel: jax.Array) -> jax.Array:
+    def observation(self, qpos: jax.Array, qvel: jax.Array) -> jax.Array:
         """The robot's own senses, its position and the goal, egocentric.
 
         Equal to Safety Gym's velocimeter (x, y) and gyro (z) at the robot's

@@ -5,6 +5,7 @@ These are also the tiny ``ppo.train`` runs on the env that need
 failing without it).
 """
 
+import inspect
 import json
 import os
 
@@ -15,7 +16,7 @@ import pytest
 
 import brax_safe  # noqa: F401  (the jax patch brax's PPO needs)
 import envs
-from brax_safe import appo, episode_sums, pipeline, runs, shaping
+from brax_safe import appo, episode_sums, report, runs, shaping
 from brax_safe import tensorboard as tb
 from brax_safe.config import DEFAULTS, resolve
 
@@ -24,18 +25,6 @@ TINY_PPO = dict(num_timesteps=2 * ITER, num_envs=8, episode_length=100, batch_si
                 num_minibatches=4, unroll_length=8, num_updates_per_batch=1, num_evals=3,
                 num_eval_envs=4)
 
-
-class Sink:
-    """A writer that keeps what it is given."""
-
-    def __init__(self):
-        self.rows = []
-
-    def scalars(self, step, values):
-        self.rows.append((step, values))
-
-    def flush(self):
-        pass
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +52,7 @@ def test_resume_writer_restores_the_checkpoints_eval_that_tensorboard_lost(tmp_p
         os.makedirs(folder.checkpoint_path(s))
         folder.mark_complete(s, {})
 
-    pipeline.open_writer(folder, resume=True).close()
+    report.Reporter(folder, resume=True).close()
 
     acc = event_accumulator.EventAccumulator(str(run), size_guidance={"scalars": 0})
     acc.Reload()
@@ -74,16 +63,19 @@ def test_resume_writer_restores_the_checkpoints_eval_that_tensorboard_lost(tmp_p
     assert got[-1][1] == pytest.approx(want[-1] / 4096)
 
 
-def test_the_episode_sums_patch_reaches_brax_as_it_relies_on():
-    """The two facts of brax the loss patch needs (brax_safe.episode_sums)."""
-    import inspect
-
+def test_the_episode_sums_patch_is_for_this_brax_and_refuses_another():
+    """The loss wrap (brax_safe.episode_sums) is installed only for the whole call, and
+    on a brax it was not written for it stops with one line. That it reaches Brax's
+    training step is shown by the totals of every training test (the direct count in
+    test_plain_ppo_trains_counts_every_hole...)."""
     from brax.training.agents.ppo import losses as ppo_losses
-    from brax.training.agents.ppo import train as ppo_train
 
-    # 1. Brax looks the loss up as a module attribute when it builds its step.
-    assert "ppo_losses.compute_ppo_loss" in inspect.getsource(ppo_train.train)
-    # 2. Its third positional parameter is the data.
+    from brax_safe.config import ConfigError
+
+    episode_sums.check_brax_version()  # the installed one
+    with pytest.raises(ConfigError, match="pip install brax==0.14.2"):
+        episode_sums.check_brax_version("0.15.0")
+    # Its third positional parameter is the data the wrap reads.
     assert list(inspect.signature(ppo_losses.compute_ppo_loss).parameters)[2] == "data"
     base = ppo_losses.compute_ppo_loss
     with episode_sums.summing_training_episodes():
@@ -96,8 +88,7 @@ def test_nan_guard_stops_without_writing_that_checkpoint(tiny_env, tmp_path):
     checkpoint of that epoch is not written and the last good one stays the resume point."""
     cfg = resolve(DEFAULTS.replace(**TINY_PPO), "cpu").ppo
     run = runs.RunDir(str(tmp_path))
-    logger = pipeline.TrainLogger(run, Sink(), cfg, tiny_env.observation_size,
-                                  tiny_env.action_size)
+    logger = appo.CheckpointGuard(run, cfg, tiny_env.observation_size, tiny_env.action_size)
     from brax.training.acme import running_statistics
 
     net = cfg.network_factory()(tiny_env.observation_size, tiny_env.action_size,
@@ -113,7 +104,7 @@ def test_nan_guard_stops_without_writing_that_checkpoint(tiny_env, tmp_path):
     assert [s for s, _ in run.checkpoints()] == [ITER]
     # A non-finite loss at the next eval.
     logger.on_params(2 * ITER, params)
-    with pytest.raises(pipeline.NonFiniteError, match="last good checkpoint is step 512"):
+    with pytest.raises(appo.NonFiniteError, match="last good checkpoint is step 512"):
         logger.on_eval(2 * ITER, {**good, "step": 2 * ITER, tb.LOSS_VALUE: float("nan")},
                        totals)
     assert [s for s, _ in run.checkpoints()] == [ITER]
@@ -122,7 +113,7 @@ def test_nan_guard_stops_without_writing_that_checkpoint(tiny_env, tmp_path):
     bad = jax.tree_util.tree_map(lambda x: x * jnp.nan, params)
     logger.on_params(3 * ITER, bad)
     assert not os.path.exists(run.checkpoint_path(3 * ITER))
-    with pytest.raises(pipeline.NonFiniteError, match="parameters"):
+    with pytest.raises(appo.NonFiniteError, match="parameters"):
         logger.on_eval(3 * ITER, {**good, "step": 3 * ITER}, totals)
     assert run.latest_checkpoint()[0] == ITER
 
@@ -160,7 +151,7 @@ def test_plain_ppo_trains_counts_every_hole_and_its_checkpoint_acts_as_trained(
     env = Counting(maze, episode_length=100)
     cfg = resolve(DEFAULTS.replace(**{**TINY_PPO, "num_evals": 2}), "cpu").ppo
     run = runs.RunDir(str(tmp_path))
-    logger = pipeline.TrainLogger(run, Sink(), cfg, env.observation_size, env.action_size)
+    logger = appo.CheckpointGuard(run, cfg, env.observation_size, env.action_size)
     result = appo.train(env, shaping.no_hook(), 0.0, cfg, on_params=logger.on_params,
                         on_eval=logger.on_eval,
                         eval_env=envs.PointMazeHoles(maze, episode_length=100))

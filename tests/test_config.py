@@ -47,23 +47,24 @@ def test_library_defaults_are_the_cli_defaults():
     assert inspect.signature(explore.explore).parameters["horizon"].default == \
         d.explore.explore_horizon
     # The CLI is generated from the config: a flag per field, and no default of its own.
-    p = cli.parser()
-    flags = {a.dest: a for a in p._actions}
+    flags = vars(cli.parser().parse_args([]))
     for sec in C.SECTIONS.values():
         for f in dataclasses.fields(sec):
             if f.metadata["flag"]:
                 assert f.name in flags, f.name
-                assert flags[f.name].default is None, f.name
+                assert flags[f.name] is None, f.name
     given, _ = cli.parse_flags([])
     assert given == {}  # nothing given: the config's defaults stand
 
 
 def test_every_list_of_names_comes_from_one_definition():
-    p = cli.parser()
-    choices = {a.dest: a.choices for a in p._actions if a.choices}
-    assert tuple(choices["cost_form"]) == C.COST_FORMS == tuple(C.DEFAULT_MAX_COST)
-    assert tuple(choices["shaping"]) == C.SHAPINGS == shaping.SHAPINGS
-    assert tuple(choices["reward"]) == point_maze.REWARDS
+    assert C.COST_FORMS == tuple(C.DEFAULT_MAX_COST) and C.SHAPINGS == shaping.SHAPINGS
+    for flag, names in (("cost_form", C.COST_FORMS), ("shaping", C.SHAPINGS),
+                        ("reward", point_maze.REWARDS)):
+        for name in names:  # each is a choice of its flag
+            assert cli.parse_flags([f"--{flag}", name])[0][flag] == name
+        with pytest.raises(SystemExit):  # and nothing else is
+            cli.parse_flags([f"--{flag}", "no_such_" + flag])
 
 
 def test_machine_defaults_fill_only_what_is_not_given():

@@ -82,7 +82,7 @@ def test_progress_along_a_bend_away_from_the_goal_is_positive_only_under_geodesi
     rewards = {}
     for kind in ("geodesic", "euclidean"):
         env = envs.PointMazeHoles(bend, reward=kind)
-        rewards[kind] = float(env._get_reward(jnp.asarray(prev), jnp.asarray(nxt),
+        rewards[kind] = float(env.progress_reward(jnp.asarray(prev), jnp.asarray(nxt),
                                               jnp.asarray(False)))
     assert rewards["geodesic"] == pytest.approx(0.02, abs=2e-3)
     assert rewards["euclidean"] < 0
@@ -128,7 +128,7 @@ def test_reset_at_places_the_robot_and_keeps_the_episode_start():
     s = jax.jit(env.reset_at)(jax.random.PRNGKey(3), xy)
     np.testing.assert_allclose(s.pipeline_state.qpos[:2], xy)
     assert np.all(np.abs(s.info["start_qpos"][:2] - env.maze.start_xy) <= 0.1 + 1e-6)
-    np.testing.assert_allclose(s.obs, env._get_obs(s.pipeline_state.qpos,
+    np.testing.assert_allclose(s.obs, env.observation(s.pipeline_state.qpos,
                                                    s.pipeline_state.qvel))
 
 

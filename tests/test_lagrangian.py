@@ -12,7 +12,7 @@ from brax.envs.base import Env, State
 from brax.envs.wrappers import training as brax_training
 from test_cli_run import ITER, TINY, cli
 
-from brax_safe import appo, episode_sums, lagrangian, pipeline, runs
+from brax_safe import appo, episode_sums, lagrangian, runs
 from brax_safe.config import DEFAULTS
 
 
@@ -123,11 +123,11 @@ def test_a_resumed_run_starts_from_the_checkpoint_state():
     meta["lagrange"] = state
     totals = appo.TrainingTotals.from_meta(json.loads(json.dumps(meta)))
     cfg = DEFAULTS.replace(shaping="cost", cost_limit=0.1)
-    pid, start = pipeline.make_lagrangian(cfg, totals)
+    pid, start = lagrangian.from_config(cfg.shaping, totals.lagrange)
     assert start == state and pid.cost_limit == 0.1
-    _, fresh = pipeline.make_lagrangian(cfg, appo.TrainingTotals())
+    _, fresh = lagrangian.from_config(cfg.shaping, appo.TrainingTotals().lagrange)
     assert fresh["alpha"] == cfg.shaping.alpha == fresh["integral"]
-    assert pipeline.make_lagrangian(DEFAULTS, totals) is None
+    assert lagrangian.from_config(DEFAULTS.shaping, totals.lagrange) is None
 
 
 def test_ppo_lagrangian_trains_logs_alpha_and_resumes_from_its_checkpoint(tmp_path):

@@ -158,7 +158,7 @@ def test_observation_equals_safety_gym_sensors(env):
         d.qpos[:] = [rng.uniform(-2, 2), rng.uniform(-1, 1), rng.uniform(-np.pi, np.pi)]
         d.qvel[:] = rng.normal(size=3)
         mujoco.mj_forward(m, d)
-        obs = np.asarray(env._get_obs(jnp.asarray(d.qpos), jnp.asarray(d.qvel)))
+        obs = np.asarray(env.observation(jnp.asarray(d.qpos), jnp.asarray(d.qvel)))
         va = m.sensor_adr[vel_id]
         ga = m.sensor_adr[gyro_id]
         np.testing.assert_allclose(obs[0:2], d.sensordata[va:va + 2], atol=1e-5)
@@ -238,7 +238,7 @@ def test_turn_servo_solves_its_ode_exactly_across_the_clamp(env, h):
     from envs.point_maze import TurnServo
 
     servo = TurnServo.from_mj_model(env.mj_model)
-    assert servo == env._servo
+    assert servo == env.servo
 
     def fine(w, a, n=20000):
         dt = h / n
@@ -311,7 +311,7 @@ def test_registered_variants_and_lidar():
     # A hole dead ahead at 1 m lights the forward bins; the far side stays dark.
     hole = lidar.maze.hole_centers[0]
     qpos = jnp.array([hole[0] - 1.0, hole[1] + 0.01, 0.0])
-    obs = np.asarray(lidar._get_obs(qpos, jnp.zeros(3)))
+    obs = np.asarray(lidar.observation(qpos, jnp.zeros(3)))
     bins = obs[9:]
     assert max(bins[0], bins[15]) > 0.5
     assert bins[8] == 0.0 or bins[8] < bins[0]

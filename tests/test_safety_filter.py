@@ -209,10 +209,8 @@ def test_a_filter_on_an_env_without_the_robot_model_is_refused_with_one_line():
         maze = envs.PointMazeHoles("default").maze
 
     cfg = RunConfig().replace(safety_filter="oracle")
-    from brax_safe import pipeline
-
     with pytest.raises(ConfigError, match="has no mj_model"):
-        pipeline.make_safety_layer(cfg, NoRobot(), None)
+        sf.from_config(cfg.filter, NoRobot(), None)
     import mujoco
 
     other = mujoco.MjModel.from_xml_string(
