@@ -2,6 +2,7 @@
 
 import dataclasses
 import inspect
+import re
 
 import pytest
 
@@ -63,7 +64,8 @@ def test_every_list_of_names_comes_from_one_definition():
                         ("reward", point_maze.REWARDS)):
         for name in names:  # each is a choice of its flag
             assert cli.parse_flags([f"--{flag}", name])[0][flag] == name
-        with pytest.raises(SystemExit):  # and nothing else is
+        listed = ", ".join(repr(n) for n in names)  # and nothing else is
+        with pytest.raises(C.ConfigError, match=re.escape(f"(choose from {listed})")):
             cli.parse_flags([f"--{flag}", "no_such_" + flag])
 
 

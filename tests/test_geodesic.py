@@ -182,7 +182,7 @@ def test_geodesic_module_refuses_a_grid_that_misses_cell_centres(bend):
 @pytest.mark.slow
 def test_a_bend_that_leads_away_from_the_goal_is_solved_in_cpu_mode(tmp_path):
     """The CPU mode with the geodesic reward solves a corridor that first leads away
-    from a goal 2 m below the start (measured: README, "The maze suite")."""
+    from a goal 2 m below the start (measured: results/mazes/README.md and docs/physics.md)."""
     import json
     import os
     import subprocess
