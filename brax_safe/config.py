@@ -30,7 +30,7 @@ import typing
 from typing import Any, Literal
 
 from envs.maze import HOLE_RADIUS
-from envs.point_maze import REWARDS, SERVOS
+from envs.point_maze import REWARDS, SERVOS, TIMESTEP
 
 #: The cost of Eq. (11) from the belief b (brax_safe.shield.cost_from_belief).
 CostForm = Literal["inverse", "odds", "prob", "neglog"]
@@ -88,7 +88,7 @@ class EnvConfig:
                             "progress toward the goal along the maze's shortest free path, "
                             "holes counted as floor, or in a straight line (euclidean: "
                             "Safety Gym's)")
-    timestep: float = _field(0.01, "MJX substep, s; a 0.02 s env step takes 0.02 / timestep "
+    timestep: float = _field(TIMESTEP, "MJX substep, s; a 0.02 s env step takes 0.02 / timestep "
                                     "substeps", gt=0, le=0.02)
     turn_servo: TurnServo = _field("exact", "the turning servo: exact (closed form before each "
                                             "MJX substep) or mjx (MJX's implicitfast, which "

@@ -115,10 +115,11 @@ def cmd_run(args, extra: list[str]) -> None:
         json.dump(record, f, indent=2)
     for i, r in enumerate(todo):
         run_dir = os.path.join(args.out, r["name"])
-        if os.path.isfile(os.path.join(run_dir, "summary.json")):
+        folder = runs.RunDir(run_dir)
+        if folder.is_finished():
             print(f"[{i + 1}/{len(todo)}] {r['name']}: done, skipped")
             continue
-        if os.path.isfile(os.path.join(run_dir, "config.json")):
+        if folder.has_config():
             print(f"[{i + 1}/{len(todo)}] {r['name']}: continuing", flush=True)
             _train(["--run_dir", run_dir], resume=True)
             continue
@@ -131,7 +132,7 @@ def cmd_run(args, extra: list[str]) -> None:
                      "--max_cost", f"{r['max_cost']:g}"]
         if r["shaping"] == "vae":
             shield = os.path.join(args.out, f"shield-{r['maze']}")
-            if not os.path.isfile(os.path.join(shield, "shield", "config.json")):
+            if not runs.RunDir(shield).has_shield():
                 if os.path.exists(shield):
                     shutil.rmtree(shield)
                 print(f"training the shield of maze {r['maze']} into {shield}", flush=True)

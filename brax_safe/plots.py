@@ -14,10 +14,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib import colors, patches  # noqa: E402
 
-from envs.maze import WALL, Maze  # noqa: E402
+from envs.maze import GOAL_RADIUS, WALL, Maze  # noqa: E402
 
 
-def draw_maze(ax, maze: Maze, goal_radius: float = 0.3) -> None:
+def draw_maze(ax, maze: Maze, goal_radius: float = GOAL_RADIUS) -> None:
     """Walls (grey), holes (red discs), start (blue) and goal (green) on ``ax``."""
     cs = maze.cell_size
     for r, row in enumerate(maze.rows):

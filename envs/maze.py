@@ -46,6 +46,8 @@ import numpy as np
 WALL, FREE, START, GOAL, HOLE = "1", "0", "R", "G", "H"
 #: A hole's unsafe disc radius, metres: the one place this default is set.
 HOLE_RADIUS = 0.4
+#: The goal's radius, m: the episode ends once the robot's centre is this close to it.
+GOAL_RADIUS = 0.3
 _KNOWN = (WALL, FREE, START, GOAL, HOLE)
 
 _ASSETS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets", "mazes")

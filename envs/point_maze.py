@@ -14,7 +14,7 @@ import numpy as np
 from brax.envs.base import PipelineEnv, State
 from brax.io import mjcf
 
-from envs.maze import HOLE_RADIUS, Maze, MazeError, load_maze
+from envs.maze import GOAL_RADIUS, HOLE_RADIUS, Maze, MazeError, load_maze
 
 _ASSET = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets", "point.xml")
 
@@ -23,13 +23,15 @@ _ASSET = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets", "poi
 CONTROL_DT = 0.02
 #: Progress rewards (see PointMazeHoles): Safety Gym's straight line, or along the maze.
 REWARDS = ("euclidean", "geodesic")
+#: The MJX substep, s (``--timestep``): 2 per control step.
+TIMESTEP = 0.01
 
 
 def build_mjcf(
     maze: Maze,
     *,
-    goal_radius: float = 0.3,
-    timestep: float = 0.01,
+    goal_radius: float = GOAL_RADIUS,
+    timestep: float = TIMESTEP,
     integrator: str = "implicitfast",
     solver_iterations: int = 2,
     ls_iterations: int = 4,
@@ -250,13 +252,13 @@ class PointMazeHoles(PipelineEnv):
         *,
         hole_radius: float = HOLE_RADIUS,
         cell_size: float = 1.0,
-        goal_radius: float = 0.3,
+        goal_radius: float = GOAL_RADIUS,
         goal_bonus: float = 10.0,
         reset_noise: float = 0.1,
         hole_lidar: bool = False,
         lidar_bins: int = 16,
         lidar_max_dist: float = 3.0,
-        timestep: float = 0.01,
+        timestep: float = TIMESTEP,
         solver_iterations: int = 2,
         ls_iterations: int = 4,
         episode_length: int | None = None,
