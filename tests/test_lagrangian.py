@@ -133,10 +133,13 @@ def test_a_resumed_run_starts_from_the_checkpoint_state():
 def test_ppo_lagrangian_trains_logs_alpha_and_resumes_from_its_checkpoint(tmp_path):
     """--shaping cost --cost_limit 0.1 (PPO-Lagrangian), then --resume: alpha and the PID
     state are in metrics.jsonl, TensorBoard's row and each checkpoint's brax_safe.json;
-    the resumed run continues from the checkpoint's state."""
+    the resumed run continues from the checkpoint's state.
+
+    The resume is of a run whose last checkpoint was lost (as a kill leaves it), with the
+    same settings, so it reuses the first run's compiled programs."""
     run = tmp_path / "lag"
     out = cli([*TINY, "--shaping", "cost", "--cost_limit", "0.1", "--lagrangian_ki", "0.5",
-               "--num_timesteps", str(2 * ITER), "--num_evals", "3", "--run_dir", str(run)])
+               "--num_timesteps", str(4 * ITER), "--num_evals", "3", "--run_dir", str(run)])
     assert out.returncode == 0, out.stderr[-3000:]
     summary = json.loads((run / "summary.json").read_text())
     lag = summary["lagrange"]
@@ -144,13 +147,21 @@ def test_ppo_lagrangian_trains_logs_alpha_and_resumes_from_its_checkpoint(tmp_pa
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert rows[-1]["charts/alpha"] == pytest.approx(lag["alpha"])
     assert rows[-1]["charts/cost_error"] == pytest.approx(lag["error"])
-    _, ckpt, _ = runs.RunDir(str(run)).latest_checkpoint()
+    folder = runs.RunDir(str(run))
+    _, ckpt, _ = folder.latest_checkpoint()
     meta = runs.read_json(os.path.join(ckpt, runs.CHECKPOINT_META))
     assert meta["lagrange"] == pytest.approx({k: lag[k] for k in lagrangian.STATE})
-    out = cli(["--resume", "--run_dir", str(run), "--num_timesteps", str(3 * ITER)])
+    # Lose the last checkpoint and the summary, as a kill before them would.
+    folder.discard_checkpoint(4 * ITER)
+    os.remove(folder.summary)
+    first = folder.latest_checkpoint()
+    assert first[0] == 2 * ITER and 0 < first[2]["lagrange"]["updates"] < lag["updates"]
+    out = cli(["--resume", "--run_dir", str(run)])
     assert out.returncode == 0, out.stderr[-3000:]
     resumed = json.loads((run / "summary.json").read_text())["lagrange"]
-    assert resumed["updates"] > lag["updates"]  # it went on counting from the checkpoint
+    # It went on counting from the checkpoint's state: the same updates in all as the
+    # uninterrupted run (a restart from --alpha would have counted only the second half).
+    assert resumed["updates"] == lag["updates"]
 
 
 def test_appo_with_a_cost_limit_trains(tmp_path):
