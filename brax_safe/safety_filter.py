@@ -51,9 +51,13 @@ it is certified if the start is clear of U.)
 **Not stuck.** A robot that is already closer to U than the clearance (a
 start there, a belief that changed, or the model's error at the boundary)
 may take a proposal only if its stop path improves on the clearance of its
-present one by ``IMPROVE`` (0.1 mm): it can leave, and the policy cannot
-push it further in (accepting merely equal proposals let the model's small
-errors ratchet a robot pushed against the boundary into a hole).
+present one by ``IMPROVE`` (0.1 mm): it can leave, and by the model's
+prediction the policy cannot push it further in. This is not yet enough in
+training. 0.1 mm is below the model's one-step error, so a robot that a policy
+pushes against the boundary for thousands of steps can still ratchet in by
+that error: 3-15 entries in 2.66M steps on two suite mazes with the oracle.
+A 1 cm rule stops that, but it leaves a robot at rest inside the clearance
+unable to leave (``results/safety/README.md``).
 
 **Cheap.** One closed-form step of the model, a few scalar formulas and
 ``points`` bilinear lookups per env and step: no scan over a horizon, no VAE
