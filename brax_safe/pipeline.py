@@ -112,6 +112,7 @@ def shield_stage(env, cfg: RunConfig, run: runs.RunDir, rep: Reporter) -> sh.Shi
                              log_every=min(250, config.steps))
     rep.close_bar()
     shield.info["explore_seconds"] = explore_s
+    shield.info["command"] = run.read_config()["command"]  # what made it, saved with it
     rep.shield_measured(shield, cfg, step=config.steps,
                         extra={"explore_seconds": explore_s, "num_records": len(data),
                                "unsafe_fraction": data.unsafe_fraction})

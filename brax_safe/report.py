@@ -116,7 +116,8 @@ class Reporter:
         sc = cfg.shaping
         metrics, grid = sh.evaluate_shield(shield, num_samples=cfg.shield.metric_samples,
                                            seed=cfg.run.seed)
-        metrics.update(cost_form=sc.cost_form, max_cost=sc.clip,
+        metrics.update(command=runs.read_json(self.run.config)["command"],
+                       cost_form=sc.cost_form, max_cost=sc.clip,
                        train_seconds=shield.info.get("train_seconds"),
                        maze=shield.maze.source, maze_fingerprint=shield.maze.fingerprint,
                        **(extra or {}))

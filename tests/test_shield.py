@@ -184,6 +184,9 @@ def test_cli_shield_stage_end_to_end(tmp_path):
         assert (run / name).exists(), name
     metrics = json.loads((run / "shield_metrics.json").read_text())
     assert {"auroc", "brier", "ece"} <= set(metrics)
+    # Both files say what made them.
+    saved = json.loads((run / "shield" / "config.json").read_text())
+    assert "--stage shield" in metrics["command"] and saved["info"]["command"] == metrics["command"]
     assert "AUROC" in out.stdout
     config = json.loads((run / "config.json").read_text())
     assert config["versions"]["brax"] == "0.14.2"

@@ -67,8 +67,10 @@ def main():
             print(f"  hole at {h['centre']}: {h['covered']:.1%} in U, least belief "
                   f"{h['least_belief']:.2f}, {h['reachable']:.1%} reachable")
     if a.json:
+        import sys
+
         with open(a.json, "w") as f:
-            json.dump(out, f, indent=1)
+            json.dump({"command": "python " + " ".join(sys.argv), "shields": out}, f, indent=1)
 
 
 if __name__ == "__main__":
