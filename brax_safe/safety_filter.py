@@ -89,6 +89,16 @@ ALIGN_TOL = 0.1
 IMPROVE = 1e-4
 #: Below this speed the robot counts as at rest, m/s.
 REST_SPEED = 1e-3
+#: A step in contact with a wall can raise the robot's speed by at most
+#: ``CONTACT_KICK_SPIN |w| + CONTACT_KICK_SPEED |v|`` (the sphere's friction turns its spin
+#: into a roll along the wall; the contact's push): the largest of 20,000 random steps
+#: within 3 cm of a wall stayed 2 mm/s under it (``python -m brax_safe.filter_audit``'s
+#: ``contact_kick_excess``).
+CONTACT_KICK_SPIN = 0.1
+CONTACT_KICK_SPEED = 0.1
+#: Slower than ``ALIGN_SPEED`` and turning slower than this (rad/s), a step in contact with
+#: a wall moves the robot within 0.1 mm of the model's prediction: its contact bound is off.
+SPIN_REST = 0.3
 #: Below this speed the backup no longer turns (a spin makes the mass centre's velocity
 #: uncertain by a few cm/s; the slides' damping alone stops it within 3 cm), m/s.
 ALIGN_SPEED = 0.05
@@ -296,17 +306,18 @@ class ClearanceField:
     of a wall)."""
 
     grid: DistanceField  # the same grid and bilinear lookup as the geodesic field
-    floor: DistanceField  # 1 where the robot's centre can be, else 0
+    floor: DistanceField  # the gap between the robot's sphere and the nearest wall, m
 
     def __call__(self, xy):
         return self.grid.lookup(xy)
 
     def in_wall(self, xy):
-        """Where a path meets a wall (the robot's sphere touches it)."""
-        return self.floor.lookup(xy) < 0.5
+        """Where the robot's sphere may touch a wall (its gap, read within the lookup's
+        error)."""
+        return self.floor.lookup(xy) < self.lookup_error
 
-    def clearance_and_wall(self, xy):
-        """``(self(xy), self.in_wall(xy))`` from one gather of both grids' cell corners
+    def clearance_and_gap(self, xy):
+        """``(self(xy), the wall gap at xy)`` from one gather of both grids' cell corners
         (the filter's inner loop: the same bilinear blend as ``DistanceField.lookup``)."""
         g = self.grid
         h, w = g.values.shape
@@ -320,7 +331,7 @@ class ClearanceField:
         top = v[..., 0, :] * (1 - tc) + v[..., 1, :] * tc
         bottom = v[..., 2, :] * (1 - tc) + v[..., 3, :] * tc
         both = top * (1 - tr) + bottom * tr
-        return both[..., 0], both[..., 1] < 0.5
+        return both[..., 0], both[..., 1]
 
     @property
     def lookup_error(self) -> float:
@@ -335,7 +346,8 @@ class ClearanceField:
         values = unsafe_distance(x, y, free)
         grid = DistanceField(values=values.astype(np.float32), x0=x0, y0=y0,
                              resolution=float(resolution), free=free)
-        floor = DistanceField(values=free.astype(np.float32), x0=x0, y0=y0,
+        wall_gap = (np.minimum(d_wall, 1e3) - ROBOT_RADIUS).astype(np.float32)
+        floor = DistanceField(values=wall_gap, x0=x0, y0=y0,
                               resolution=float(resolution), free=free)
         return cls(grid, floor)
 
@@ -416,12 +428,17 @@ class SafetyFilter:
         to stay within :meth:`PointModel.worst_stop` of the contact point: the
         clearance there counts less that radius.
         """
+        return self._path(qpos, qvel)[0]
+
+    def _path(self, qpos: jax.Array, qvel: jax.Array):
+        """``(path_clearance, clearance at the start, wall gap at the start)``."""
         if qpos.ndim > 1:
-            return jax.vmap(self.path_clearance)(qpos, qvel)
+            return jax.vmap(self._path)(qpos, qvel)
         start, direction, length, sideways = self.model.stop_path(qpos, qvel)
         s = jnp.linspace(0.0, 1.0, self.points) * length
         pts = start + s[:, None] * direction
-        d, wall = self.field.clearance_and_wall(pts)
+        d, gap = self.field.clearance_and_gap(pts)
+        wall = gap < self.field.lookup_error
         # Before the first contact, the clearance itself; from it on, the clearance at
         # the contact point less the longest stop (read as sums: one fused reduction).
         idx = jnp.arange(self.points)
@@ -433,21 +450,46 @@ class SafetyFilter:
         least = jnp.where(hit, jnp.minimum(before, bounce), before)
         # Between two samples the field (sqrt(2)-Lipschitz once interpolated) can dip
         # by at most this much.
-        gap = math.sqrt(2.0) * 0.5 * length / (self.points - 1)
-        return least - gap - sideways
+        gap_sampling = math.sqrt(2.0) * 0.5 * length / (self.points - 1)
+        return least - gap_sampling - sideways, d[0], gap[0]
 
     def certified(self, qpos: jax.Array, qvel: jax.Array) -> jax.Array:
         """Is ``(qpos, qvel)`` in the filter's safe set: does the backup's path keep the
         clearance? (one env)"""
         return self.path_clearance(qpos, qvel) > self.clearance
 
+    def next_clearance(self, qpos: jax.Array, qvel: jax.Array, proposal: jax.Array):
+        """``(the next state's path clearance, the present one's)`` for one step of
+        ``proposal`` (one env).
+
+        The model has no walls. Where the sphere may touch one during the
+        step, the next state is known only within the step's reach of the
+        predicted one, at a speed raised by up to the contact's kick and in
+        any direction (``CONTACT_KICK_*``), so its clearance is at most the
+        predicted position's less that reach and the longest stop from that
+        speed. A robot at rest and hardly turning is exempt: its contact
+        moves it by less than the model's own error.
+        """
+        m = self.model
+        q1, v1 = m.step(qpos, qvel, proposal)
+        # Both stop paths, the next state's and the present one's, in one batch of two.
+        (after, now), (d1, _), (_, gap0) = self._path(jnp.stack([q1, qpos]),
+                                                      jnp.stack([v1, qvel]))
+        speed = jnp.linalg.norm(qvel[:2])
+        spin = jnp.maximum(jnp.abs(qvel[2]), jnp.abs(v1[2]))
+        kick = CONTACT_KICK_SPIN * spin + CONTACT_KICK_SPEED * speed
+        reach = (speed + m.thrust / m.mass * m.dt + kick) * m.dt
+        touching = gap0 < reach + self.field.lookup_error
+        lively = (speed > ALIGN_SPEED) | (spin > SPIN_REST)
+        bound = d1 - reach - m.worst_stop(jnp.linalg.norm(v1[:2]) + kick)
+        after = jnp.where(touching & lively, jnp.minimum(after, bound), after)
+        return after, now
+
     def filter_one(self, qpos: jax.Array, qvel: jax.Array, proposal: jax.Array):
         """One env's ``(action [2], intervened [])``: the proposal if the state it leads to
         is certified (or, where the present state is not, if its stop path improves on the
         present one's clearance by ``IMPROVE``), else the backup."""
-        q1, v1 = self.model.step(qpos, qvel, proposal)
-        # Both stop paths, the next state's and the present one's, in one batch of two.
-        after, now = self.path_clearance(jnp.stack([q1, qpos]), jnp.stack([v1, qvel]))
+        after, now = self.next_clearance(qpos, qvel, proposal)
         ok = (after > self.clearance) | (after >= now + IMPROVE)
         action = jnp.where(ok, proposal, self.model.backup(qpos, qvel))
         return action, (~ok).astype(jnp.float32)
