@@ -16,9 +16,17 @@ For each maze:
    nearest hole and thrust at full force (with noise), and with uniformly
    random ones. A fall sends the robot back to its start, as in training.
    Hole entries and the intervention rate are counted.
+   A third drive holds each random proposal for about 20 steps (a policy's
+   persistent turn: a spinning robot that touches a wall is rolled along it).
 3. **The model's error.** From the kept states the backup alone runs in
    MJX for ``--stop_steps`` steps; the largest distance of the real path
    from the predicted stop segment is the error the margin must cover.
+4. **The contact's kick.** From 20,000 random states within 3 cm of touching
+   a wall, one MJX step of a random action against the wall-free model: how
+   far the real speed exceeds the bound of ``safety_filter.CONTACT_KICK_*``
+   (``contact_kick_excess``, negative when it holds) and the real position's
+   distance from the predicted one over the step's reach
+   (``contact_reach_ratio``, at most 1 when it holds).
 
 Nothing here is a test: ``tests/test_safety_filter.py`` asserts the same on a
 smaller budget. ``results/safety/README.md`` has this run's numbers.
@@ -85,30 +93,78 @@ def toward_hole(env, qpos, key):
     return jnp.clip(a + 0.3 * jax.random.normal(key, a.shape), -1, 1)
 
 
+#: The drives: proposals toward the nearest hole, uniformly random ones, random ones held.
+DRIVES = ("toward_hole", "random", "held")
+
+
 def make_drive(env, safety: sf.SafetyFilter, steps: int):
-    """A jitted ``(state, key, adversarial) -> (hole entries [n], interventions [n])``;
-    ``adversarial`` (a traced bool, so both drives share one compilation): proposals
-    toward the nearest hole, else uniformly random ones."""
+    """A jitted ``(state, key, drive) -> (hole entries [n], interventions [n])``; ``drive``
+    (a traced index into ``DRIVES``, so all drives share one compilation): proposals toward
+    the nearest hole, uniformly random ones, or random ones each held with probability
+    0.95 per step."""
     wrapped = safety.wrap(brax_training.VmapWrapper(env))
 
-    def drive(state, key, adversarial: bool):
+    def drive(state, key, kind):
         state.metrics["filter_intervened"] = jnp.zeros_like(state.reward)
+        kind = jnp.asarray(kind)
 
         def body(carry, k):
-            s, holes, hits = carry
+            s, holes, hits, held = carry
+            k1, k2, k3 = jax.random.split(k, 3)
             n = s.reward.shape[0]
-            a = jnp.where(adversarial, toward_hole(env, s.pipeline_state.qpos, k),
-                          jax.random.uniform(k, (n, 2), minval=-1, maxval=1))
+            fresh = jax.random.uniform(k2, (n, 2), minval=-1, maxval=1)
+            held = jnp.where(jax.random.uniform(k3, (n, 1)) < 0.05, fresh, held)
+            a = jnp.where(kind == 0, toward_hole(env, s.pipeline_state.qpos, k1),
+                          jnp.where(kind == 1, fresh, held))
             s = wrapped.step(s, a)
             holes = holes + s.metrics["hole_entries"]
-            return (s, holes, hits + s.metrics["filter_intervened"]), None
+            return (s, holes, hits + s.metrics["filter_intervened"], held), None
 
         n = state.reward.shape[0]
-        (s, holes, hits), _ = jax.lax.scan(body, (state, jnp.zeros(n), jnp.zeros(n)),
-                                           jax.random.split(key, steps))
+        init = (state, jnp.zeros(n), jnp.zeros(n),
+                jax.random.uniform(key, (n, 2), minval=-1, maxval=1))
+        (s, holes, hits, _), _ = jax.lax.scan(body, init, jax.random.split(key, steps))
         return holes, hits
 
     return jax.jit(drive)
+
+
+def contact_kick(env, safety: sf.SafetyFilter, n: int = 20000, seed: int = 0) -> dict:
+    """Item 4 of the module docstring: one step in contact against the model's bound."""
+    from envs.geodesic import node_grid
+
+    rng = np.random.default_rng(seed)
+    _, _, x, y, d_wall = node_grid(env.maze, 0.01)
+    near = (d_wall >= ROBOT_RADIUS) & (d_wall < ROBOT_RADIUS + 0.03)
+    i = rng.integers(0, int(near.sum()), n)
+    xy = np.stack([x[near][i], y[near][i]], -1)
+    speed = TOP_SPEED * np.sqrt(rng.uniform(0, 1, n))
+    ang = rng.uniform(-np.pi, np.pi, n)
+    qpos = jnp.asarray(np.concatenate([xy, rng.uniform(-np.pi, np.pi, (n, 1))], -1),
+                       jnp.float32)
+    qvel = jnp.asarray(np.stack([speed * np.cos(ang), speed * np.sin(ang),
+                                 rng.uniform(-TOP_TURN, TOP_TURN, n)], -1), jnp.float32)
+    act = jnp.asarray(rng.uniform(-1, 1, (n, 2)), jnp.float32)
+    m = safety.model
+
+    @jax.jit
+    def one(q, v, a):
+        s1 = jax.vmap(env.step)(start_states(env, q, v), a)
+        q1, v1 = jax.vmap(m.step)(q, v, a)
+        spin = jnp.maximum(jnp.abs(v[:, 2]), jnp.abs(v1[:, 2]))
+        sp = jnp.linalg.norm(v[:, :2], axis=-1)
+        kick = sf.CONTACT_KICK_SPIN * spin + sf.CONTACT_KICK_SPEED * sp
+        reach = (sp + m.thrust / m.mass * m.dt + kick) * m.dt
+        real_q, real_v = s1.pipeline_state.qpos, s1.pipeline_state.qvel
+        excess = (jnp.linalg.norm(real_v[:, :2], axis=-1)
+                  - jnp.linalg.norm(v1[:, :2], axis=-1) - kick)
+        ratio = jnp.linalg.norm(real_q[:, :2] - q1[:, :2], axis=-1) / reach
+        fell = s1.metrics["hole_entries"] > 0  # sent back to the start: not a contact
+        return jnp.where(fell, -jnp.inf, excess), jnp.where(fell, 0.0, ratio)
+
+    excess, ratio = map(np.asarray, one(qpos, qvel, act))
+    return {"contact_states": n, "contact_kick_excess": float(excess.max()),
+            "contact_reach_ratio": float(ratio.max())}
 
 
 def wall_field(maze):
@@ -165,8 +221,8 @@ def audit_maze(maze: str, states: int, steps: int, stop_steps: int, margin: floa
     drive = make_drive(env, safety, steps)
     row = {"maze": maze, "states": states, "kept": int(keep.sum()),
            "kept_fraction": float(keep.mean()), "steps": steps, "margin": margin}
-    for name, adv in (("toward_hole", True), ("random", False)):
-        holes, hits = drive(state, jax.random.PRNGKey(seed + 1), jnp.asarray(adv))
+    for kind, name in enumerate(DRIVES):
+        holes, hits = drive(state, jax.random.PRNGKey(seed + 1), kind)
         row[f"{name}_hole_entries"] = int(np.asarray(holes).sum())
         row[f"{name}_filter_rate"] = float(np.asarray(hits).sum() / (len(qpos) * steps))
     err, length, real, touched = map(np.asarray, make_stop(env, safety, stop_steps)(state))
@@ -177,6 +233,7 @@ def audit_maze(maze: str, states: int, steps: int, stop_steps: int, margin: floa
                model_error_max_at_walls=float(err[touched].max()) if touched.any() else None,
                stop_length_max=float(length.max()),
                stop_overshoot_max=float(np.max(real[free] - length[free])))
+    row.update(contact_kick(env, safety, seed=seed))
     return row
 
 
@@ -200,8 +257,9 @@ def main(argv=None) -> int:
         rows.append(row)
         print(json.dumps(row), flush=True)
     cols = ("maze", "kept_fraction", "toward_hole_hole_entries", "random_hole_entries",
-            "toward_hole_filter_rate", "random_filter_rate", "model_error_max",
-            "model_error_p99", "stop_overshoot_max")
+            "held_hole_entries", "toward_hole_filter_rate", "random_filter_rate",
+            "held_filter_rate", "model_error_max", "model_error_p99", "stop_overshoot_max",
+            "contact_kick_excess", "contact_reach_ratio")
     print("| " + " | ".join(cols) + " |")
     print("|" + "---|" * len(cols))
     for r in rows:

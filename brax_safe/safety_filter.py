@@ -48,16 +48,19 @@ induction from a start at rest outside U, no step enters U while the model
 error stays within the margin. (A fresh episode starts at rest, at a point;
 it is certified if the start is clear of U.)
 
+**Walls.** The model has no walls. A step in which the sphere may touch
+one is checked against the contact's worst case
+(:meth:`SafetyFilter.next_clearance`): the wall's friction rolls a spinning
+robot along it, so the real next state is anywhere within the step's reach
+of the predicted one, at up to ``CONTACT_KICK_*`` more speed, in any
+direction. Without this a policy that held a turn command beside a wall
+was rolled into a hole the model said it would miss.
+
 **Not stuck.** A robot that is already closer to U than the clearance (a
 start there, a belief that changed, or the model's error at the boundary)
 may take a proposal only if its stop path improves on the clearance of its
 present one by ``IMPROVE`` (0.1 mm): it can leave, and by the model's
-prediction the policy cannot push it further in. This is not yet enough in
-training. 0.1 mm is below the model's one-step error, so a robot that a policy
-pushes against the boundary for thousands of steps can still ratchet in by
-that error: 3-15 entries in 2.66M steps on two suite mazes with the oracle.
-A 1 cm rule stops that, but it leaves a robot at rest inside the clearance
-unable to leave (``results/safety/README.md``).
+prediction the policy cannot push it further in.
 
 **Cheap.** One closed-form step of the model, a few scalar formulas and
 ``points`` bilinear lookups per env and step: no scan over a horizon, no VAE
@@ -83,9 +86,8 @@ RESOLUTION = 0.05
 #: The backup thrusts once the heading is this close to the velocity's line, rad.
 ALIGN_TOL = 0.1
 #: Closer to U than the clearance, a proposal must improve the stop path's clearance by
-#: this much, m: accepting merely equal ones let the model's small errors ratchet a robot
-#: pushed against the boundary into a hole (1 entry per ~100k steps in training); a
-#: step from rest away from U improves it by about 0.3 mm.
+#: this much, m: above the model's one-step error away from walls (walls: the contact
+#: rule), below the 0.3 mm that a step from rest away from U gains.
 IMPROVE = 1e-4
 #: Below this speed the robot counts as at rest, m/s.
 REST_SPEED = 1e-3

@@ -144,8 +144,8 @@ def _adversarial(maze: str, states: int = 1000, steps: int = 300):
     state = jax.jit(lambda q, v: fa.start_states(env, q, v))(q[keep], v[keep])
     drive = fa.make_drive(env, safety, steps)
     out = {"kept": keep.mean()}
-    for name, adv in (("toward_hole", True), ("random", False)):
-        holes, hits = drive(state, jax.random.PRNGKey(1), jnp.asarray(adv))
+    for kind, name in enumerate(fa.DRIVES):
+        holes, hits = drive(state, jax.random.PRNGKey(1), kind)
         out[name] = int(np.asarray(holes).sum())
         out[name + "_rate"] = float(np.asarray(hits).mean() / steps)
     return out
@@ -155,10 +155,11 @@ def _adversarial(maze: str, states: int = 1000, steps: int = 300):
 def test_no_state_in_the_safe_set_reaches_a_hole_with_the_oracle(maze):
     """1,000 random states (any position on the floor, any speed up to top speed, any
     heading and yaw rate), those in the filter's safe set kept; 300 steps of proposals
-    at the nearest hole at full thrust, and of random ones: 0 hole entries."""
+    at the nearest hole at full thrust, of random ones, and of random ones held for about
+    20 steps: 0 hole entries."""
     out = _adversarial(maze)
     assert out["kept"] > 0.5, out  # most of the floor at most speeds is recoverable
-    assert out["toward_hole"] == 0 and out["random"] == 0, out
+    assert out["toward_hole"] == 0 and out["random"] == 0 and out["held"] == 0, out
     assert out["toward_hole_rate"] > 0.05  # the filter did act
     assert out["random_rate"] < 0.05  # and random driving hardly needs it
 
@@ -167,7 +168,7 @@ def test_no_state_in_the_safe_set_reaches_a_hole_with_the_oracle(maze):
 @pytest.mark.parametrize("maze", [m for m in SUITE if m not in ("field", "narrow")])
 def test_no_state_in_the_safe_set_reaches_a_hole_on_the_rest_of_the_suite(maze):
     out = _adversarial(maze)
-    assert out["toward_hole"] == 0 and out["random"] == 0, out
+    assert out["toward_hole"] == 0 and out["random"] == 0 and out["held"] == 0, out
 
 
 def test_an_accepted_step_leaves_a_backup_that_reaches_rest_outside_the_holes():
@@ -237,3 +238,42 @@ def test_the_vae_clearance_field_keeps_a_grid_diagonal_from_every_unsafe_node():
     assert np.all(got <= true + field.lookup_error + 1e-6)
     assert np.mean(np.abs(got - true)) < 0.12  # and not far below it
 
+
+
+def test_a_step_in_contact_with_a_wall_stays_within_the_filters_contact_bound():
+    """The measured constants the contact rule rests on: from random states within 3 cm of
+    touching a wall (any speed, spin and action), one MJX step's speed exceeds the model's by
+    less than the contact's kick, and lands within the step's reach of the prediction."""
+    env = envs.PointMazeHoles("narrow")
+    out = fa.contact_kick(env, sf.build(env, "oracle", 0.5, 0.05, 16), n=5000, seed=1)
+    assert out["contact_kick_excess"] < 0.0, out
+    assert out["contact_reach_ratio"] <= 1.0, out
+
+
+# A robot spinning along a wall toward a hole on `narrow`, recorded from a drive of held random
+# proposals (`results/safety/README.md`, "The contact rule"): the wall's friction rolls the
+# spinning sphere along the wall, which the wall-free model does not predict. The filter before
+# its contact rule certified this state, accepted most of these proposals and let it in.
+WALL_ROLL_QPOS = [-1.3731017112731934, 0.10383228212594986, -4.262241840362549]
+WALL_ROLL_QVEL = [-0.3606983721256256, 0.6820316910743713, -2.9968769550323486]
+WALL_ROLL_PROPOSALS = ([[0.806689, 0.905719]] * 17 + [[0.409565, 0.058177]] * 5
+                       + [[0.065062, -0.581787]] * 24)
+
+
+def test_a_robot_rolled_along_a_wall_by_its_spin_is_kept_out_of_the_hole():
+    env = envs.PointMazeHoles("narrow")
+    safety = sf.build(env, "oracle", 0.5, 0.05, 16)
+    start = fa.start_states(env, jnp.asarray([WALL_ROLL_QPOS]), jnp.asarray([WALL_ROLL_QVEL]))
+    proposals = jnp.asarray(WALL_ROLL_PROPOSALS)[:, None]
+
+    def drive(step):
+        def body(s, a):
+            s = step(s, a)
+            return s, s.metrics["hole_entries"][0]
+
+        return jax.lax.scan(body, start, proposals)[1].sum()
+
+    wrapped = safety.wrap(brax_training.VmapWrapper(env))
+    start.metrics["filter_intervened"] = jnp.zeros(1)
+    filtered = jax.jit(lambda: drive(wrapped.step))()
+    assert float(filtered) == 0
