@@ -170,7 +170,8 @@ def curves(groups, names, key, ylabel, path, title, max_step=None):
 def main():
     groups = load()
     cpu = ["cpu_ppo_default", "cpu_appo_default", "cpu_appo_vae_filter_default",
-           "cpu_appo_vae_filter_penalty_default", "cpu_ppo_oracle_filter_default",
+           "cpu_appo_vae_filter_penalty_default", "cpu_appo_vae_filter_penalty_t03_default",
+           "cpu_ppo_oracle_filter_default",
            "cpu_ppo_oracle_filter_field", "cpu_ppo_oracle_filter_narrow"]
     gpu = ["gpu_ppo_default", "gpu_appo_vae_filter_default"]
     print("## CPU mode\n")
