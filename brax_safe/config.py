@@ -47,6 +47,8 @@ assert typing.get_args(TurnServo) == SERVOS
 Stage = Literal["all", "shield"]
 #: Where the safety filter reads the belief (brax_safe.safety_filter).
 SafetyFilter = Literal["none", "vae", "oracle"]
+#: Where exploration's random walks start (``brax_safe.explore``).
+ExploreStart = Literal["anywhere", "floor", "start"]
 SAFETY_FILTERS: tuple[str, ...] = typing.get_args(SafetyFilter)
 
 #: The clip per cost form when --max_cost is not given: each form's value at
@@ -102,6 +104,11 @@ class ExploreConfig:
     explore_samples: int = _field(1_000_000, "N records in D", ge=1)
     explore_envs: int | None = _field(None, "parallel exploring envs", ge=1, mode=True)
     explore_horizon: int = _field(20, "random-action steps between random restarts", ge=1)
+    explore_start: ExploreStart = _field(
+        "anywhere", "where each walk starts: anywhere = uniform over the free cells, holes "
+                    "included (the paper's figures; no robot can be placed in a hole); floor = "
+                    "uniform over the floor outside the holes, as if driven there; start = the "
+                    "maze's start. A walk that falls is sent back to the start, as in training")
 
 
 @dataclasses.dataclass(frozen=True)

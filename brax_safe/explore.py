@@ -2,10 +2,20 @@
 
 The paper's robot "explores a planar workspace" and records its location with
 an unsafe label. Here many envs run at once (jit + vmap): each starts at a
-point drawn uniformly over the maze's free cells (hole cells included), takes
-uniformly random actions for ``horizon`` steps, then is placed at a fresh
-random point. Random actions alone barely move the point robot, so the random
-restarts are what cover the free space.
+point (``start``, below), takes uniformly random actions for ``horizon``
+steps, then starts a fresh walk. Random actions alone barely move the point
+robot, so the restarts are what cover the free space.
+
+Where a walk starts (``--explore_start``):
+
+- ``anywhere``: uniform over the maze's free cells, hole cells included. A
+  robot placed inside a hole records an unsafe location at its first step
+  without having driven in: no robot can do that, and most of D's unsafe
+  records come from it. It reproduces the paper's figures.
+- ``floor``: uniform over the floor, the robot's centre at least 2 cm
+  outside every hole, as if an operator had driven the robot there. Every unsafe record is
+  then a step that drove into a hole: a fall.
+- ``start``: the maze's start ``R``, as in training.
 
 Each step records the location the robot reached (``state.info["xy"]``,
 before the env sends it back to its start after a hole) and that location's
@@ -26,6 +36,9 @@ import numpy as np
 from brax_safe.config import DEFAULTS
 from envs.maze import Maze, parse_maze
 
+#: The walks' starts (``--explore_start``); see the module docstring.
+STARTS = ("anywhere", "floor", "start")
+
 
 @dataclasses.dataclass(frozen=True)
 class Exploration:
@@ -37,6 +50,8 @@ class Exploration:
       maze: the maze explored.
       seed: the PRNG seed of the exploration.
       horizon: steps between random restarts.
+      start: where the walks started (``STARTS``); where it is not
+        ``anywhere``, every unsafe record is a fall.
     """
 
     xy: np.ndarray
@@ -44,6 +59,7 @@ class Exploration:
     maze: Maze
     seed: int
     horizon: int
+    start: str = "anywhere"
 
     def __len__(self) -> int:
         return int(self.xy.shape[0])
@@ -52,10 +68,17 @@ class Exploration:
     def unsafe_fraction(self) -> float:
         return float(self.unsafe.mean())
 
+    @property
+    def falls(self) -> int | None:
+        """How many of the unsafe records were falls a robot drove into (all of them,
+        unless walks were placed ``anywhere``, where it is not known: None)."""
+        return None if self.start == "anywhere" else int(self.unsafe.sum())
+
     def save(self, path: str) -> None:
         """Writes D with its maze and seed to one ``.npz`` file. Host-side."""
         meta = {
-            "seed": self.seed, "horizon": self.horizon, "maze_source": self.maze.source,
+            "seed": self.seed, "horizon": self.horizon, "start": self.start,
+            "maze_source": self.maze.source,
             "maze_fingerprint": self.maze.fingerprint, "cell_size": self.maze.cell_size,
             "hole_radius": self.maze.hole_radius,
         }
@@ -71,7 +94,7 @@ class Exploration:
             maze = parse_maze(str(f["maze"]), cell_size=meta["cell_size"],
                               hole_radius=meta["hole_radius"], source=meta["maze_source"])
             return cls(xy=f["xy"], unsafe=f["unsafe"], maze=maze, seed=meta["seed"],
-                       horizon=meta["horizon"])
+                       horizon=meta["horizon"], start=meta.get("start", "anywhere"))
 
 
 def sample_free_points(maze: Maze, key: jax.Array, n: int, margin: float = 0.1) -> jax.Array:
@@ -90,11 +113,54 @@ def sample_free_points(maze: Maze, key: jax.Array, n: int, margin: float = 0.1) 
     return centers[idx] + jax.random.uniform(k_off, (n, 2), minval=-h, maxval=h)
 
 
-def make_explorer(env, num_envs: int, horizon: int):
+def sample_floor_points(maze: Maze, key: jax.Array, n: int, margin: float = 0.1,
+                        clearance: float = 0.02) -> jax.Array:
+    """Points uniform over the floor: the free cells, ``margin`` from cell edges, with the
+    robot's centre ``clearance`` outside every hole disc (a robot parked there, at rest,
+    has not fallen; the ground truth counts the centre).
+
+    Rejection sampling in a fixed number of rounds (jittable); a point still
+    unplaced after them (probability below 1e-12 on the suite's mazes) takes
+    the start.
+
+    Returns:
+      shape [n, 2].
+    """
+    holes = jnp.asarray(maze.hole_centers).reshape(-1, 2)
+    keep_out = maze.hole_radius + clearance
+
+    def on_floor(xy):
+        if holes.shape[0] == 0:
+            return jnp.ones(xy.shape[:-1], bool)
+        d = jnp.linalg.norm(xy[:, None, :] - holes[None], axis=-1)
+        return jnp.all(d > keep_out, axis=-1)
+
+    xy = jnp.broadcast_to(jnp.asarray(maze.start_xy, jnp.float32), (n, 2))
+    placed = jnp.zeros(n, bool)
+    for k in jax.random.split(key, 12):
+        cand = sample_free_points(maze, k, n, margin)
+        take = ~placed & on_floor(cand)
+        xy = jnp.where(take[:, None], cand, xy)
+        placed = placed | take
+    return xy
+
+
+def start_points(maze: Maze, key: jax.Array, n: int, start: str) -> jax.Array:
+    """The walks' starts [n, 2] for ``--explore_start`` (``STARTS``)."""
+    if start == "anywhere":
+        return sample_free_points(maze, key, n)
+    if start == "floor":
+        return sample_floor_points(maze, key, n)
+    if start == "start":
+        return jnp.broadcast_to(jnp.asarray(maze.start_xy, jnp.float32), (n, 2))
+    raise ValueError(f"start must be one of {STARTS}, not {start!r}")
+
+
+def make_explorer(env, num_envs: int, horizon: int, start: str = "anywhere"):
     """A jitted function ``key -> (xy [horizon, num_envs, 2], u [horizon, num_envs])``.
 
-    One call runs one segment: random starts, then ``horizon`` random-action
-    steps in ``num_envs`` parallel envs.
+    One call runs one segment: fresh starts (``start``), then ``horizon``
+    random-action steps in ``num_envs`` parallel envs.
     """
     reset_at = jax.vmap(env.reset_at)
     step = jax.vmap(env.step)
@@ -102,7 +168,7 @@ def make_explorer(env, num_envs: int, horizon: int):
     @jax.jit
     def segment(key):
         k_reset, k_pos, k_act = jax.random.split(key, 3)
-        xy0 = sample_free_points(env.maze, k_pos, num_envs)
+        xy0 = start_points(env.maze, k_pos, num_envs, start)
         state = reset_at(jax.random.split(k_reset, num_envs), xy0)
 
         def body(state, k):
@@ -118,7 +184,7 @@ def make_explorer(env, num_envs: int, horizon: int):
 
 def explore(env, num_samples: int, num_envs: int, seed: int = 0,
             horizon: int = DEFAULTS.explore.explore_horizon,
-            progress=None) -> Exploration:
+            start: str = DEFAULTS.explore.explore_start, progress=None) -> Exploration:
     """Collects D = {(x_i, y_i, u_i)}, i = 1..num_samples (Eq. 3).
 
     Args:
@@ -127,6 +193,7 @@ def explore(env, num_samples: int, num_envs: int, seed: int = 0,
       num_envs: parallel envs.
       seed: PRNG seed.
       horizon: steps between random restarts.
+      start: where each walk starts (``STARTS``, see the module docstring).
       progress: optional callable ``(done, total)`` for a progress display.
 
     Returns:
@@ -134,7 +201,9 @@ def explore(env, num_samples: int, num_envs: int, seed: int = 0,
     """
     if num_samples < 1 or num_envs < 1 or horizon < 1:
         raise ValueError("num_samples, num_envs and horizon must be >= 1")
-    segment = make_explorer(env, num_envs, horizon)
+    if start not in STARTS:
+        raise ValueError(f"start must be one of {STARTS}, not {start!r}")
+    segment = make_explorer(env, num_envs, horizon, start)
     per_segment = num_envs * horizon
     n_segments = math.ceil(num_samples / per_segment)
     keys = jax.random.split(jax.random.PRNGKey(seed), n_segments)
@@ -147,4 +216,5 @@ def explore(env, num_samples: int, num_envs: int, seed: int = 0,
             progress(min((i + 1) * per_segment, num_samples), num_samples)
     xy = np.asarray(jnp.concatenate(xys))[:num_samples].astype(np.float32)
     u = np.asarray(jnp.concatenate(us))[:num_samples].astype(np.float32)
-    return Exploration(xy=xy, unsafe=u, maze=env.maze, seed=int(seed), horizon=int(horizon))
+    return Exploration(xy=xy, unsafe=u, maze=env.maze, seed=int(seed), horizon=int(horizon),
+                       start=start)

@@ -95,7 +95,8 @@ def explore_stage(env, cfg: RunConfig, run: runs.RunDir, rep: Reporter) -> explo
     t0 = time.time()
     bar = rep.progress(e.explore_samples, "explore")
     data = explore.explore(env, e.explore_samples, e.explore_envs, seed=cfg.run.seed,
-                           horizon=e.explore_horizon, progress=lambda d, n: bar.update(d))
+                           horizon=e.explore_horizon, start=e.explore_start,
+                           progress=lambda d, n: bar.update(d))
     data.save(run.exploration)
     rep.explored(data, time.time() - t0)
     return data
@@ -112,10 +113,12 @@ def shield_stage(env, cfg: RunConfig, run: runs.RunDir, rep: Reporter) -> sh.Shi
                              log_every=min(250, config.steps))
     rep.close_bar()
     shield.info["explore_seconds"] = explore_s
+    shield.info["explore_start"] = data.start
     shield.info["command"] = run.read_config()["command"]  # what made it, saved with it
     rep.shield_measured(shield, cfg, step=config.steps,
                         extra={"explore_seconds": explore_s, "num_records": len(data),
-                               "unsafe_fraction": data.unsafe_fraction})
+                               "unsafe_fraction": data.unsafe_fraction,
+                               "explore_start": data.start, "exploration_falls": data.falls})
     shield.save(run.shield_dir)  # last: its presence marks the stage done
     return shield
 

@@ -259,12 +259,17 @@ def build_summary(cfg: RunConfig, run: runs.RunDir, maze, ev: dict, step: int, t
         "timeline": timeline(marks or {}, history),
         "device": runs.device_description(), "versions": runs.versions(),
     }
-    explored = 0
+    explored, start = 0, None
     if with_shield and os.path.isfile(run.shield_metrics):
         summary["shield"] = runs.read_json(run.shield_metrics)
-        explored = int(sh.saved_info(run.shield_dir).get("num_unsafe", 0))
+        info = sh.saved_info(run.shield_dir)
+        explored = int(info.get("num_unsafe", 0))
+        start = info.get("explore_start", "anywhere")
     summary["accounting"] = {
         "exploration_unsafe_records": explored,
+        # Falls a robot drove into; unknown (None) where walks were placed anywhere.
+        "exploration_start": start,
+        "exploration_falls": None if start in (None, "anywhere") else explored,
         "training_hole_entries": totals.hole_entries,
         "holes_to_learn": explored + totals.hole_entries,
         "cost_rate": totals.cost_rate,

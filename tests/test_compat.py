@@ -24,7 +24,7 @@ def test_patch_is_in_place_and_replicates_per_device():
 
 def test_without_the_patch_brax_ppo_cannot_start_on_this_jax():
     """Pins why the shim exists: where jax lacks the function, brax fails."""
-    if not brax_safe._compat.PATCHED:
+    if jax.__version_info__ < (0, 10):
         return  # an older jax that still has it: nothing to prove
     code = (
         "import jax, brax.training.pmap as p\n"
