@@ -112,13 +112,9 @@ def shield_stage(env, cfg: RunConfig, run: runs.RunDir, rep: Reporter) -> sh.Shi
     shield = sh.train_shield(data.xy, data.unsafe, env.maze, config, log_fn=rep.shield_step,
                              log_every=min(250, config.steps))
     rep.close_bar()
-    shield.info["explore_seconds"] = explore_s
-    shield.info["explore_start"] = data.start
-    shield.info["command"] = run.read_config()["command"]  # what made it, saved with it
-    rep.shield_measured(shield, cfg, step=config.steps,
-                        extra={"explore_seconds": explore_s, "num_records": len(data),
-                               "unsafe_fraction": data.unsafe_fraction,
-                               "explore_start": data.start, "exploration_falls": data.falls})
+    shield.info.update(explore_seconds=explore_s, explore_start=data.start,
+                       command=run.read_config()["command"])  # what made it, saved with it
+    rep.shield_measured(shield, cfg, step=config.steps, data=data)
     shield.save(run.shield_dir)  # last: its presence marks the stage done
     return shield
 

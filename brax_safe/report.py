@@ -110,17 +110,22 @@ class Reporter:
         print(f"shield: {path} (copied into the run folder)")
 
     def shield_measured(self, shield: sh.Shield, cfg: RunConfig, step: int,
-                        extra: dict | None = None) -> dict:
-        """The shield's quality against the ground truth: ``shield_metrics.json`` (with
-        ``extra``), the heatmap (Fig. 2) and the printed table. Returns the metrics."""
+                        data=None) -> dict:
+        """The shield's quality against the ground truth: ``shield_metrics.json`` (with the
+        exploration ``data``'s counts, when given), the heatmap (Fig. 2) and the printed
+        table. Returns the metrics."""
         sc = cfg.shaping
+        extra = {} if data is None else {
+            "explore_seconds": shield.info.get("explore_seconds"), "num_records": len(data),
+            "unsafe_fraction": data.unsafe_fraction, "explore_start": data.start,
+            "exploration_falls": data.falls}
         metrics, grid = sh.evaluate_shield(shield, num_samples=cfg.shield.metric_samples,
                                            seed=cfg.run.seed)
         metrics.update(command=runs.read_json(self.run.config)["command"],
                        cost_form=sc.cost_form, max_cost=sc.clip,
                        train_seconds=shield.info.get("train_seconds"),
                        maze=shield.maze.source, maze_fingerprint=shield.maze.fingerprint,
-                       **(extra or {}))
+                       **extra)
         runs.write_json(self.run.shield_metrics, metrics)
         self.writer.scalars(step, {tb.SHIELD_AUROC: metrics["auroc"],
                                    tb.SHIELD_BRIER: metrics["brier"],
