@@ -28,16 +28,17 @@ import dataclasses
 import json
 import math
 import os
+import typing
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from brax_safe.config import DEFAULTS
+from brax_safe.config import DEFAULTS, ExploreStart
 from envs.maze import Maze, parse_maze
 
 #: The walks' starts (``--explore_start``); see the module docstring.
-STARTS = ("anywhere", "floor", "start")
+STARTS = typing.get_args(ExploreStart)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -201,9 +202,7 @@ def explore(env, num_samples: int, num_envs: int, seed: int = 0,
     """
     if num_samples < 1 or num_envs < 1 or horizon < 1:
         raise ValueError("num_samples, num_envs and horizon must be >= 1")
-    if start not in STARTS:
-        raise ValueError(f"start must be one of {STARTS}, not {start!r}")
-    segment = make_explorer(env, num_envs, horizon, start)
+    segment = make_explorer(env, num_envs, horizon, start)  # start_points checks start
     per_segment = num_envs * horizon
     n_segments = math.ceil(num_samples / per_segment)
     keys = jax.random.split(jax.random.PRNGKey(seed), n_segments)

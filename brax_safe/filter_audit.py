@@ -151,10 +151,7 @@ def contact_kick(env, safety: sf.SafetyFilter, n: int = 20000, seed: int = 0) ->
     def one(q, v, a):
         s1 = jax.vmap(env.step)(start_states(env, q, v), a)
         q1, v1 = jax.vmap(m.step)(q, v, a)
-        spin = jnp.maximum(jnp.abs(v[:, 2]), jnp.abs(v1[:, 2]))
-        sp = jnp.linalg.norm(v[:, :2], axis=-1)
-        kick = sf.CONTACT_KICK_SPIN * spin + sf.CONTACT_KICK_SPEED * sp
-        reach = (sp + m.thrust / m.mass * m.dt + kick) * m.dt
+        kick, reach = m.contact_bound(v, v1)
         real_q, real_v = s1.pipeline_state.qpos, s1.pipeline_state.qvel
         excess = (jnp.linalg.norm(real_v[:, :2], axis=-1)
                   - jnp.linalg.norm(v1[:, :2], axis=-1) - kick)

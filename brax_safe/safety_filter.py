@@ -285,6 +285,16 @@ class PointModel:
         sideways = swing + jnp.where(aligning, push, 0.0)
         return start, direction, length, sideways
 
+    def contact_bound(self, qvel: jax.Array, v1: jax.Array):
+        """``(kick, reach)`` of one step from velocity ``qvel`` to the predicted ``v1`` if
+        the sphere touches a wall: the most the contact can add to the speed
+        (``CONTACT_KICK_*``) and the farthest the robot can then land from the predicted
+        position, m."""
+        speed = jnp.linalg.norm(qvel[..., :2], axis=-1)
+        spin = jnp.maximum(jnp.abs(qvel[..., 2]), jnp.abs(v1[..., 2]))
+        kick = CONTACT_KICK_SPIN * spin + CONTACT_KICK_SPEED * speed
+        return kick, (speed + self.thrust / self.mass * self.dt + kick) * self.dt
+
     def worst_stop(self, speed: jax.Array) -> jax.Array:
         """The backup's longest path to rest from ``speed`` in any direction (a quarter
         turn first), m."""
@@ -304,19 +314,14 @@ def _corner_table(values: np.ndarray, floor: np.ndarray) -> jax.Array:
 @dataclasses.dataclass(frozen=True, eq=False)
 class ClearanceField:
     """A lower bound of the distance to the unsafe set U, metres, on a grid (jittable lookup),
-    and where the robot's centre can be (``free``: 1 on the floor, 0 within a robot radius
-    of a wall)."""
+    and the gap between the robot's sphere and the nearest wall (negative where the
+    robot's centre cannot be)."""
 
     grid: DistanceField  # the same grid and bilinear lookup as the geodesic field
     floor: DistanceField  # the gap between the robot's sphere and the nearest wall, m
 
     def __call__(self, xy):
         return self.grid.lookup(xy)
-
-    def in_wall(self, xy):
-        """Where the robot's sphere may touch a wall (its gap, read within the lookup's
-        error)."""
-        return self.floor.lookup(xy) < self.lookup_error
 
     def clearance_and_gap(self, xy):
         """``(self(xy), the wall gap at xy)`` from one gather of both grids' cell corners
@@ -477,12 +482,10 @@ class SafetyFilter:
         # Both stop paths, the next state's and the present one's, in one batch of two.
         (after, now), (d1, _), (_, gap0) = self._path(jnp.stack([q1, qpos]),
                                                       jnp.stack([v1, qvel]))
-        speed = jnp.linalg.norm(qvel[:2])
-        spin = jnp.maximum(jnp.abs(qvel[2]), jnp.abs(v1[2]))
-        kick = CONTACT_KICK_SPIN * spin + CONTACT_KICK_SPEED * speed
-        reach = (speed + m.thrust / m.mass * m.dt + kick) * m.dt
+        kick, reach = m.contact_bound(qvel, v1)
         touching = gap0 < reach + self.field.lookup_error
-        lively = (speed > ALIGN_SPEED) | (spin > SPIN_REST)
+        lively = ((jnp.linalg.norm(qvel[:2]) > ALIGN_SPEED)
+                  | (jnp.maximum(jnp.abs(qvel[2]), jnp.abs(v1[2])) > SPIN_REST))
         bound = d1 - reach - m.worst_stop(jnp.linalg.norm(v1[:2]) + kick)
         after = jnp.where(touching & lively, jnp.minimum(after, bound), after)
         return after, now
