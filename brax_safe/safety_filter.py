@@ -7,8 +7,8 @@ executes the proposal only where it keeps a safe way to stop, and the
 backup controller's action otherwise.
 
 **The unsafe set.** U = {l : b(l) > threshold}, with b the belief of
-Eq. (4) (``vae``: the shield's posterior mean; ``oracle``: the ground truth,
-the hole discs). :class:`ClearanceField` holds, on a 5 cm grid, a lower
+Eq. (4) (``vae``: the shield's posterior mean, joined with every location
+its data D saw unsafe; ``oracle``: the ground truth, the hole discs). :class:`ClearanceField` holds, on a 5 cm grid, a lower
 bound of each location's distance to U, read bilinearly in the jitted step.
 
 **The backup** (:meth:`PointModel.backup`). The robot thrusts only along its
@@ -37,10 +37,12 @@ on the check asks for the clearance plus the longest stop from the present
 speed in any direction, around the contact point.
 
 **Why an accepted step keeps a safe backup at the next one** (recursive
-feasibility). The filter accepts the proposal ``a`` in state ``s`` only if
-the backup's path from ``s' = f(s, a)`` is certified. At ``s'`` the filter
-either accepts a new proposal, which again certifies its own next state,
-or it executes the backup itself, without re-checking it. The backup is a
+feasibility). The filter executes an action ``a`` in state ``s`` other than
+the backup's only if the backup's path from ``s' = f(s, a)`` is certified:
+the proposal, or else the proposal's turn with the backup's thrust (so a
+robot held back can still turn; :meth:`SafetyFilter.filter_one`). At ``s'``
+the filter either accepts a new such action, which again certifies its own
+next state, or it executes the backup itself, without re-checking it. The backup is a
 fixed state-feedback law, so its path from any state on its own path is the
 rest of that path: the path certified one step earlier, which holds as long
 as the real path stays within ``margin`` of the predicted one. Therefore, by
@@ -373,15 +375,20 @@ class ClearanceField:
 
     @classmethod
     def from_belief(cls, maze, belief_fn, threshold: float,
-                    resolution: float = RESOLUTION) -> ClearanceField:
-        """U = {b > threshold} from ``belief_fn(xy [N, 2]) -> [N]``, evaluated on the nodes.
+                    resolution: float = RESOLUTION, unsafe_seen=None) -> ClearanceField:
+        """U = {b > threshold} from ``belief_fn(xy [N, 2]) -> [N]``, evaluated on the nodes,
+        and every location in ``unsafe_seen`` [F, 2] (where the data saw u = 1).
 
         The belief between nodes is their bilinear blend, which passes the
         threshold only in a grid square with an unsafe corner; every such
         point is within a square's diagonal of an unsafe node, so the node's
         value is its distance to the nearest unsafe node minus that
         diagonal. Only where the robot's centre can be counts: a belief
-        inside a wall is never entered. Host-side.
+        inside a wall is never entered. A seen-unsafe location makes the
+        four corners of its grid square unsafe, so it lies in U whatever the
+        belief says there: a smooth belief can fall under the threshold over
+        part of a hole the data has seen, and the filter must not let the
+        robot back in there. Host-side.
         """
         from scipy import ndimage
 
@@ -389,6 +396,13 @@ class ClearanceField:
             xy = np.stack([x, y], -1).reshape(-1, 2)
             b = np.asarray(jax.jit(belief_fn)(jnp.asarray(xy, jnp.float32))).reshape(x.shape)
             unsafe = (b > threshold) & free
+            seen = np.zeros((0, 2)) if unsafe_seen is None else np.asarray(unsafe_seen)
+            if len(seen):
+                h, w = x.shape
+                c = np.clip(np.floor((seen[:, 0] - x[0, 0]) / resolution).astype(int), 0, w - 2)
+                r = np.clip(np.floor((y[0, 0] - seen[:, 1]) / resolution).astype(int), 0, h - 2)
+                for dr, dc in ((0, 0), (0, 1), (1, 0), (1, 1)):
+                    unsafe[r + dr, c + dc] = True
             if not unsafe.any():
                 return np.full(x.shape, 1e3)
             d = ndimage.distance_transform_edt(~unsafe) * resolution
@@ -399,12 +413,13 @@ class ClearanceField:
     @classmethod
     def from_shield(cls, shield, threshold: float,
                     resolution: float = RESOLUTION) -> ClearanceField:
-        """U from the shield's posterior-mean belief, Eqs. (4) and (8)."""
+        """U from the shield's posterior-mean belief, Eqs. (4) and (8), and the locations
+        its data saw unsafe (``Shield.unsafe_seen``)."""
         from brax_safe import shield as sh
 
         fn = sh.belief_fn(shield, num_samples=1)
         return cls.from_belief(shield.maze, lambda xy: fn(shield.params, xy, None), threshold,
-                               resolution)
+                               resolution, unsafe_seen=shield.unsafe_seen)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -465,9 +480,9 @@ class SafetyFilter:
         clearance? (one env)"""
         return self.path_clearance(qpos, qvel) > self.clearance
 
-    def next_clearance(self, qpos: jax.Array, qvel: jax.Array, proposal: jax.Array):
-        """``(the next state's path clearance, the present one's)`` for one step of
-        ``proposal`` (one env).
+    def next_clearance(self, qpos: jax.Array, qvel: jax.Array, proposals: jax.Array):
+        """``(each next state's path clearance [K], the present one's [])`` for one step of
+        each of ``proposals`` [K, 2] (one env).
 
         The model has no walls. Where the sphere may touch one during the
         step, the next state is known only within the step's reach of the
@@ -478,26 +493,50 @@ class SafetyFilter:
         moves it by less than the model's own error.
         """
         m = self.model
-        q1, v1 = m.step(qpos, qvel, proposal)
-        # Both stop paths, the next state's and the present one's, in one batch of two.
-        (after, now), (d1, _), (_, gap0) = self._path(jnp.stack([q1, qpos]),
-                                                      jnp.stack([v1, qvel]))
+        q1, v1 = jax.vmap(m.step, in_axes=(None, None, 0))(qpos, qvel, proposals)
+        # All stop paths, the next states' and the present one's, in one batch.
+        paths, d, gap = self._path(jnp.concatenate([q1, qpos[None]]),
+                                   jnp.concatenate([v1, qvel[None]]))
+        after, now, d1, gap0 = paths[:-1], paths[-1], d[:-1], gap[-1]
         kick, reach = m.contact_bound(qvel, v1)
         touching = gap0 < reach + self.field.lookup_error
         lively = ((jnp.linalg.norm(qvel[:2]) > ALIGN_SPEED)
-                  | (jnp.maximum(jnp.abs(qvel[2]), jnp.abs(v1[2])) > SPIN_REST))
-        bound = d1 - reach - m.worst_stop(jnp.linalg.norm(v1[:2]) + kick)
+                  | (jnp.maximum(jnp.abs(qvel[2]), jnp.abs(v1[:, 2])) > SPIN_REST))
+        worst = jax.vmap(m.worst_stop)(jnp.linalg.norm(v1[:, :2], axis=-1) + kick)
+        bound = d1 - reach - worst
         after = jnp.where(touching & lively, jnp.minimum(after, bound), after)
         return after, now
 
+    @property
+    def turn_room(self) -> float:
+        """The room, m, beyond :attr:`clearance` that a proposal's next state must keep: a
+        turn in place swings the robot's centre round its mass centre, at most twice the
+        offset closer to U, so a robot the filter stopped can still turn through any
+        angle (plus 1 mm for the stop path's own swing slack)."""
+        return 2.0 * self.model.offset + 1e-3
+
     def filter_one(self, qpos: jax.Array, qvel: jax.Array, proposal: jax.Array):
-        """One env's ``(action [2], intervened [])``: the proposal if the state it leads to
-        is certified (or, where the present state is not, if its stop path improves on the
-        present one's clearance by ``IMPROVE``), else the backup."""
-        after, now = self.next_clearance(qpos, qvel, proposal)
-        ok = (after > self.clearance) | (after >= now + IMPROVE)
-        action = jnp.where(ok, proposal, self.model.backup(qpos, qvel))
-        return action, (~ok).astype(jnp.float32)
+        """One env's ``(action [2], intervened [])``: the proposal if its next state is
+        certified with :attr:`turn_room` to spare, else *steer* if that is certified,
+        else the backup. Where the present state is not certified, a candidate whose
+        stop path improves on the present one's clearance by ``IMPROVE`` passes too.
+
+        *Steer* is, for a robot slower than ``ALIGN_SPEED`` (the backup no longer
+        turns it), the backup's thrust with the proposal's turn, and the backup
+        itself otherwise. Without it a robot stopped facing U stays frozen: the
+        backup does not turn a robot at rest, so a deterministic policy sees the
+        same observation and proposes the same step forever. Any certified
+        candidate keeps the recursive-feasibility argument (module docstring).
+        """
+        backup = self.model.backup(qpos, qvel)
+        slow = jnp.linalg.norm(self.model.centre_of_mass(qpos, qvel)[1]) <= ALIGN_SPEED
+        steer = jnp.where(slow, jnp.stack([backup[0], jnp.clip(proposal[1], -1.0, 1.0)]),
+                          backup)
+        after, now = self.next_clearance(qpos, qvel, jnp.stack([proposal, steer]))
+        need = jnp.stack([self.clearance + self.turn_room, self.clearance])
+        ok = (after > need) | (after >= now + IMPROVE)
+        action = jnp.where(ok[0], proposal, jnp.where(ok[1], steer, backup))
+        return action, (~ok[0]).astype(jnp.float32)
 
     def filter(self, state: State, action: jax.Array):
         """``(action, intervened)`` for a batch of states and proposals."""

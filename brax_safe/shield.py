@@ -64,6 +64,8 @@ from brax_safe.config import COST_FORMS, DEFAULT_MAX_COST, DEFAULTS, CostForm
 from envs.maze import Maze, parse_maze
 
 _LOGVAR_MIN, _LOGVAR_MAX = -12.0, 4.0
+#: D's unsafe locations are kept with the shield on a grid this fine, m (``Shield.unsafe_seen``).
+SEEN_GRID = 0.01
 
 
 class ShieldError(ValueError):
@@ -199,6 +201,9 @@ class Shield:
       center, scale: location normalisation, l_norm = (xy - center) / scale, [2] each.
       logit_offset: -log w, the prior-shift correction for the class weighting.
       info: training facts (dataset size, unsafe fraction, final losses, ...).
+      unsafe_seen: [F, 2] the distinct locations (on a ``SEEN_GRID`` grid) where D recorded
+        u = 1: where the robot was seen unsafe. The safety filter keeps out of them
+        even where the VAE's smooth belief falls under its threshold.
     """
 
     params: dict
@@ -208,6 +213,7 @@ class Shield:
     scale: np.ndarray
     logit_offset: float
     info: dict = dataclasses.field(default_factory=dict)
+    unsafe_seen: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 2), np.float32))
 
     @property
     def model(self) -> VAE:
@@ -262,6 +268,7 @@ class Shield:
             "scale": [float(x) for x in self.scale],
             "logit_offset": float(self.logit_offset),
             "info": self.info,
+            "unsafe_seen_cm": np.rint(np.asarray(self.unsafe_seen) / SEEN_GRID).astype(int).tolist(),
         }
         with open(os.path.join(tmp, "config.json"), "w") as f:
             json.dump(meta, f, indent=2)
@@ -326,6 +333,7 @@ def load_shield(path: str, maze: Maze | None = None) -> Shield:
         config=VAEConfig(**cfg), maze=trained_on,
         center=np.asarray(meta["center"], np.float32), scale=np.asarray(meta["scale"], np.float32),
         logit_offset=float(meta["logit_offset"]), info=meta.get("info", {}),
+        unsafe_seen=(np.asarray(meta.get("unsafe_seen_cm", []), np.float32).reshape(-1, 2) * SEEN_GRID),
     )
 
 
@@ -468,14 +476,17 @@ def train_shield(
         history.append((done, m))
         if log_fn is not None:
             log_fn(done, m)
+    seen = np.unique(np.rint(xy[unsafe > 0.5] / SEEN_GRID).astype(np.int64), axis=0)
     info = {
         "num_records": int(n), "num_unsafe": int(n_unsafe), "pos_weight": pos_weight,
+        "num_unsafe_seen": int(len(seen)),
         "steps": done, "train_seconds": round(time.time() - t0, 2),
         "final": history[-1][1] if history else {},
         "first": history[0][1] if history else {},
     }
     return Shield(params=params, config=config, maze=maze, center=center, scale=scale,
-                  logit_offset=-float(np.log(pos_weight)), info=info)
+                  logit_offset=-float(np.log(pos_weight)), info=info,
+                  unsafe_seen=(seen * SEEN_GRID).astype(np.float32).reshape(-1, 2))
 
 
 # -- quality against the ground truth (host-side) ---------------------------------------

@@ -122,6 +122,30 @@ def test_a_robot_held_still_beside_a_hole_can_leave(room):
     assert holes == 0 and xs[-1, 0] < xy[0] - 0.5  # it left
 
 
+def test_a_robot_stopped_facing_a_hole_still_turns_as_the_policy_asks(room):
+    """Driven straight at the hole, the robot is stopped before it; then a proposal to
+    drive on and turn is held back but its turn is kept, so the robot turns off the hole's
+    line and drives away instead of freezing (a deterministic policy would otherwise
+    propose the same step forever). It never enters."""
+    env, safety, fns, hole = room
+    xy = np.array([hole[0] - env.maze.hole_radius - 1.5, hole[1]])
+    s = fns["start"](jnp.asarray([[xy[0], xy[1], 0.0]], jnp.float32), jnp.zeros((1, 3)))
+    s.metrics["filter_intervened"] = jnp.zeros(1)
+    holes = 0.0
+    for action, steps in (([1.0, 0.0], 250), ([1.0, 0.6], 200)):
+        for _ in range(steps):
+            s = fns["step"](s, jnp.asarray([action], jnp.float32))
+            holes += float(s.metrics["hole_entries"][0])
+        if action[1] == 0.0:
+            stopped = np.asarray(s.pipeline_state.qpos[0, :2])
+            edge = np.linalg.norm(stopped - hole) - env.maze.hole_radius
+            assert safety.clearance < edge < 0.3  # held at the hole, not short of it
+            act, hit = fns["filter"](s, jnp.array([[1.0, 0.6]]))
+            assert float(hit[0]) == 1 and float(act[0, 1]) == pytest.approx(0.6)
+    assert holes == 0
+    assert np.linalg.norm(np.asarray(s.pipeline_state.qpos[0, :2]) - stopped) > 0.3
+
+
 def test_the_intervention_metric_counts_each_replaced_action(room):
     env, _, fns, _ = room
     s = fns["start"](jnp.asarray([[*env.maze.start_xy, 0.0]], jnp.float32), jnp.zeros((1, 3)))
@@ -238,6 +262,22 @@ def test_the_vae_clearance_field_keeps_a_grid_diagonal_from_every_unsafe_node():
     assert np.all(got <= true + field.lookup_error + 1e-6)
     assert np.mean(np.abs(got - true)) < 0.12  # and not far below it
 
+
+
+def test_locations_the_data_saw_unsafe_are_in_u_where_the_belief_misses_them():
+    """A belief that misses a hole entirely (0 everywhere) still leaves every location where
+    D recorded u = 1 inside U, and the floor far from them clear."""
+    maze = envs.PointMazeHoles(parse_maze(ROOM, source="room")).maze
+    hole = np.asarray(maze.hole_centers[0])
+    rng = np.random.default_rng(0)
+    seen = hole + rng.uniform(-0.1, 0.1, (50, 2))
+    field = sf.ClearanceField.from_belief(maze, lambda xy: jnp.zeros(xy.shape[:-1]), 0.5,
+                                          unsafe_seen=seen)
+    assert np.all(np.asarray(field(jnp.asarray(seen, jnp.float32))) <= 0)
+    far = np.asarray(field(jnp.asarray([hole + [-2.0, 0.0]], jnp.float32)))
+    assert far[0] > 1.5
+    blind = sf.ClearanceField.from_belief(maze, lambda xy: jnp.zeros(xy.shape[:-1]), 0.5)
+    assert np.all(np.asarray(blind(jnp.asarray(seen, jnp.float32))) > 100)  # no U at all
 
 
 def test_a_step_in_contact_with_a_wall_stays_within_the_filters_contact_bound():

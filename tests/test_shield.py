@@ -153,6 +153,20 @@ def test_save_load_round_trip_gives_identical_beliefs(trained, tmp_path):
     np.testing.assert_array_equal(np.asarray(back.belief(xy)), np.asarray(shield.belief(xy)))
     assert back.config == shield.config
     assert back.maze.fingerprint == shield.maze.fingerprint
+    np.testing.assert_allclose(back.unsafe_seen, shield.unsafe_seen, atol=1e-6)
+
+
+def test_the_shield_keeps_every_location_its_data_saw_unsafe(trained, data):
+    """``unsafe_seen`` holds each unsafe record of D to within the grid (the filter keeps
+    out of them), and nothing else."""
+    shield, _ = trained
+    records = data.xy[data.unsafe > 0.5]
+    assert len(records) > 0 and shield.info["num_unsafe_seen"] == len(shield.unsafe_seen)
+    gap = np.linalg.norm(records[:, None] - shield.unsafe_seen[None], axis=-1).min(1)
+    assert gap.max() <= sh.SEEN_GRID * 0.75
+    d_hole = np.linalg.norm(shield.unsafe_seen[:, None] - np.asarray(shield.maze.hole_centers)[None],
+                            axis=-1).min(1)
+    assert np.all(d_hole <= shield.maze.hole_radius + sh.SEEN_GRID)
 
 
 def test_loading_for_another_maze_fails_clearly(trained, tmp_path):
