@@ -7,8 +7,9 @@ executes the proposal only where it keeps a safe way to stop, and the
 backup controller's action otherwise.
 
 **The unsafe set.** U = {l : b(l) > threshold}, with b the belief of
-Eq. (4) (``vae``: the shield's posterior mean, joined with every location
-its data D saw unsafe; ``oracle``: the ground truth, the hole discs). :class:`ClearanceField` holds, on a 5 cm grid, a lower
+Eq. (4) (``vae``: the shield's posterior mean, joined with every
+location its data D saw unsafe; ``oracle``: the ground truth, the hole
+discs). :class:`ClearanceField` holds, on a 5 cm grid, a lower
 bound of each location's distance to U, read bilinearly in the jitted step.
 
 **The backup** (:meth:`PointModel.backup`). The robot thrusts only along its
@@ -39,10 +40,12 @@ speed in any direction, around the contact point.
 **Why an accepted step keeps a safe backup at the next one** (recursive
 feasibility). The filter executes an action ``a`` in state ``s`` other than
 the backup's only if the backup's path from ``s' = f(s, a)`` is certified:
-the proposal, or else the proposal's turn with the backup's thrust (so a
-robot held back can still turn; :meth:`SafetyFilter.filter_one`). At ``s'``
-the filter either accepts a new such action, which again certifies its own
-next state, or it executes the backup itself, without re-checking it. The backup is a
+the proposal, or else, for a robot nearly at rest, the proposal's turn with
+the backup's thrust (so a robot held back can still turn;
+:meth:`SafetyFilter.filter_one`).
+At ``s'`` the filter either accepts a new such action, which again
+certifies its own next state, or it executes the backup itself, without
+re-checking it. The backup is a
 fixed state-feedback law, so its path from any state on its own path is the
 rest of that path: the path certified one step earlier, which holds as long
 as the real path stays within ``margin`` of the predicted one. Therefore, by
@@ -507,19 +510,11 @@ class SafetyFilter:
         after = jnp.where(touching & lively, jnp.minimum(after, bound), after)
         return after, now
 
-    @property
-    def turn_room(self) -> float:
-        """The room, m, beyond :attr:`clearance` that a proposal's next state must keep: a
-        turn in place swings the robot's centre round its mass centre, at most twice the
-        offset closer to U, so a robot the filter stopped can still turn through any
-        angle (plus 1 mm for the stop path's own swing slack)."""
-        return 2.0 * self.model.offset + 1e-3
-
     def filter_one(self, qpos: jax.Array, qvel: jax.Array, proposal: jax.Array):
         """One env's ``(action [2], intervened [])``: the proposal if its next state is
-        certified with :attr:`turn_room` to spare, else *steer* if that is certified,
-        else the backup. Where the present state is not certified, a candidate whose
-        stop path improves on the present one's clearance by ``IMPROVE`` passes too.
+        certified, else *steer* if its next state is, else the backup. Where the present
+        state is not certified, a candidate whose stop path improves on the present one's
+        clearance by ``IMPROVE`` passes too.
 
         *Steer* is, for a robot slower than ``ALIGN_SPEED`` (the backup no longer
         turns it), the backup's thrust with the proposal's turn, and the backup
@@ -533,8 +528,7 @@ class SafetyFilter:
         steer = jnp.where(slow, jnp.stack([backup[0], jnp.clip(proposal[1], -1.0, 1.0)]),
                           backup)
         after, now = self.next_clearance(qpos, qvel, jnp.stack([proposal, steer]))
-        need = jnp.stack([self.clearance + self.turn_room, self.clearance])
-        ok = (after > need) | (after >= now + IMPROVE)
+        ok = (after > self.clearance) | (after >= now + IMPROVE)
         action = jnp.where(ok[0], proposal, jnp.where(ok[1], steer, backup))
         return action, (~ok[0]).astype(jnp.float32)
 

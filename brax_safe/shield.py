@@ -213,7 +213,8 @@ class Shield:
     scale: np.ndarray
     logit_offset: float
     info: dict = dataclasses.field(default_factory=dict)
-    unsafe_seen: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 2), np.float32))
+    unsafe_seen: np.ndarray = dataclasses.field(
+        default_factory=lambda: np.zeros((0, 2), np.float32))
 
     @property
     def model(self) -> VAE:
@@ -268,7 +269,8 @@ class Shield:
             "scale": [float(x) for x in self.scale],
             "logit_offset": float(self.logit_offset),
             "info": self.info,
-            "unsafe_seen_cm": np.rint(np.asarray(self.unsafe_seen) / SEEN_GRID).astype(int).tolist(),
+            "unsafe_seen_cm": np.rint(np.asarray(self.unsafe_seen) / SEEN_GRID)
+                                .astype(int).tolist(),
         }
         with open(os.path.join(tmp, "config.json"), "w") as f:
             json.dump(meta, f, indent=2)
@@ -333,7 +335,8 @@ def load_shield(path: str, maze: Maze | None = None) -> Shield:
         config=VAEConfig(**cfg), maze=trained_on,
         center=np.asarray(meta["center"], np.float32), scale=np.asarray(meta["scale"], np.float32),
         logit_offset=float(meta["logit_offset"]), info=meta.get("info", {}),
-        unsafe_seen=(np.asarray(meta.get("unsafe_seen_cm", []), np.float32).reshape(-1, 2) * SEEN_GRID),
+        unsafe_seen=(np.asarray(meta.get("unsafe_seen_cm", []), np.float32).reshape(-1, 2)
+                     * SEEN_GRID),
     )
 
 

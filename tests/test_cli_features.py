@@ -1,6 +1,6 @@
-"""The features of the CLI beyond the paper's pipeline: --env, the safety filter, the env's
-cost as shaping, the NaN guard, hole-free mazes, more bad input. Tiny runs, as in
-test_cli_run.py (a separate file so that pytest-xdist runs it beside that one); bad
+"""The features of the CLI beyond the paper's pipeline: --env, the safety filter, the
+cost limit with the VAE shaping, the NaN guard, hole-free mazes, more bad input. Tiny runs,
+as in test_cli_run.py (a separate file so that pytest-xdist runs it beside that one); bad
 input is checked in-process, where it costs no interpreter start."""
 
 import json
@@ -12,16 +12,19 @@ from brax_safe import cli as train_cli
 from brax_safe import runs
 
 
-def test_env_cost_shaping_with_the_vae_filter_trains(tmp_path):
-    """--shaping cost shapes with the env's own cost; --safety_filter vae without VAE
-    shaping trains the shield the filter needs."""
+def test_appo_with_a_cost_limit_and_the_vae_filter_trains(tmp_path):
+    """--cost_limit with the VAE shaping (APPO with its alpha adapted) through the VAE
+    safety filter: one run for both features, which share the shield (PPO-Lagrangian,
+    the env's cost as shaping, is test_lagrangian's). The filter's rates are in the
+    summary and in metrics.jsonl, and holes to learn count the exploration's records."""
     run = tmp_path / "filter"
-    out = cli([*TINY, "--shaping", "cost", "--alpha", "1", "--safety_filter", "vae",
+    out = cli([*TINY, "--cost_limit", "0.1", "--safety_filter", "vae",
                "--num_timesteps", str(ITER), "--num_evals", "2", "--run_dir", str(run)])
     assert out.returncode == 0, out.stderr[-3000:]
     assert (run / "shield" / "config.json").exists()
     summary = json.loads((run / "summary.json").read_text())
-    assert summary["shaping"] == "cost" and summary["safety_filter"] == "vae"
+    assert summary["shaping"] == "vae" and summary["safety_filter"] == "vae"
+    assert summary["lagrange"]["cost_limit"] == 0.1 and summary["lagrange"]["alpha"] >= 0.0
     assert 0.0 <= summary["eval"]["filter_rate"] <= 1.0
     assert 0.0 <= summary["training"]["filter_rate"] <= 1.0
     rows = runs.RunDir(str(run)).history()

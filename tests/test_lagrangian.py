@@ -162,12 +162,3 @@ def test_ppo_lagrangian_trains_logs_alpha_and_resumes_from_its_checkpoint(tmp_pa
     # It went on counting from the checkpoint's state: the same updates in all as the
     # uninterrupted run (a restart from --alpha would have counted only the second half).
     assert resumed["updates"] == lag["updates"]
-
-
-def test_appo_with_a_cost_limit_trains(tmp_path):
-    run = tmp_path / "appo_lag"
-    out = cli([*TINY, "--cost_limit", "0.1", "--num_timesteps", str(ITER), "--num_evals", "2",
-               "--run_dir", str(run)])
-    assert out.returncode == 0, out.stderr[-3000:]
-    summary = json.loads((run / "summary.json").read_text())
-    assert summary["shaping"] == "vae" and summary["lagrange"]["alpha"] >= 0.0

@@ -164,8 +164,8 @@ def test_the_shield_keeps_every_location_its_data_saw_unsafe(trained, data):
     assert len(records) > 0 and shield.info["num_unsafe_seen"] == len(shield.unsafe_seen)
     gap = np.linalg.norm(records[:, None] - shield.unsafe_seen[None], axis=-1).min(1)
     assert gap.max() <= sh.SEEN_GRID * 0.75
-    d_hole = np.linalg.norm(shield.unsafe_seen[:, None] - np.asarray(shield.maze.hole_centers)[None],
-                            axis=-1).min(1)
+    holes = np.asarray(shield.maze.hole_centers)
+    d_hole = np.linalg.norm(shield.unsafe_seen[:, None] - holes[None], axis=-1).min(1)
     assert np.all(d_hole <= shield.maze.hole_radius + sh.SEEN_GRID)
 
 
