@@ -38,14 +38,10 @@ on the check asks for the clearance plus the longest stop from the present
 speed in any direction, around the contact point.
 
 **Why an accepted step keeps a safe backup at the next one** (recursive
-feasibility). The filter executes an action ``a`` in state ``s`` other than
-the backup's only if the backup's path from ``s' = f(s, a)`` is certified:
-the proposal, or else, for a robot nearly at rest, the proposal's turn with
-the backup's thrust (so a robot held back can still turn;
-:meth:`SafetyFilter.filter_one`).
-At ``s'`` the filter either accepts a new such action, which again
-certifies its own next state, or it executes the backup itself, without
-re-checking it. The backup is a
+feasibility). The filter accepts the proposal ``a`` in state ``s`` only if
+the backup's path from ``s' = f(s, a)`` is certified. At ``s'`` the filter
+either accepts a new proposal, which again certifies its own next state,
+or it executes the backup itself, without re-checking it. The backup is a
 fixed state-feedback law, so its path from any state on its own path is the
 rest of that path: the path certified one step earlier, which holds as long
 as the real path stays within ``margin`` of the predicted one. Therefore, by
@@ -483,9 +479,9 @@ class SafetyFilter:
         clearance? (one env)"""
         return self.path_clearance(qpos, qvel) > self.clearance
 
-    def next_clearance(self, qpos: jax.Array, qvel: jax.Array, proposals: jax.Array):
-        """``(each next state's path clearance [K], the present one's [])`` for one step of
-        each of ``proposals`` [K, 2] (one env).
+    def next_clearance(self, qpos: jax.Array, qvel: jax.Array, proposal: jax.Array):
+        """``(the next state's path clearance, the present one's)`` for one step of
+        ``proposal`` (one env).
 
         The model has no walls. Where the sphere may touch one during the
         step, the next state is known only within the step's reach of the
@@ -496,41 +492,26 @@ class SafetyFilter:
         moves it by less than the model's own error.
         """
         m = self.model
-        q1, v1 = jax.vmap(m.step, in_axes=(None, None, 0))(qpos, qvel, proposals)
-        # All stop paths, the next states' and the present one's, in one batch.
-        paths, d, gap = self._path(jnp.concatenate([q1, qpos[None]]),
-                                   jnp.concatenate([v1, qvel[None]]))
-        after, now, d1, gap0 = paths[:-1], paths[-1], d[:-1], gap[-1]
+        q1, v1 = m.step(qpos, qvel, proposal)
+        # Both stop paths, the next state's and the present one's, in one batch of two.
+        (after, now), (d1, _), (_, gap0) = self._path(jnp.stack([q1, qpos]),
+                                                      jnp.stack([v1, qvel]))
         kick, reach = m.contact_bound(qvel, v1)
         touching = gap0 < reach + self.field.lookup_error
         lively = ((jnp.linalg.norm(qvel[:2]) > ALIGN_SPEED)
-                  | (jnp.maximum(jnp.abs(qvel[2]), jnp.abs(v1[:, 2])) > SPIN_REST))
-        worst = jax.vmap(m.worst_stop)(jnp.linalg.norm(v1[:, :2], axis=-1) + kick)
-        bound = d1 - reach - worst
+                  | (jnp.maximum(jnp.abs(qvel[2]), jnp.abs(v1[2])) > SPIN_REST))
+        bound = d1 - reach - m.worst_stop(jnp.linalg.norm(v1[:2]) + kick)
         after = jnp.where(touching & lively, jnp.minimum(after, bound), after)
         return after, now
 
     def filter_one(self, qpos: jax.Array, qvel: jax.Array, proposal: jax.Array):
-        """One env's ``(action [2], intervened [])``: the proposal if its next state is
-        certified, else *steer* if its next state is, else the backup. Where the present
-        state is not certified, a candidate whose stop path improves on the present one's
-        clearance by ``IMPROVE`` passes too.
-
-        *Steer* is, for a robot slower than ``ALIGN_SPEED`` (the backup no longer
-        turns it), the backup's thrust with the proposal's turn, and the backup
-        itself otherwise. Without it a robot stopped facing U stays frozen: the
-        backup does not turn a robot at rest, so a deterministic policy sees the
-        same observation and proposes the same step forever. Any certified
-        candidate keeps the recursive-feasibility argument (module docstring).
-        """
-        backup = self.model.backup(qpos, qvel)
-        slow = jnp.linalg.norm(self.model.centre_of_mass(qpos, qvel)[1]) <= ALIGN_SPEED
-        steer = jnp.where(slow, jnp.stack([backup[0], jnp.clip(proposal[1], -1.0, 1.0)]),
-                          backup)
-        after, now = self.next_clearance(qpos, qvel, jnp.stack([proposal, steer]))
+        """One env's ``(action [2], intervened [])``: the proposal if the state it leads to
+        is certified (or, where the present state is not, if its stop path improves on the
+        present one's clearance by ``IMPROVE``), else the backup."""
+        after, now = self.next_clearance(qpos, qvel, proposal)
         ok = (after > self.clearance) | (after >= now + IMPROVE)
-        action = jnp.where(ok[0], proposal, jnp.where(ok[1], steer, backup))
-        return action, (~ok[0]).astype(jnp.float32)
+        action = jnp.where(ok, proposal, self.model.backup(qpos, qvel))
+        return action, (~ok).astype(jnp.float32)
 
     def filter(self, state: State, action: jax.Array):
         """``(action, intervened)`` for a batch of states and proposals."""

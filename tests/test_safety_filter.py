@@ -122,30 +122,6 @@ def test_a_robot_held_still_beside_a_hole_can_leave(room):
     assert holes == 0 and xs[-1, 0] < xy[0] - 0.5  # it left
 
 
-def test_a_robot_stopped_facing_a_hole_still_turns_as_the_policy_asks(room):
-    """Driven straight at the hole, the robot is stopped before it; then a proposal to
-    drive on and turn is held back but its turn is kept, so the robot turns instead of
-    freezing (a deterministic policy would otherwise see the same observation and propose
-    the same step forever). It never enters."""
-    env, safety, fns, hole = room
-    xy = np.array([hole[0] - env.maze.hole_radius - 1.5, hole[1]])
-    s = fns["start"](jnp.asarray([[xy[0], xy[1], 0.0]], jnp.float32), jnp.zeros((1, 3)))
-    s.metrics["filter_intervened"] = jnp.zeros(1)
-    holes = 0.0
-    for action, steps in (([1.0, 0.0], 250), ([1.0, 0.6], 200)):
-        for _ in range(steps):
-            s = fns["step"](s, jnp.asarray([action], jnp.float32))
-            holes += float(s.metrics["hole_entries"][0])
-        if action[1] == 0.0:
-            stopped = np.asarray(s.pipeline_state.qpos[0, :2])
-            edge = np.linalg.norm(stopped - hole) - env.maze.hole_radius
-            assert safety.clearance < edge < 0.3  # held at the hole, not short of it
-            act, hit = fns["filter"](s, jnp.array([[1.0, 0.6]]))
-            assert float(hit[0]) == 1 and float(act[0, 1]) == pytest.approx(0.6)
-    assert holes == 0
-    assert abs(float(s.pipeline_state.qpos[0, 2])) > 1.0  # it turned more than 1 rad
-
-
 def test_the_intervention_metric_counts_each_replaced_action(room):
     env, _, fns, _ = room
     s = fns["start"](jnp.asarray([[*env.maze.start_xy, 0.0]], jnp.float32), jnp.zeros((1, 3)))
