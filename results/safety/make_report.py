@@ -172,7 +172,9 @@ def main():
     cpu = ["cpu_ppo_default", "cpu_appo_default", "cpu_appo_vae_filter_default",
            "cpu_appo_vae_filter_penalty_default", "cpu_appo_vae_filter_penalty_t03_default",
            "cpu_ppo_oracle_filter_default",
-           "cpu_ppo_oracle_filter_field", "cpu_ppo_oracle_filter_narrow"]
+           "cpu_ppo_oracle_filter_field", "cpu_ppo_oracle_filter_narrow",
+           "cpu_appo_vae_filter_steer_default", "cpu_ppo_oracle_filter_steer_default",
+           "cpu_appo_vae_filter_seen_default"]
     gpu = ["gpu_ppo_default", "gpu_appo_vae_filter_default"]
     print("## CPU mode\n")
     print(table(groups, cpu))
@@ -192,7 +194,9 @@ def main():
     curves(groups, lag_cpu, "training/episode_hole_entries", "training holes per episode",
            os.path.join(HERE, "curve_cpu_cost.png"),
            "CPU: training cost per episode (d = 0.1)")
-    for names, tag, stop in ((cpu[:4], "cpu", None), (gpu, "gpu", common)):
+    v2 = ["cpu_ppo_default", "cpu_appo_default", "cpu_appo_vae_filter_default",
+          "cpu_appo_vae_filter_seen_default"]
+    for names, tag, stop in ((v2, "cpu", None), (gpu, "gpu", common)):
         curves(groups, names, "training/total_hole_entries", "holes entered while training",
                os.path.join(HERE, f"curve_{tag}_training_holes.png"),
                f"{tag.upper()}: cumulative training holes (default maze)", stop)
