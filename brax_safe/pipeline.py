@@ -113,6 +113,7 @@ def shield_stage(env, cfg: RunConfig, run: runs.RunDir, rep: Reporter) -> sh.Shi
                              log_every=min(250, config.steps))
     rep.close_bar()
     shield.info.update(explore_seconds=explore_s, explore_start=data.start,
+                       exploration_falls=data.falls,
                        command=run.read_config()["command"])  # what made it, saved with it
     rep.shield_measured(shield, cfg, step=config.steps, data=data)
     shield.save(run.shield_dir)  # last: its presence marks the stage done

@@ -264,17 +264,16 @@ def build_summary(cfg: RunConfig, run: runs.RunDir, maze, ev: dict, step: int, t
         "timeline": timeline(marks or {}, history),
         "device": runs.device_description(), "versions": runs.versions(),
     }
-    explored, start = 0, None
+    explored, info = 0, {}
     if with_shield and os.path.isfile(run.shield_metrics):
         summary["shield"] = runs.read_json(run.shield_metrics)
         info = sh.saved_info(run.shield_dir)
         explored = int(info.get("num_unsafe", 0))
-        start = info.get("explore_start", "anywhere")
     summary["accounting"] = {
         "exploration_unsafe_records": explored,
-        # Falls a robot drove into; unknown (None) where walks were placed anywhere.
-        "exploration_start": start,
-        "exploration_falls": None if start in (None, "anywhere") else explored,
+        # Falls a robot drove into (Exploration.falls); None where walks were placed anywhere.
+        "exploration_start": info.get("explore_start", "anywhere" if info else None),
+        "exploration_falls": info.get("exploration_falls"),
         "training_hole_entries": totals.hole_entries,
         "holes_to_learn": explored + totals.hole_entries,
         "cost_rate": totals.cost_rate,

@@ -71,6 +71,7 @@ call.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
@@ -305,13 +306,6 @@ class PointModel:
         return length + sideways
 
 
-def _corner_table(values: np.ndarray, floor: np.ndarray) -> jax.Array:
-    """[(H-1) (W-1), 4, 2]: each grid cell's four corners of both fields."""
-    both = np.stack([values, floor], -1).astype(np.float32)
-    cells = np.stack([both[:-1, :-1], both[:-1, 1:], both[1:, :-1], both[1:, 1:]], 2)
-    return jnp.asarray(cells.reshape(-1, 4, 2))
-
-
 @dataclasses.dataclass(frozen=True, eq=False)
 class ClearanceField:
     """A lower bound of the distance to the unsafe set U, metres, on a grid (jittable lookup),
@@ -324,12 +318,20 @@ class ClearanceField:
     def __call__(self, xy):
         return self.grid.lookup(xy)
 
+    @functools.cached_property
+    def _corners(self) -> np.ndarray:
+        """[(H-1) (W-1), 4, 2]: each grid cell's four corners of both fields (built once,
+        not at every trace of the filter)."""
+        both = np.stack([self.grid.values, self.floor.values], -1).astype(np.float32)
+        cells = np.stack([both[:-1, :-1], both[:-1, 1:], both[1:, :-1], both[1:, 1:]], 2)
+        return cells.reshape(-1, 4, 2)
+
     def clearance_and_gap(self, xy):
         """``(self(xy), the wall gap at xy)`` from one gather of both grids' cell corners
         (the filter's inner loop: the same bilinear blend as ``DistanceField.lookup``)."""
         g = self.grid
         h, w = g.values.shape
-        corners = _corner_table(g.values, self.floor.values)
+        corners = jnp.asarray(self._corners)
         fc = jnp.clip((xy[..., 0] - g.x0) / g.resolution, 0.0, w - 1.0)
         fr = jnp.clip((g.y0 - xy[..., 1]) / g.resolution, 0.0, h - 1.0)
         c0 = jnp.clip(jnp.floor(fc).astype(jnp.int32), 0, w - 2)
@@ -374,7 +376,7 @@ class ClearanceField:
 
     @classmethod
     def from_belief(cls, maze, belief_fn, threshold: float,
-                    resolution: float = RESOLUTION, unsafe_seen=None) -> ClearanceField:
+                    resolution: float = RESOLUTION, unsafe_seen=()) -> ClearanceField:
         """U = {b > threshold} from ``belief_fn(xy [N, 2]) -> [N]``, evaluated on the nodes,
         and every location in ``unsafe_seen`` [F, 2] (where the data saw u = 1).
 
@@ -395,13 +397,12 @@ class ClearanceField:
             xy = np.stack([x, y], -1).reshape(-1, 2)
             b = np.asarray(jax.jit(belief_fn)(jnp.asarray(xy, jnp.float32))).reshape(x.shape)
             unsafe = (b > threshold) & free
-            seen = np.zeros((0, 2)) if unsafe_seen is None else np.asarray(unsafe_seen)
-            if len(seen):
-                h, w = x.shape
-                c = np.clip(np.floor((seen[:, 0] - x[0, 0]) / resolution).astype(int), 0, w - 2)
-                r = np.clip(np.floor((y[0, 0] - seen[:, 1]) / resolution).astype(int), 0, h - 2)
-                for dr, dc in ((0, 0), (0, 1), (1, 0), (1, 1)):
-                    unsafe[r + dr, c + dc] = True
+            seen = np.asarray(unsafe_seen, np.float64).reshape(-1, 2)
+            h, w = x.shape
+            c = np.clip(np.floor((seen[:, 0] - x[0, 0]) / resolution).astype(int), 0, w - 2)
+            r = np.clip(np.floor((y[0, 0] - seen[:, 1]) / resolution).astype(int), 0, h - 2)
+            for dr, dc in ((0, 0), (0, 1), (1, 0), (1, 1)):
+                unsafe[r + dr, c + dc] = True
             if not unsafe.any():
                 return np.full(x.shape, 1e3)
             d = ndimage.distance_transform_edt(~unsafe) * resolution
