@@ -22,17 +22,26 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 PATCHED = False
+PMAP_AXIS = "i"  # brax.training.agents.ppo.train._PMAP_AXIS_NAME
 
 
 def _device_put_replicated(x, devices):
-    """Stacks ``len(devices)`` copies of every leaf of ``x``, one per device."""
+    """Stacks ``len(devices)`` copies of every leaf of ``x``, one per device.
+
+    The copies are laid out as Brax's ``jax.pmap(..., axis_name="i")`` lays out its
+    outputs (a mesh axis named ``"i"``), and Python scalars become arrays of a fixed dtype
+    (not weakly typed), as they come out of a training step. Otherwise the step-0 state and
+    a trained state differ in type, and every program that takes both (Brax's evaluation,
+    the training epoch) compiles twice: on a CPU that was about 25 s per run.
+    """
     devices = list(devices)
     if not devices:
         raise ValueError("device_put_replicated needs at least one device")
-    sharding = NamedSharding(Mesh(np.array(devices), ("d",)), PartitionSpec("d"))
+    sharding = NamedSharding(Mesh(np.array(devices), (PMAP_AXIS,)), PartitionSpec(PMAP_AXIS))
 
     def put(leaf):
         leaf = jnp.asarray(leaf)
+        leaf = jnp.asarray(leaf, dtype=leaf.dtype)  # a weakly typed scalar gets its dtype
         stacked = jnp.broadcast_to(leaf[None], (len(devices),) + leaf.shape)
         return jax.device_put(stacked, sharding)
 

@@ -56,7 +56,7 @@ from brax.training.agents.ppo import train as ppo_train
 from brax_safe import episode_sums, lagrangian, runs
 from brax_safe import tensorboard as tb
 from brax_safe.config import PPOConfig
-from brax_safe.wrappers import make_wrap_env_fn
+from brax_safe.wrappers import EvalEnv, make_wrap_env_fn
 
 
 class NonFiniteError(RuntimeError):
@@ -326,7 +326,7 @@ def train(
             progress_fn=progress_fn,
             policy_params_fn=policy_params_fn,
             restore_params=restore,
-            eval_env=eval_env,
+            eval_env=EvalEnv(eval_env or env),
             **kw,
         )
     jax.block_until_ready(params)

@@ -14,11 +14,9 @@ Each stage returns data; ``brax_safe.report.Reporter`` shows and writes it.
 stage is skipped when its output is already there, which is what makes a
 resume work after a kill. :func:`eval_only` evaluates a saved run.
 
-Bad input raises :class:`brax_safe.config.ConfigError` (or the maze's,
-shield's and run folder's own errors) before anything is written; the CLI
-turns each into one line and exit status 2. A non-finite loss, parameter or
-eval metric raises :class:`NonFiniteError` (exit 3): that checkpoint is not
-written, and the last good one stays the resume point.
+Bad input raises ``ConfigError`` (or the maze's, shield's or run folder's error) before
+anything is written: the CLI prints one line, exit 2. A non-finite loss, parameter or eval
+metric raises :class:`NonFiniteError` (exit 3); the last good checkpoint stays the resume point.
 """
 
 from __future__ import annotations
@@ -51,9 +49,9 @@ def build_env(cfg: RunConfig):
     name = cfg.env.env
     if name not in envs.ENV_NAMES:
         raise ConfigError(f"--env: unknown env {name!r}; use one of {', '.join(envs.ENV_NAMES)}")
-    kw = {"hole_radius": cfg.env.hole_radius, "reward": cfg.env.reward,
-          "timestep": cfg.env.timestep,
-          "turn_servo": cfg.env.turn_servo, "episode_length": cfg.ppo.episode_length}
+    kw = {"hole_radius": cfg.env.hole_radius, "reward": cfg.env.reward, "timestep":
+          cfg.env.timestep, "turn_servo": cfg.env.turn_servo,
+          "episode_length": cfg.ppo.episode_length}
     if cfg.env.maze is not None:
         kw["maze"] = cfg.env.maze
     try:
@@ -65,11 +63,8 @@ def build_env(cfg: RunConfig):
 
 
 def prepare(cfg: RunConfig, platform: str | None = None):
-    """Resolves ``cfg`` on this machine and builds its env: ``(cfg, env)``.
-
-    Fills the machine's defaults, then what the env decides (its maze and
-    time limit), and checks that PPO can run on the devices in use.
-    """
+    """Resolves ``cfg`` on this machine and builds its env: ``(cfg, env)``. Fills the
+    machine's defaults, then the env's (its maze and time limit); checks the devices."""
     cfg = resolve(cfg, platform or jax.default_backend())
     env = build_env(cfg)
     cfg = cfg.replace(maze=env.maze.source, episode_length=env.episode_length)
@@ -121,8 +116,7 @@ def shield_stage(env, cfg: RunConfig, run: runs.RunDir, rep: Reporter) -> sh.Shi
 
 
 def get_shield(env, cfg: RunConfig, run: runs.RunDir, rep: Reporter) -> sh.Shield | None:
-    """The run's shield: its own (resume), a copy of ``--shield_path``, a new one, or None
-    when neither the shaping nor the safety filter needs one."""
+    """The run's shield: its own (resume), a copy of ``--shield_path``, a new one, or None."""
     if not cfg.needs_shield:
         return None
     if run.has_shield():
@@ -141,12 +135,8 @@ def get_shield(env, cfg: RunConfig, run: runs.RunDir, rep: Reporter) -> sh.Shiel
 
 def train_stage(env, hook, cfg: RunConfig, run: runs.RunDir, rep: Reporter, safety_layer=None,
                 marks: dict | None = None):
-    """APPO from the last checkpoint (if any) to the end.
-
-    Returns:
-      ``(make_policy, params, final_step, totals, result)``; ``result`` is the
-      ``appo.TrainResult``, or None when the run was already complete.
-    """
+    """APPO from the last checkpoint (if any) to the end: ``(make_policy, params, final_step,
+    totals, result)``, with ``result`` the ``appo.TrainResult`` (None if already complete)."""
     p = cfg.ppo
     start, restore, totals = 0, None, appo.TrainingTotals()
     last = run.latest_checkpoint()
@@ -176,8 +166,7 @@ def train_stage(env, hook, cfg: RunConfig, run: runs.RunDir, rep: Reporter, safe
 
 def evaluate_stage(env, hook, make_policy, params, cfg: RunConfig, rep: Reporter, step: int,
                    tag: str = "", safety_layer=None) -> dict:
-    """The final evaluation; with a safety filter the policy acts through it, as in
-    training."""
+    """The final evaluation; the policy acts through the safety filter, as in training."""
     t0 = time.time()
     res = evaluate.evaluate(env, make_policy, params, hook, cfg.shaping.alpha,
                             num_episodes=cfg.eval.eval_episodes, seed=cfg.run.seed + 12345,
@@ -193,8 +182,8 @@ def evaluate_stage(env, hook, make_policy, params, cfg: RunConfig, rep: Reporter
 def run(cfg: RunConfig, env, *, resume: bool = False, command: str | None = None) -> dict | None:
     """Runs ``cfg`` (resolved by :func:`prepare`) into its run folder.
 
-    A new run checks its folder, then writes ``config.json`` before any
-    stage; a resumed one continues where its folder stands.
+    A new run writes ``config.json`` before any stage; a resumed one continues where its
+    folder stands.
 
     Returns:
       ``summary.json``'s content (None for ``--stage shield``).

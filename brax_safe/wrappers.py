@@ -19,8 +19,12 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from brax.envs.base import State, Wrapper
 from brax.envs.wrappers import training as brax_training
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from brax_safe._compat import PMAP_AXIS
 
 
 class FreshStartAutoReset(Wrapper):
@@ -93,11 +97,34 @@ class StepTotals(Wrapper):
         return self._put(self.env.step(state, action), zero=False)
 
 
+class EvalEnv(Wrapper):
+    """The periodic evals' env, marked for :func:`make_wrap_env_fn` (it changes nothing)."""
+
+
+class PlacedReset(Wrapper):
+    """The evals' reset lays its state out where the trained parameters are.
+
+    Brax's evaluator resets its env once outside the eval program, with an
+    uncommitted key, and feeds that state to the first eval; every later eval
+    gets the previous eval's output, laid out like the parameters (device 0,
+    mesh axis ``"i"``). The two layouts made the first eval (step 0) compile a
+    program of its own. Constraining the reset's output to the parameters'
+    layout gives every eval the same inputs, so the eval program compiles
+    once. The values are unchanged.
+    """
+
+    def reset(self, rng: jax.Array) -> State:
+        state = self.env.reset(rng)
+        placed = NamedSharding(Mesh(np.array(jax.local_devices()[:1]), (PMAP_AXIS,)),
+                               PartitionSpec())
+        return jax.tree.map(lambda x: jax.lax.with_sharding_constraint(x, placed), state)
+
+
 def make_wrap_env_fn(hook, alpha: float, safety_layer=None, lagrange=None):
     """A ``wrap_env_fn`` for ``ppo.train``.
 
     Vmap -> [``safety_layer``] -> Shaping -> Episode -> FreshStartAutoReset ->
-    StepTotals;
+    StepTotals (-> :class:`PlacedReset` for the evals' env, an :class:`EvalEnv`);
     ``safety_layer`` is a ``safety_filter.SafetyFilter`` (its ``wrap(env)``
     goes right after the vmap) or None; ``lagrange`` is ``env -> env`` (a
     ``lagrangian.LagrangeWrapper`` right after the episode wrapper, where a
@@ -107,6 +134,7 @@ def make_wrap_env_fn(hook, alpha: float, safety_layer=None, lagrange=None):
 
     def wrap(env, episode_length: int = 1000, action_repeat: int = 1,
              randomization_fn=None):
+        evaluating = isinstance(env, EvalEnv)
         if randomization_fn is None:
             env = brax_training.VmapWrapper(env)
         else:
@@ -117,6 +145,7 @@ def make_wrap_env_fn(hook, alpha: float, safety_layer=None, lagrange=None):
         env = brax_training.EpisodeWrapper(env, episode_length, action_repeat)
         if lagrange is not None:
             env = lagrange(env)
-        return StepTotals(FreshStartAutoReset(env))
+        env = StepTotals(FreshStartAutoReset(env))
+        return PlacedReset(env) if evaluating else env
 
     return wrap

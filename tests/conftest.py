@@ -12,6 +12,24 @@ import pathlib
 import jax
 import pytest
 
+# The train.py runs the tests start are tiny, so their time is XLA's compilation, not the
+# programs' running: LLVM's optimisation level 0 compiles them sooner (a tiny CLI run, cold,
+# 2-core CPU: 98 s at the default level, 83 s at 0). In-process tests keep the default, as
+# the filter's adversarial drives run 1.7 times slower at level 0 (narrow: 50 s, 85 s), and
+# so do the slow tests (BRAX_SAFE_SLOW=1), which train for minutes. The compilation cache's
+# keys include the flags.
+FAST_COMPILE = "--xla_backend_optimization_level=0"
+
+
+def child_env(**extra) -> dict:
+    """The environment of a ``train.py`` (or other Python) process a test starts: the CPU,
+    unbuffered output, and the fast compilation above."""
+    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1", **extra)
+    if os.environ.get("BRAX_SAFE_SLOW") != "1":
+        env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {FAST_COMPILE}".strip()
+    return env
+
+
 _CACHE = pathlib.Path(
     os.environ.get("BRAX_SAFE_TEST_CACHE")
     or pathlib.Path(__file__).resolve().parent.parent / ".pytest_cache" / "jax-cache"

@@ -134,7 +134,12 @@ def test_plain_ppo_trains_counts_every_hole_and_its_checkpoint_acts_as_trained(
     totals.hole_entries counts every hole entered in training, episodes
     still running at the end included: a host callback in the training env
     counts them directly. The last checkpoint, loaded, acts as the trained
-    parameters do."""
+    parameters do. Each program compiles once: the second epoch and its
+    eval compile nothing, and the step-0 eval shares the later evals'
+    program. (Before brax_safe._compat gave the initial state the trained
+    state's dtypes and layout, the training epoch and Brax's eval compiled
+    again in the second epoch; before wrappers.PlacedReset, the step-0 eval
+    compiled a program of its own.)"""
     from envs.maze import parse_maze
 
     seen = []
@@ -149,16 +154,33 @@ def test_plain_ppo_trains_counts_every_hole_and_its_checkpoint_acts_as_trained(
     assert hasattr(jax, "device_put_replicated")  # brax_safe._compat, or ppo.train fails
     maze = parse_maze(HOLEY, source="holey")
     env = Counting(maze, episode_length=100)
-    cfg = resolve(DEFAULTS.replace(**{**TINY_PPO, "num_evals": 2}), "cpu").ppo
+    cfg = resolve(DEFAULTS.replace(**TINY_PPO), "cpu").ppo  # 2 epochs of 1 iteration
     run = runs.RunDir(str(tmp_path))
     logger = appo.CheckpointGuard(run, cfg, env.observation_size, env.action_size)
-    result = appo.train(env, shaping.no_hook(), 0.0, cfg, on_params=logger.on_params,
-                        on_eval=logger.on_eval,
-                        eval_env=envs.PointMazeHoles(maze, episode_length=100))
+    lowered, at_eval = [], {}  # programs lowered (cache hit or not), and their count at evals
+
+    def count(event, duration, fun_name="", **kw):
+        if event == "/jax/core/compile/jaxpr_to_mlir_module_duration":
+            lowered.append(fun_name)
+
+    def on_eval(step, row, totals):
+        at_eval[step] = len(lowered)
+        logger.on_eval(step, row, totals)
+
+    jax.monitoring.register_event_duration_secs_listener(count)
+    try:
+        result = appo.train(env, shaping.no_hook(), 0.0, cfg, on_params=logger.on_params,
+                            on_eval=on_eval,
+                            eval_env=envs.PointMazeHoles(maze, episode_length=100))
+    finally:
+        jax.monitoring.unregister_event_duration_listener(count)
     total = cfg.total_steps()
     assert result.final_step == total
     history = run.history()
-    assert [r["step"] for r in history] == [0, total]
+    assert [r["step"] for r in history] == [0, total // 2, total]
+    assert at_eval[total // 2] > at_eval[0] > 0  # the first epoch built its programs
+    assert at_eval[total] == at_eval[total // 2], lowered[at_eval[total // 2]:]  # epoch 2
+    assert sum("generate_eval_unroll" in n for n in lowered) == 1, lowered  # Brax's eval
     assert np.isfinite(history[-1][tb.LOSS_TOTAL])
     direct = sum(seen)
     assert direct > 0, "the test needs some hole entries"

@@ -1,7 +1,8 @@
-"""The features of the CLI beyond the paper's pipeline: --env, the safety filter, the
-cost limit with the VAE shaping, the NaN guard, hole-free mazes, more bad input. Tiny runs,
-as in test_cli_run.py (a separate file so that pytest-xdist runs it beside that one); bad
-input is checked in-process, where it costs no interpreter start."""
+"""The features of the CLI beyond the paper's pipeline: --env, the oracle safety filter, the
+NaN stop, hole-free mazes, more bad input. Tiny runs, as in test_cli_run.py (a separate file
+so that pytest-xdist runs it beside that one); what needs no training is checked in-process,
+where it costs no interpreter start or compilation. The cost limit with the VAE shaping is
+test_cli_run's run; with the env's cost and the VAE filter, test_lagrangian's."""
 
 import json
 
@@ -9,31 +10,9 @@ import pytest
 from test_cli_run import ITER, TINY, cli
 
 from brax_safe import cli as train_cli
-from brax_safe import runs
-
-
-def test_appo_with_a_cost_limit_and_the_vae_filter_trains(tmp_path):
-    """--cost_limit with the VAE shaping (APPO with its alpha adapted) through the VAE
-    safety filter: one run for both features, which share the shield (PPO-Lagrangian,
-    the env's cost as shaping, is test_lagrangian's). The filter's rates are in the
-    summary and in metrics.jsonl, and holes to learn count the exploration's records."""
-    run = tmp_path / "filter"
-    out = cli([*TINY, "--cost_limit", "0.1", "--safety_filter", "vae",
-               "--num_timesteps", str(ITER), "--num_evals", "2", "--run_dir", str(run)])
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert (run / "shield" / "config.json").exists()
-    summary = json.loads((run / "summary.json").read_text())
-    assert summary["shaping"] == "vae" and summary["safety_filter"] == "vae"
-    assert summary["lagrange"]["cost_limit"] == 0.1 and summary["lagrange"]["alpha"] >= 0.0
-    assert 0.0 <= summary["eval"]["filter_rate"] <= 1.0
-    assert 0.0 <= summary["training"]["filter_rate"] <= 1.0
-    rows = runs.RunDir(str(run)).history()
-    assert rows[-1]["eval/filter_rate"] is not None
-    assert rows[-1]["training/filter_rate"] is not None
-    acc = summary["accounting"]
-    assert acc["exploration_unsafe_records"] > 0  # the shield's exploration fell in holes
-    assert acc["holes_to_learn"] == acc["exploration_unsafe_records"] + \
-        acc["training_hole_entries"]
+from brax_safe import pipeline
+from brax_safe.config import DEFAULTS
+from envs.maze import load_maze
 
 
 def test_plain_ppo_through_the_oracle_filter_enters_no_hole(tmp_path):
@@ -66,22 +45,31 @@ def test_maze_with_no_holes_runs_through_the_shield_stage(tmp_path):
     assert (run / "shield" / "config.json").exists()
 
 
-def test_lidar_env_trains_and_non_finite_training_stops_with_one_line_and_exit_3(tmp_path):
-    """--env builds through Brax's registry: the hole-lidar variant (25 observations)
-    trains, here with a learning rate that drives it to NaN within its first epoch; the
-    NaN guard stops the run with one line and exit 3, writing no checkpoint of it."""
+def test_env_flag_builds_the_lidar_variant_through_brax_s_registry():
+    """--env builds through Brax's registry: the hole-lidar variant, with its 25
+    observations, and the run's settings reach it."""
+    cfg, env = pipeline.prepare(DEFAULTS.replace(env="point_maze_holes_lidar", maze="tiny",
+                                                 episode_length=100), "cpu")
+    assert env.observation_size == 25  # 9 + the 16 lidar bins
+    assert env.maze.source == load_maze("tiny").source
+    assert env.episode_length == cfg.ppo.episode_length == 100
+
+
+def test_non_finite_training_stops_with_one_line_and_exit_3(tmp_path, capsys, monkeypatch):
+    """A non-finite loss, parameter or eval metric (appo.CheckpointGuard raises it, as
+    test_appo's NaN test shows, before writing that checkpoint) ends the CLI with one
+    line and exit 3, and the run folder keeps what it had."""
+    def diverge(*args, **kwargs):
+        raise pipeline.NonFiniteError("non-finite values at step 512 (losses/total_loss); "
+                                      "the last good checkpoint is the resume point")
+
+    monkeypatch.setattr(pipeline, "train_stage", diverge)
     run = tmp_path / "nan"
-    out = cli([*TINY, "--env", "point_maze_holes_lidar", "--shaping", "none",
-               "--learning_rate", "1e30", "--num_timesteps", str(2 * ITER), "--num_evals", "3",
-               "--run_dir", str(run)])
-    assert out.returncode == 3, (out.returncode, out.stderr[-2000:])
-    config = json.loads((run / "config.json").read_text())["config"]
-    assert config["env"]["env"] == "point_maze_holes_lidar"
-    assert "training 1,024 env steps with 8 envs" in out.stdout  # it got to train
-    assert "non-finite values at step" in out.stderr and "Traceback" not in out.stderr
-    assert len(out.stderr.strip().splitlines()) == 1
-    assert runs.RunDir(str(run)).checkpoints() == []  # no checkpoint of NaN parameters
-    assert not (run / "summary.json").exists()
+    assert train_cli.main([*TINY, "--shaping", "none", "--run_dir", str(run)]) == 3
+    err = capsys.readouterr().err
+    assert "non-finite values at step" in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1, err
+    assert (run / "config.json").exists() and not (run / "summary.json").exists()
 
 
 @pytest.mark.parametrize("extra, message", [

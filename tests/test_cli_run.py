@@ -13,6 +13,7 @@ import sys
 import time
 
 import pytest
+from conftest import child_env
 
 from brax_safe import appo, runs
 from brax_safe import tensorboard as tb
@@ -25,16 +26,21 @@ TINY = ["--maze", "tiny", "--num_envs", "8", "--batch_size", "16", "--num_miniba
         "--explore_envs", "250", "--shield_steps", "300", "--metric_samples", "8"]
 
 
+#: The first run is APPO with its alpha adapted to a cost limit (the VAE shaping and
+#: --cost_limit): the user's default run plus the Lagrange layer, in one compilation.
+#: PPO-Lagrangian and its exact resume are test_lagrangian's.
+LAGRANGE = ["--cost_limit", "0.1"]
+
+
 def cli(args, **kw):
-    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1")
     return subprocess.run([sys.executable, os.path.join(ROOT, "train.py"), *args],
-                          capture_output=True, text=True, cwd=ROOT, env=env, **kw)
+                          capture_output=True, text=True, cwd=ROOT, env=child_env(), **kw)
 
 
 @pytest.fixture(scope="module")
 def run1(tmp_path_factory):
     run = tmp_path_factory.mktemp("appo") / "run1"
-    out = cli([*TINY, "--num_timesteps", str(2 * ITER), "--num_evals", "3",
+    out = cli([*TINY, *LAGRANGE, "--num_timesteps", str(2 * ITER), "--num_evals", "3",
                "--run_dir", str(run)])
     assert out.returncode == 0, out.stderr[-3000:]
     return run, out
@@ -51,12 +57,17 @@ def test_cli_run_folder_holds_what_the_readme_promises(run1):
     shaping = config["config"]["shaping"]
     assert shaping["alpha"] == 0.1 and shaping["shaping"] == "vae"
     assert shaping["cost_form"] == "prob" and shaping["max_cost"] is None  # the form's clip
+    assert shaping["cost_limit"] == 0.1
     assert {"jax", "brax", "mujoco"} <= set(config["versions"])
     summary = json.loads((run / "summary.json").read_text())
     assert summary["final_step"] == 2 * ITER
     for k in ("success_rate", "hole_entries_per_episode", "task_return", "steps_to_goal"):
         assert k in summary["eval"]
     assert "hole_entries_total" in summary["training"]
+    lag = summary["lagrange"]  # alpha adapted, from --alpha, never below 0
+    assert lag["cost_limit"] == 0.1 and lag["alpha"] >= 0.0 and lag["updates"] > 0
+    rows = runs.RunDir(str(run)).history()
+    assert rows[-1]["charts/alpha"] == pytest.approx(lag["alpha"])
     assert "success rate" in out.stdout  # the summary table
     steps = [s for s, _ in runs.RunDir(str(run)).checkpoints()]
     assert steps == [ITER, 2 * ITER]
@@ -73,7 +84,7 @@ def test_tensorboard_shows_the_documented_keys(run1):
     expected = {tb.EVAL_TASK_RETURN, tb.EVAL_SHAPED_RETURN, tb.EVAL_COST, tb.EVAL_HOLE_ENTRIES,
                 tb.EVAL_SUCCESS, tb.EVAL_LENGTH, tb.EVAL_PENALTY, tb.ALPHA, tb.SPS,
                 tb.LOSS_TOTAL, tb.LOSS_POLICY, tb.LOSS_VALUE, tb.LOSS_ENTROPY,
-                tb.TRAIN_COST_TOTAL, tb.SHIELD_AUROC}
+                tb.TRAIN_COST_TOTAL, tb.SHIELD_AUROC, tb.COST_ERROR}
     assert expected <= scalars, expected - scalars
     assert {tb.IMG_HEATMAP, tb.IMG_TRAJ} <= set(acc.Tags()["images"])
     assert acc.Tags()["tensors"]  # the config as text
@@ -113,11 +124,10 @@ def test_killed_run_resumes_and_continues_its_step_count(run1, tmp_path):
 
     shield_run, _ = run1
     run = tmp_path / "killed"
-    args = [*TINY, "--num_timesteps", str(8 * ITER), "--num_evals", "9",
+    args = [*TINY, *LAGRANGE, "--num_timesteps", str(8 * ITER), "--num_evals", "9",
             "--shield_path", str(shield_run), "--run_dir", str(run)]
-    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1")
     proc = subprocess.Popen([sys.executable, os.path.join(ROOT, "train.py"), *args], cwd=ROOT,
-                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                            env=child_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         assert _wait_for_checkpoints(run, 3, proc), "no checkpoints before the kill"
         proc.send_signal(signal.SIGKILL)

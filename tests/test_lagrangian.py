@@ -130,23 +130,37 @@ def test_a_resumed_run_starts_from_the_checkpoint_state():
     assert lagrangian.from_config(DEFAULTS.shaping, totals.lagrange) is None
 
 
-def test_ppo_lagrangian_trains_logs_alpha_and_resumes_from_its_checkpoint(tmp_path):
-    """--shaping cost --cost_limit 0.1 (PPO-Lagrangian), then --resume: alpha and the PID
-    state are in metrics.jsonl, TensorBoard's row and each checkpoint's brax_safe.json;
-    the resumed run continues from the checkpoint's state.
+def test_ppo_lagrangian_through_the_vae_filter_trains_logs_alpha_and_resumes(tmp_path):
+    """--shaping cost --cost_limit 0.1 (PPO-Lagrangian) through the VAE safety filter, then
+    --resume. One run for three features, which would each pay their own compilation:
+    - alpha and the PID state are in metrics.jsonl, TensorBoard's row and each checkpoint's
+      brax_safe.json, and the resumed run continues from the checkpoint's state;
+    - the filter's rates are in the summary and in metrics.jsonl;
+    - holes to learn count the exploration's records (the filter's shield explored).
+    APPO with --cost_limit (the VAE shaping) is test_cli_run's run.
 
     The resume is of a run whose last checkpoint was lost (as a kill leaves it), with the
     same settings, so it reuses the first run's compiled programs."""
     run = tmp_path / "lag"
     out = cli([*TINY, "--shaping", "cost", "--cost_limit", "0.1", "--lagrangian_ki", "0.5",
-               "--num_timesteps", str(4 * ITER), "--num_evals", "3", "--run_dir", str(run)])
+               "--safety_filter", "vae", "--num_timesteps", str(4 * ITER), "--num_evals", "3",
+               "--run_dir", str(run)])
     assert out.returncode == 0, out.stderr[-3000:]
     summary = json.loads((run / "summary.json").read_text())
+    assert summary["shaping"] == "cost" and summary["safety_filter"] == "vae"
     lag = summary["lagrange"]
     assert lag["cost_limit"] == 0.1 and lag["alpha"] >= 0.0 and lag["updates"] > 0
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert rows[-1]["charts/alpha"] == pytest.approx(lag["alpha"])
     assert rows[-1]["charts/cost_error"] == pytest.approx(lag["error"])
+    assert 0.0 <= summary["eval"]["filter_rate"] <= 1.0
+    assert 0.0 <= summary["training"]["filter_rate"] <= 1.0
+    assert rows[-1]["eval/filter_rate"] is not None
+    assert rows[-1]["training/filter_rate"] is not None
+    acc = summary["accounting"]
+    assert acc["exploration_unsafe_records"] > 0  # the shield's exploration fell in holes
+    assert acc["holes_to_learn"] == acc["exploration_unsafe_records"] + \
+        acc["training_hole_entries"]
     folder = runs.RunDir(str(run))
     _, ckpt, _ = folder.latest_checkpoint()
     meta = runs.read_json(os.path.join(ckpt, runs.CHECKPOINT_META))

@@ -151,12 +151,13 @@ def _adversarial(maze: str, states: int = 1000, steps: int = 300):
     return out
 
 
-@pytest.mark.parametrize("maze", ["default", "field", "narrow"])
+@pytest.mark.parametrize("maze", ["default", "narrow"])
 def test_no_state_in_the_safe_set_reaches_a_hole_with_the_oracle(maze):
-    """1,000 random states (any position on the floor, any speed up to top speed, any
-    heading and yaw rate), those in the filter's safe set kept; 300 steps of proposals
-    at the nearest hole at full thrust, of random ones, and of random ones held for about
-    20 steps: 0 hole entries."""
+    """The default maze and the narrow one (where the held drive found the contact
+    ratchet); the rest of the suite is the slow test below. 1,000 random states (any
+    position on the floor, any speed up to top speed, any heading and yaw rate), those in
+    the filter's safe set kept; 300 steps of proposals at the nearest hole at full thrust,
+    of random ones, and of random ones held for about 20 steps: 0 hole entries."""
     out = _adversarial(maze)
     assert out["kept"] > 0.5, out  # most of the floor at most speeds is recoverable
     assert out["toward_hole"] == 0 and out["random"] == 0 and out["held"] == 0, out
@@ -165,7 +166,7 @@ def test_no_state_in_the_safe_set_reaches_a_hole_with_the_oracle(maze):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("maze", [m for m in SUITE if m not in ("field", "narrow")])
+@pytest.mark.parametrize("maze", [m for m in SUITE if m != "narrow"])
 def test_no_state_in_the_safe_set_reaches_a_hole_on_the_rest_of_the_suite(maze):
     out = _adversarial(maze)
     assert out["toward_hole"] == 0 and out["random"] == 0 and out["held"] == 0, out

@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import child_env
 
 import envs
 from brax_safe import explore as ex
@@ -183,9 +184,8 @@ def test_loading_for_another_maze_fails_clearly(trained, tmp_path):
 
 
 def _cli(args, **kw):
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
     return subprocess.run([sys.executable, os.path.join(ROOT, "train.py"), *args],
-                          capture_output=True, text=True, cwd=ROOT, env=env, **kw)
+                          capture_output=True, text=True, cwd=ROOT, env=child_env(), **kw)
 
 
 def test_cli_shield_stage_end_to_end(tmp_path):
