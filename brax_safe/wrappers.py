@@ -1,5 +1,5 @@
 """The training wrapper stack: Vmap -> [SafetyFilter] -> Shaping -> Episode -> [Lagrange]
--> FreshStartAutoReset -> StepTotals.
+-> FreshStartAutoReset -> StepTotals (-> PlacedReset, for the periodic evals' env).
 
 Brax's own ``envs.training.wrap`` with these changes, passed to ``ppo.train``
 as its ``wrap_env_fn`` (no fork of Brax):
@@ -12,7 +12,9 @@ as its ``wrap_env_fn`` (no fork of Brax):
   resets every env to the pipeline state it first had: a run would see only
   ``num_envs`` distinct starts, each replayed all run long;
 - :class:`StepTotals` outermost, so the trainer's batch carries each step's
-  hole entries and filter interventions (exact training totals).
+  hole entries and filter interventions (exact training totals);
+- for the evals' env only (:class:`EvalEnv` marks it), :class:`PlacedReset`,
+  so that Brax's first eval and the later ones share one compiled program.
 """
 
 from __future__ import annotations

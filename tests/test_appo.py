@@ -1,8 +1,7 @@
-"""APPO's trainer in-process: the plain-PPO and oracle variants, checkpoints -> same actions.
+"""APPO's trainer in-process: the checkpoint guard, the resume writer, the loss patch.
 
-These are also the tiny ``ppo.train`` runs on the env that need
-``brax_safe._compat`` on jax >= 0.10 (``tests/test_compat.py`` shows brax
-failing without it).
+The trainer's own end-to-end promises (every hole counted, each program compiled
+once, checkpoints that act as trained) are test_multidevice's, on two devices.
 """
 
 import inspect
@@ -11,12 +10,11 @@ import os
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 import pytest
 
 import brax_safe  # noqa: F401  (the jax patch brax's PPO needs)
 import envs
-from brax_safe import appo, episode_sums, report, runs, shaping
+from brax_safe import appo, episode_sums, report, runs
 from brax_safe import tensorboard as tb
 from brax_safe.config import DEFAULTS, resolve
 
@@ -116,93 +114,3 @@ def test_nan_guard_stops_without_writing_that_checkpoint(tiny_env, tmp_path):
     with pytest.raises(appo.NonFiniteError, match="parameters"):
         logger.on_eval(3 * ITER, {**good, "step": 3 * ITER}, totals)
     assert run.latest_checkpoint()[0] == ITER
-
-
-HOLEY = """
-1 1 1 1 1
-1 H H H 1
-1 H R H 1
-1 H H G 1
-1 1 1 1 1
-"""
-
-
-def test_plain_ppo_trains_counts_every_hole_and_its_checkpoint_acts_as_trained(
-        tmp_path, monkeypatch):
-    """One training (the hooks' trainings: test_multidevice, the CLI tests).
-
-    totals.hole_entries counts every hole entered in training, episodes
-    still running at the end included: a host callback in the training env
-    counts them directly. The last checkpoint, loaded, acts as the trained
-    parameters do. Each program compiles once: the second epoch and its
-    eval compile nothing, and the step-0 eval shares the later evals'
-    program. (Before brax_safe._compat gave the initial state the trained
-    state's dtypes and layout, the training epoch and Brax's eval compiled
-    again in the second epoch; before wrappers.PlacedReset, the step-0 eval
-    compiled a program of its own.)"""
-    from envs.maze import parse_maze
-
-    seen = []
-
-    class Counting(envs.PointMazeHoles):
-        def step(self, state, action):
-            nstate = super().step(state, action)
-            jax.debug.callback(lambda h: seen.append(float(np.sum(h))),
-                               nstate.metrics["hole_entries"])
-            return nstate
-
-    assert hasattr(jax, "device_put_replicated")  # brax_safe._compat, or ppo.train fails
-    maze = parse_maze(HOLEY, source="holey")
-    env = Counting(maze, episode_length=100)
-    cfg = resolve(DEFAULTS.replace(**TINY_PPO), "cpu").ppo  # 2 epochs of 1 iteration
-    run = runs.RunDir(str(tmp_path))
-    logger = appo.CheckpointGuard(run, cfg, env.observation_size, env.action_size)
-    lowered, at_eval = [], {}  # programs lowered (cache hit or not), and their count at evals
-
-    def count(event, duration, fun_name="", **kw):
-        if event == "/jax/core/compile/jaxpr_to_mlir_module_duration":
-            lowered.append(fun_name)
-
-    def on_eval(step, row, totals):
-        at_eval[step] = len(lowered)
-        logger.on_eval(step, row, totals)
-
-    jax.monitoring.register_event_duration_secs_listener(count)
-    try:
-        result = appo.train(env, shaping.no_hook(), 0.0, cfg, on_params=logger.on_params,
-                            on_eval=on_eval,
-                            eval_env=envs.PointMazeHoles(maze, episode_length=100))
-    finally:
-        jax.monitoring.unregister_event_duration_listener(count)
-    total = cfg.total_steps()
-    assert result.final_step == total
-    history = run.history()
-    assert [r["step"] for r in history] == [0, total // 2, total]
-    assert at_eval[total // 2] > at_eval[0] > 0  # the first epoch built its programs
-    assert at_eval[total] == at_eval[total // 2], lowered[at_eval[total // 2]:]  # epoch 2
-    assert sum("generate_eval_unroll" in n for n in lowered) == 1, lowered  # Brax's eval
-    assert np.isfinite(history[-1][tb.LOSS_TOTAL])
-    direct = sum(seen)
-    assert direct > 0, "the test needs some hole entries"
-    # 1024 steps of 8 envs: 128 each, so every env's second episode is still
-    # running at the end, and only a per-step count sees its holes.
-    assert isinstance(result.totals.hole_entries, int)  # a count, not a float32 mean
-    assert result.totals.hole_entries == round(direct)
-    assert result.totals.steps == total
-    assert result.totals.cost_rate == pytest.approx(direct / total, rel=1e-4)
-    # The checkpoint, once loaded, gives the same actions as the trained params.
-    (step, path), = run.checkpoints()[-1:]
-    params, meta = appo.load_checkpoint(path)
-    make_policy = appo.make_inference(cfg, env.observation_size, env.action_size)
-    obs = jax.random.normal(jax.random.PRNGKey(0), (5, env.observation_size))
-    a_loaded, _ = make_policy(params, deterministic=True)(obs, jax.random.PRNGKey(1))
-    a_trained, _ = result.make_policy(result.params, deterministic=True)(
-        obs, jax.random.PRNGKey(1))
-    np.testing.assert_allclose(np.asarray(a_loaded), np.asarray(a_trained), atol=1e-6)
-    assert step == total and meta["step"] == step
-    assert not bool(jnp.all(a_loaded == 0))
-    # A relative path works too (Orbax itself refuses one).
-    monkeypatch.chdir(tmp_path)
-    rel, _ = appo.load_checkpoint(os.path.relpath(path, tmp_path))
-    np.testing.assert_array_equal(np.asarray(jax.tree_util.tree_leaves(rel)[0]),
-                                  np.asarray(jax.tree_util.tree_leaves(params)[0]))

@@ -1,7 +1,7 @@
 """brax 0.14.2's PPO runs on jax >= 0.10 thanks to brax_safe._compat.
 
-The tiny ``ppo.train`` runs on the env live in ``tests/test_appo.py`` (they
-share their compile with the trainer's tests); this file pins the patch.
+The tiny ``ppo.train`` run on the env lives in ``tests/test_multidevice.py`` (two
+devices, where the patch's layout matters most); this file pins the patch.
 """
 
 import subprocess

@@ -1,7 +1,10 @@
-"""Training over 2 simulated CPU devices: one copy of the state per device, all envs counted.
+"""Plain PPO over 2 simulated CPU devices: one copy of the state per device, every env and
+every hole counted, each program compiled once, checkpoints that act as trained.
 
 JAX fixes its device count at start-up, so this runs in a subprocess with
-``XLA_FLAGS=--xla_force_host_platform_device_count=2``.
+``XLA_FLAGS=--xla_force_host_platform_device_count=2``. It is also the suite's one
+in-process ``appo.train`` of the env (the CLI tests train through ``train.py``), so the
+trainer's own promises are checked here, where the two devices make them harder to keep.
 """
 
 import json
@@ -12,56 +15,159 @@ import sys
 from conftest import child_env
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ITER = 16 * 8 * 4  # batch_size x unroll_length x num_minibatches
+
+# Every floor cell beside a hole: random driving falls in often.
+HOLEY = """
+1 1 1 1 1
+1 H H H 1
+1 H R H 1
+1 H H G 1
+1 1 1 1 1
+"""
 
 SCRIPT = r'''
-import json, sys, tempfile
-import jax, numpy as np
+import json, os, sys, tempfile
+import jax, jax.numpy as jnp, numpy as np
 import brax_safe, envs
-from brax_safe import appo, cli, shaping
+from brax_safe import appo, cli, runs, shaping
+from brax_safe import tensorboard as tb
 from brax_safe.config import DEFAULTS, resolve
+from envs.maze import parse_maze
 
+HOLEY, ITER = sys.argv[1], int(sys.argv[2])
 assert jax.local_device_count() == 2, jax.devices()
-env = envs.PointMazeHoles("tiny", episode_length=16)
-cfg = resolve(DEFAULTS.replace(num_timesteps=1024, num_envs=8, episode_length=16, batch_size=16,
-                               num_minibatches=4, unroll_length=8, num_updates_per_batch=1,
-                               num_evals=3, num_eval_envs=4), "cpu").ppo
+out = {}
+
 # jax.device_put_replicated (brax_safe._compat on jax >= 0.10) lays one identical copy on each
 # device: what Brax's pmapped training starts from, and keeps in step with its pmean.
 x = {"w": np.arange(6.0).reshape(2, 3), "b": np.float32(0.5)}
 rep = jax.device_put_replicated(x, jax.local_devices())
-identical = all(len(leaf.addressable_shards) == 2 and leaf.shape[0] == 2 and
-                all(np.array_equal(np.asarray(s.data)[0], np.asarray(leaf)[0])
-                    for s in leaf.addressable_shards) and
-                {s.device for s in leaf.addressable_shards} == set(jax.local_devices())
-                for leaf in jax.tree_util.tree_leaves(rep))
-seen = []  # the parameters at each eval, as the trainer hands them out
-res = appo.train(env, shaping.oracle_hook(env.maze), 0.1, cfg,
-                 on_params=lambda step, params: seen.append(jax.tree_util.tree_leaves(params)))
-assert len(seen) == 2, len(seen)  # two training epochs
-moved = any(not np.array_equal(a, b) for a, b in zip(seen[0], seen[-1]))
+out["identical"] = all(
+    len(leaf.addressable_shards) == 2 and leaf.shape[0] == 2 and
+    all(np.array_equal(np.asarray(s.data)[0], np.asarray(leaf)[0])
+        for s in leaf.addressable_shards) and
+    {s.device for s in leaf.addressable_shards} == set(jax.local_devices())
+    for leaf in jax.tree_util.tree_leaves(rep))
+
+seen = []  # every step's hole entries, counted on the host
+
+
+class Counting(envs.PointMazeHoles):
+    def step(self, state, action):
+        nstate = super().step(state, action)
+        jax.debug.callback(lambda h: seen.append(float(np.sum(h))),
+                           nstate.metrics["hole_entries"])
+        return nstate
+
+
+maze = parse_maze(HOLEY, source="holey")
+env = Counting(maze, episode_length=100)
+cfg = resolve(DEFAULTS.replace(num_timesteps=2 * ITER, num_envs=8, episode_length=100,
+                               batch_size=16, num_minibatches=4, unroll_length=8,
+                               num_updates_per_batch=1, num_evals=3, num_eval_envs=4),
+              "cpu").ppo  # 2 epochs of 1 iteration
+folder = tempfile.mkdtemp()
+run = runs.RunDir(folder)
+guard = appo.CheckpointGuard(run, cfg, env.observation_size, env.action_size)
+lowered, at_eval, params_seen = [], {}, []  # programs lowered (cache hit or not)
+
+
+def count(event, duration, fun_name="", **kw):
+    if event == "/jax/core/compile/jaxpr_to_mlir_module_duration":
+        lowered.append(fun_name)
+
+
+def on_eval(step, row, totals):
+    at_eval[step] = len(lowered)
+    guard.on_eval(step, row, totals)
+
+
+def on_params(step, params):
+    params_seen.append([np.asarray(v) for v in jax.tree_util.tree_leaves(params)])
+    guard.on_params(step, params)
+
+
+jax.monitoring.register_event_duration_secs_listener(count)
+try:
+    res = appo.train(env, shaping.no_hook(), 0.0, cfg, on_params=on_params, on_eval=on_eval,
+                     eval_env=envs.PointMazeHoles(maze, episode_length=100))
+finally:
+    jax.monitoring.unregister_event_duration_listener(count)
+total = cfg.total_steps()
+history = run.history()
+out.update(
+    final_step=res.final_step, total=total, history_steps=[r["step"] for r in history],
+    loss_finite=bool(np.isfinite(history[-1][tb.LOSS_TOTAL])),
+    moved=len(params_seen) == 2 and any(not np.array_equal(a, b)
+                                        for a, b in zip(*params_seen)),
+    episodes=res.totals.episodes, direct_holes=sum(seen),
+    hole_entries=res.totals.hole_entries, hole_entries_type=type(res.totals.hole_entries).__name__,
+    steps=res.totals.steps, cost_rate=res.totals.cost_rate,
+    lowered_at_evals=[at_eval[s] for s in sorted(at_eval)],
+    lowered_in_epoch_2=lowered[at_eval[total // 2]:],
+    eval_programs=sum("generate_eval_unroll" in n for n in lowered))
+
+# The last checkpoint, loaded, gives the same actions as the trained parameters.
+(step, path), = run.checkpoints()[-1:]
+params, meta = appo.load_checkpoint(path)
+make_policy = appo.make_inference(cfg, env.observation_size, env.action_size)
+obs = jax.random.normal(jax.random.PRNGKey(0), (5, env.observation_size))
+a_loaded, _ = make_policy(params, deterministic=True)(obs, jax.random.PRNGKey(1))
+a_trained, _ = res.make_policy(res.params, deterministic=True)(obs, jax.random.PRNGKey(1))
+out.update(checkpoint_step=step, meta_step=meta["step"],
+           action_gap=float(np.max(np.abs(np.asarray(a_loaded) - np.asarray(a_trained)))),
+           actions_nonzero=bool(np.any(np.asarray(a_loaded) != 0)))
+os.chdir(folder)  # a relative path works too (Orbax itself refuses one)
+rel, _ = appo.load_checkpoint(os.path.relpath(path, folder))
+out["relative_load_equal"] = all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in
+                                 zip(jax.tree_util.tree_leaves(rel),
+                                     jax.tree_util.tree_leaves(params)))
 try:
     cli.main(["--maze", "tiny", "--num_envs", "1", "--batch_size", "16", "--num_minibatches",
               "4", "--num_devices", "2", "--run_dir", tempfile.mkdtemp() + "/x"])
 except SystemExit:
     pass
-print(json.dumps({"identical": identical, "moved": moved, "episodes": res.totals.episodes,
-                  "final_step": res.final_step}))
+print(json.dumps(out))
 '''
 
 
-def test_two_devices_get_one_copy_each_train_and_count_every_env(capfd):
+def test_plain_ppo_on_two_devices_counts_every_env_and_hole_and_compiles_once(capfd):
     env = child_env(PYTHONPATH=ROOT)
     env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2"
-    out = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True,
-                         cwd=ROOT, env=env)
+    out = subprocess.run([sys.executable, "-c", SCRIPT, HOLEY, str(ITER)], capture_output=True,
+                         text=True, cwd=ROOT, env=env)
     assert out.returncode == 0, out.stderr[-3000:]
     res = json.loads(out.stdout.strip().splitlines()[-1])
+    total = res["total"]
     assert res["identical"], "device_put_replicated did not put one copy on each device"
+    assert res["final_step"] == total == 2 * ITER
+    assert res["history_steps"] == [0, ITER, 2 * ITER] and res["loss_finite"]
     assert res["moved"], "training did not change the parameters"
-    assert res["final_step"] == 1024
-    # 1,024 steps over 8 envs = 128 steps per env = 8 episodes of 16 steps per env,
-    # on both devices: 64 finished episodes (more if some reached the goal early).
-    # Counting one device only would give 32.
-    assert res["episodes"] >= 64
+    # 1,024 steps over 8 envs = 128 steps per env: one finished episode of 100 steps per
+    # env on both devices, 8 in all (more if some reached the goal early). Counting one
+    # device only would give 4.
+    assert res["episodes"] >= 8
+    # totals.hole_entries counts every hole entered in training, those of the episodes
+    # still running at the end included (only a per-step count sees them): it equals the
+    # host callback's count, as a whole number.
+    assert res["direct_holes"] > 0, "the test needs some hole entries"
+    assert res["hole_entries_type"] == "int" and res["hole_entries"] == round(
+        res["direct_holes"])
+    assert res["steps"] == total
+    assert abs(res["cost_rate"] - res["direct_holes"] / total) <= 1e-4 * res["cost_rate"]
+    # Each program compiles once: the first epoch builds the training epoch (and the eval at
+    # step 0 the eval), the second epoch and its eval compile nothing, and all evals share
+    # one program. (Before brax_safe._compat gave the initial state the trained state's
+    # dtypes and layout, the training epoch and Brax's eval compiled again in epoch 2;
+    # before wrappers.PlacedReset, the step-0 eval had a program of its own.)
+    first, mid, last = res["lowered_at_evals"]
+    assert mid > first > 0
+    assert last == mid, res["lowered_in_epoch_2"]
+    assert res["eval_programs"] == 1
+    # The checkpoint acts as trained, and loads from a relative path.
+    assert res["checkpoint_step"] == res["meta_step"] == total
+    assert res["action_gap"] <= 1e-6 and res["actions_nonzero"]
+    assert res["relative_load_equal"]
     # num_envs that does not split over the devices is refused in one line.
     assert "must split evenly over the 2 devices" in out.stderr
