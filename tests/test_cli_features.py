@@ -2,7 +2,7 @@
 NaN stop, hole-free mazes, more bad input. Tiny runs, as in test_cli_run.py (a separate file
 so that pytest-xdist runs it beside that one); what needs no training is checked in-process,
 where it costs no interpreter start or compilation. The cost limit with the VAE shaping is
-test_cli_run's run; with the env's cost and the VAE filter, test_lagrangian's."""
+test_cli_run's run; with the env's cost and the VAE filter, test_cli_run's too."""
 
 import json
 

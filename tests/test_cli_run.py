@@ -2,7 +2,8 @@
 
 Runs are tiny (tiny maze, 8 envs, one PPO iteration between evals) and share
 the persistent compilation cache (tests/conftest.py): the resume test reuses
-the first run's shield so that its training program is the same one.
+the first run's shield so that its training program is the same one, and the
+PPO-Lagrangian run reuses it so that it trains no shield of its own.
 """
 
 import json
@@ -15,7 +16,7 @@ import time
 import pytest
 from conftest import child_env
 
-from brax_safe import appo, runs
+from brax_safe import appo, lagrangian, runs
 from brax_safe import tensorboard as tb
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -205,3 +206,51 @@ def test_existing_run_folder_is_never_overwritten(run1):
     after = {p: p.stat().st_mtime for p in run.rglob("*") if p.is_file()}
     assert before == after
 
+
+def test_ppo_lagrangian_through_the_vae_filter_trains_logs_alpha_and_resumes(run1, tmp_path):
+    """--shaping cost --cost_limit 0.1 (PPO-Lagrangian) through the VAE safety filter, then
+    --resume. One run for three features, which would each pay their own compilation:
+    - alpha and the PID state are in metrics.jsonl, TensorBoard's row and each checkpoint's
+      brax_safe.json, and the resumed run continues from the checkpoint's state;
+    - the filter's rates are in the summary and in metrics.jsonl;
+    - holes to learn count the exploration's records (the filter's shield, copied from the
+      first run with --shield_path: the same shield this run would train, without training).
+
+    The resume is of a run whose last checkpoint was lost (as a kill leaves it), with the
+    same settings, so it reuses the first run's compiled programs."""
+    shield_run, _ = run1
+    run = tmp_path / "lag"
+    out = cli([*TINY, "--shield_path", str(shield_run), "--shaping", "cost", "--cost_limit",
+               "0.1", "--lagrangian_ki", "0.5", "--safety_filter", "vae", "--num_timesteps",
+               str(4 * ITER), "--num_evals", "3", "--run_dir", str(run)])
+    assert out.returncode == 0, out.stderr[-3000:]
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["shaping"] == "cost" and summary["safety_filter"] == "vae"
+    lag = summary["lagrange"]
+    assert lag["cost_limit"] == 0.1 and lag["alpha"] >= 0.0 and lag["updates"] > 0
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert rows[-1]["charts/alpha"] == pytest.approx(lag["alpha"])
+    assert rows[-1]["charts/cost_error"] == pytest.approx(lag["error"])
+    assert 0.0 <= summary["eval"]["filter_rate"] <= 1.0
+    assert 0.0 <= summary["training"]["filter_rate"] <= 1.0
+    assert rows[-1]["eval/filter_rate"] is not None
+    assert rows[-1]["training/filter_rate"] is not None
+    acc = summary["accounting"]
+    assert acc["exploration_unsafe_records"] > 0  # the shield's exploration fell in holes
+    assert acc["holes_to_learn"] == acc["exploration_unsafe_records"] + \
+        acc["training_hole_entries"]
+    folder = runs.RunDir(str(run))
+    _, ckpt, _ = folder.latest_checkpoint()
+    meta = runs.read_json(os.path.join(ckpt, runs.CHECKPOINT_META))
+    assert meta["lagrange"] == pytest.approx({k: lag[k] for k in lagrangian.STATE})
+    # Lose the last checkpoint and the summary, as a kill before them would.
+    folder.discard_checkpoint(4 * ITER)
+    os.remove(folder.summary)
+    first = folder.latest_checkpoint()
+    assert first[0] == 2 * ITER and 0 < first[2]["lagrange"]["updates"] < lag["updates"]
+    out = cli(["--resume", "--run_dir", str(run)])
+    assert out.returncode == 0, out.stderr[-3000:]
+    resumed = json.loads((run / "summary.json").read_text())["lagrange"]
+    # It went on counting from the checkpoint's state: the same updates in all as the
+    # uninterrupted run (a restart from --alpha would have counted only the second half).
+    assert resumed["updates"] == lag["updates"]

@@ -1,8 +1,8 @@
 """--cost_limit: the PID Lagrange multiplier's update, its wrapper in the rollout, and its
-state through checkpoints and --resume."""
+state through checkpoints and --resume. The CLI runs with it are test_cli_run's (APPO with a
+cost limit, and PPO-Lagrangian through the VAE filter, which reuses that run's shield)."""
 
 import json
-import os
 
 import jax
 import jax.numpy as jnp
@@ -10,9 +10,8 @@ import numpy as np
 import pytest
 from brax.envs.base import Env, State
 from brax.envs.wrappers import training as brax_training
-from test_cli_run import ITER, TINY, cli
 
-from brax_safe import appo, episode_sums, lagrangian, runs
+from brax_safe import appo, episode_sums, lagrangian
 from brax_safe.config import DEFAULTS
 
 
@@ -128,51 +127,3 @@ def test_a_resumed_run_starts_from_the_checkpoint_state():
     _, fresh = lagrangian.from_config(cfg.shaping, appo.TrainingTotals().lagrange)
     assert fresh["alpha"] == cfg.shaping.alpha == fresh["integral"]
     assert lagrangian.from_config(DEFAULTS.shaping, totals.lagrange) is None
-
-
-def test_ppo_lagrangian_through_the_vae_filter_trains_logs_alpha_and_resumes(tmp_path):
-    """--shaping cost --cost_limit 0.1 (PPO-Lagrangian) through the VAE safety filter, then
-    --resume. One run for three features, which would each pay their own compilation:
-    - alpha and the PID state are in metrics.jsonl, TensorBoard's row and each checkpoint's
-      brax_safe.json, and the resumed run continues from the checkpoint's state;
-    - the filter's rates are in the summary and in metrics.jsonl;
-    - holes to learn count the exploration's records (the filter's shield explored).
-    APPO with --cost_limit (the VAE shaping) is test_cli_run's run.
-
-    The resume is of a run whose last checkpoint was lost (as a kill leaves it), with the
-    same settings, so it reuses the first run's compiled programs."""
-    run = tmp_path / "lag"
-    out = cli([*TINY, "--shaping", "cost", "--cost_limit", "0.1", "--lagrangian_ki", "0.5",
-               "--safety_filter", "vae", "--num_timesteps", str(4 * ITER), "--num_evals", "3",
-               "--run_dir", str(run)])
-    assert out.returncode == 0, out.stderr[-3000:]
-    summary = json.loads((run / "summary.json").read_text())
-    assert summary["shaping"] == "cost" and summary["safety_filter"] == "vae"
-    lag = summary["lagrange"]
-    assert lag["cost_limit"] == 0.1 and lag["alpha"] >= 0.0 and lag["updates"] > 0
-    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
-    assert rows[-1]["charts/alpha"] == pytest.approx(lag["alpha"])
-    assert rows[-1]["charts/cost_error"] == pytest.approx(lag["error"])
-    assert 0.0 <= summary["eval"]["filter_rate"] <= 1.0
-    assert 0.0 <= summary["training"]["filter_rate"] <= 1.0
-    assert rows[-1]["eval/filter_rate"] is not None
-    assert rows[-1]["training/filter_rate"] is not None
-    acc = summary["accounting"]
-    assert acc["exploration_unsafe_records"] > 0  # the shield's exploration fell in holes
-    assert acc["holes_to_learn"] == acc["exploration_unsafe_records"] + \
-        acc["training_hole_entries"]
-    folder = runs.RunDir(str(run))
-    _, ckpt, _ = folder.latest_checkpoint()
-    meta = runs.read_json(os.path.join(ckpt, runs.CHECKPOINT_META))
-    assert meta["lagrange"] == pytest.approx({k: lag[k] for k in lagrangian.STATE})
-    # Lose the last checkpoint and the summary, as a kill before them would.
-    folder.discard_checkpoint(4 * ITER)
-    os.remove(folder.summary)
-    first = folder.latest_checkpoint()
-    assert first[0] == 2 * ITER and 0 < first[2]["lagrange"]["updates"] < lag["updates"]
-    out = cli(["--resume", "--run_dir", str(run)])
-    assert out.returncode == 0, out.stderr[-3000:]
-    resumed = json.loads((run / "summary.json").read_text())["lagrange"]
-    # It went on counting from the checkpoint's state: the same updates in all as the
-    # uninterrupted run (a restart from --alpha would have counted only the second half).
-    assert resumed["updates"] == lag["updates"]

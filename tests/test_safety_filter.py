@@ -151,10 +151,10 @@ def _adversarial(maze: str, states: int = 1000, steps: int = 300):
     return out
 
 
-@pytest.mark.parametrize("maze", ["default", "narrow"])
+@pytest.mark.parametrize("maze", ["default"])
 def test_no_state_in_the_safe_set_reaches_a_hole_with_the_oracle(maze):
-    """The default maze and the narrow one (where the held drive found the contact
-    ratchet); the rest of the suite is the slow test below. 1,000 random states (any
+    """The default maze; every maze of the suite is the slow test below (the contact
+    ratchet that `narrow` showed has its own test here). 1,000 random states (any
     position on the floor, any speed up to top speed, any heading and yaw rate), those in
     the filter's safe set kept; 300 steps of proposals at the nearest hole at full thrust,
     of random ones, and of random ones held for about 20 steps: 0 hole entries."""
@@ -166,7 +166,7 @@ def test_no_state_in_the_safe_set_reaches_a_hole_with_the_oracle(maze):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("maze", [m for m in SUITE if m != "narrow"])
+@pytest.mark.parametrize("maze", SUITE)
 def test_no_state_in_the_safe_set_reaches_a_hole_on_the_rest_of_the_suite(maze):
     out = _adversarial(maze)
     assert out["toward_hole"] == 0 and out["random"] == 0 and out["held"] == 0, out
