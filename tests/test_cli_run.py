@@ -29,7 +29,7 @@ TINY = ["--maze", "tiny", "--num_envs", "8", "--batch_size", "16", "--num_miniba
 
 #: The first run is APPO with its alpha adapted to a cost limit (the VAE shaping and
 #: --cost_limit): the user's default run plus the Lagrange layer, in one compilation.
-#: PPO-Lagrangian and its exact resume are test_lagrangian's.
+#: PPO-Lagrangian and its exact resume are the last test of this file.
 LAGRANGE = ["--cost_limit", "0.1"]
 
 
