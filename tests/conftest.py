@@ -8,6 +8,8 @@ points them at the same folder.
 
 import os
 import pathlib
+import subprocess
+import sys
 
 import jax
 import pytest
@@ -18,6 +20,7 @@ import pytest
 # the filter's adversarial drives run 1.7 times slower at level 0 (narrow: 50 s, 85 s), and
 # so do the slow tests (BRAX_SAFE_SLOW=1), which train for minutes. The compilation cache's
 # keys include the flags.
+ROOT = pathlib.Path(__file__).resolve().parent.parent
 FAST_COMPILE = "--xla_backend_optimization_level=0"
 
 
@@ -30,9 +33,15 @@ def child_env(**extra) -> dict:
     return env
 
 
+def cli(args, **kw) -> subprocess.CompletedProcess:
+    """``python train.py ARGS`` from the project root, as a user runs it (``child_env``)."""
+    return subprocess.run([sys.executable, str(ROOT / "train.py"), *args], capture_output=True,
+                          text=True, cwd=ROOT, env=child_env(), **kw)
+
+
 _CACHE = pathlib.Path(
     os.environ.get("BRAX_SAFE_TEST_CACHE")
-    or pathlib.Path(__file__).resolve().parent.parent / ".pytest_cache" / "jax-cache"
+    or ROOT / ".pytest_cache" / "jax-cache"
 )
 _CACHE.mkdir(parents=True, exist_ok=True)
 os.environ["BRAX_SAFE_TEST_CACHE"] = str(_CACHE)

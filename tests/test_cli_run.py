@@ -14,7 +14,7 @@ import sys
 import time
 
 import pytest
-from conftest import child_env
+from conftest import child_env, cli
 
 from brax_safe import appo, lagrangian, runs
 from brax_safe import tensorboard as tb
@@ -31,11 +31,6 @@ TINY = ["--maze", "tiny", "--num_envs", "8", "--batch_size", "16", "--num_miniba
 #: --cost_limit): the user's default run plus the Lagrange layer, in one compilation.
 #: PPO-Lagrangian and its exact resume are the last test of this file.
 LAGRANGE = ["--cost_limit", "0.1"]
-
-
-def cli(args, **kw):
-    return subprocess.run([sys.executable, os.path.join(ROOT, "train.py"), *args],
-                          capture_output=True, text=True, cwd=ROOT, env=child_env(), **kw)
 
 
 @pytest.fixture(scope="module")

@@ -17,9 +17,8 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 SCRIPTS = sorted(p.relative_to(ROOT).as_posix() for p in (ROOT / "results").rglob("*.py"))
-#: The scripts whose main() takes argparse's argv (the rest read sys.argv or take none).
-HELP = {"results/safety/shield_coverage.py": "sys.argv",
-        "results/shield/budget_curve.py": "argv"}
+#: The scripts with an argparse command line (read from sys.argv).
+HELP = {"results/safety/shield_coverage.py", "results/shield/budget_curve.py"}
 
 
 def test_every_script_in_results_is_listed_here():
@@ -34,7 +33,7 @@ def test_a_results_script_loads_and_answers_help(script, monkeypatch, capsys):
     if script in HELP:
         monkeypatch.setattr(sys, "argv", [script, "--help"])
         with pytest.raises(SystemExit) as stop:
-            ns["main"]() if HELP[script] == "sys.argv" else ns["main"](["--help"])
+            ns["main"]()
         assert stop.value.code == 0
         assert "usage:" in capsys.readouterr().out
 

@@ -167,7 +167,7 @@ def test_no_state_in_the_safe_set_reaches_a_hole_with_the_oracle(maze):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("maze", SUITE)
-def test_no_state_in_the_safe_set_reaches_a_hole_on_the_rest_of_the_suite(maze):
+def test_no_state_in_the_safe_set_reaches_a_hole_on_every_suite_maze(maze):
     out = _adversarial(maze)
     assert out["toward_hole"] == 0 and out["random"] == 0 and out["held"] == 0, out
 

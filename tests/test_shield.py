@@ -1,22 +1,17 @@
 """The VAE shield: exploration, ELBO, belief, cost, quality, saving, the CLI stage."""
 
 import json
-import os
-import subprocess
-import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import child_env
+from conftest import cli
 
 import envs
 from brax_safe import explore as ex
 from brax_safe import shield as sh
 from envs.maze import load_maze
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 @pytest.fixture(scope="module")
@@ -183,14 +178,9 @@ def test_loading_for_another_maze_fails_clearly(trained, tmp_path):
         sh.load_shield(str(tmp_path / "nothing"))
 
 
-def _cli(args, **kw):
-    return subprocess.run([sys.executable, os.path.join(ROOT, "train.py"), *args],
-                          capture_output=True, text=True, cwd=ROOT, env=child_env(), **kw)
-
-
 def test_cli_shield_stage_end_to_end(tmp_path):
     run = tmp_path / "run"
-    out = _cli(["--stage", "shield", "--maze", "tiny", "--explore_samples", "20000",
+    out = cli(["--stage", "shield", "--maze", "tiny", "--explore_samples", "20000",
                 "--explore_envs", "250", "--shield_steps", "500", "--run_dir", str(run)])
     assert out.returncode == 0, out.stderr[-2000:]
     for name in ("config.json", "exploration.npz", "shield/config.json", "shield/params",
@@ -216,7 +206,7 @@ def test_cli_shield_stage_end_to_end(tmp_path):
 
     # Running again into the same folder is refused and leaves it as it was.
     before = sorted(p.name for p in run.iterdir())
-    again = _cli(["--stage", "shield", "--maze", "tiny", "--run_dir", str(run)])
+    again = cli(["--stage", "shield", "--maze", "tiny", "--run_dir", str(run)])
     assert again.returncode == 2
     assert "already exists" in again.stderr and "Traceback" not in again.stderr
     assert sorted(p.name for p in run.iterdir()) == before
