@@ -38,12 +38,15 @@ def evaluate(env, make_policy, params, hook, alpha: float, num_episodes: int = 2
 
     T = int(episode_length or env.episode_length)
     R = min(record, num_episodes)
-    policy = make_policy(params, deterministic=True)
     reset = jax.vmap(env.reset)
     step = jax.vmap(env.step)
 
+    # The parameters are an argument, not a constant of the program, so that a second
+    # evaluation of the same config (the next run, --eval_only) finds it in the compilation
+    # cache.
     @jax.jit
-    def run(key):
+    def run(params, key):
+        policy = make_policy(params, deterministic=True)
         k_reset, k_act = jax.random.split(key)
         state = reset(jax.random.split(k_reset, num_episodes))
         zeros = jnp.zeros(num_episodes)
@@ -78,7 +81,7 @@ def evaluate(env, make_policy, params, hook, alpha: float, num_episodes: int = 2
         (_, _, acc), rec = jax.lax.scan(body, (state, jnp.ones(num_episodes), acc), xs)
         return acc, rec, state.info["xy"][:R]
 
-    acc, (xy, holes, alive), start = jax.device_get(run(jax.random.PRNGKey(seed)))
+    acc, (xy, holes, alive), start = jax.device_get(run(params, jax.random.PRNGKey(seed)))
     success = acc["success"] > 0
     paths, hits = [], []
     for i in range(R):

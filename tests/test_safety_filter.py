@@ -273,24 +273,29 @@ def test_a_step_in_contact_with_a_wall_stays_within_the_filters_contact_bound():
 # its contact rule certified this state, accepted most of these proposals and let it in.
 WALL_ROLL_QPOS = [-1.3731017112731934, 0.10383228212594986, -4.262241840362549]
 WALL_ROLL_QVEL = [-0.3606983721256256, 0.6820316910743713, -2.9968769550323486]
-WALL_ROLL_PROPOSALS = ([[0.806689, 0.905719]] * 17 + [[0.409565, 0.058177]] * 5
-                       + [[0.065062, -0.581787]] * 24)
+WALL_ROLL_PROPOSALS = [[0.806689, 0.905719], [0.409565, 0.058177], [0.065062, -0.581787]]
 
 
-def test_a_robot_rolled_along_a_wall_by_its_spin_is_kept_out_of_the_hole():
+def test_a_spinning_robot_at_a_wall_is_judged_by_the_contacts_worst_case():
+    """Within a step's reach of a wall (this robot is 2.7 cm from one, at 0.77 m/s and
+    spinning at 3 rad/s), the next state's clearance is the contact's worst case, well
+    under what the wall-free model predicts; a robot at rest that hardly turns, at the same
+    place, is judged by the model alone, so the rule does not freeze robots beside walls.
+
+    (The recorded drive from this state no longer tells the rule's presence: the filter's
+    later stop path rejects its proposals with or without it, so the rule is checked here,
+    where it acts, and against MJX by the contact-bound test above.)"""
     env = envs.PointMazeHoles("narrow")
     safety = sf.build(env, "oracle", 0.5, 0.05, 16)
-    start = fa.start_states(env, jnp.asarray([WALL_ROLL_QPOS]), jnp.asarray([WALL_ROLL_QVEL]))
-    proposals = jnp.asarray(WALL_ROLL_PROPOSALS)[:, None]
-
-    def drive(step):
-        def body(s, a):
-            s = step(s, a)
-            return s, s.metrics["hole_entries"][0]
-
-        return jax.lax.scan(body, start, proposals)[1].sum()
-
-    wrapped = safety.wrap(brax_training.VmapWrapper(env))
-    start.metrics["filter_intervened"] = jnp.zeros(1)
-    filtered = jax.jit(lambda: drive(wrapped.step))()
-    assert float(filtered) == 0
+    qpos, qvel = jnp.asarray(WALL_ROLL_QPOS), jnp.asarray(WALL_ROLL_QVEL)
+    _, gap = safety.field.clearance_and_gap(qpos[None, :2])
+    assert float(gap[0]) < 0.03
+    for proposal in map(jnp.asarray, WALL_ROLL_PROPOSALS):
+        judged, _ = safety.next_clearance(qpos, qvel, proposal)
+        wall_free = safety.path_clearance(*safety.model.step(qpos, qvel, proposal))
+        assert float(judged) < float(wall_free) - 0.05
+    at_rest = jnp.zeros(3)
+    proposal = jnp.asarray([0.5, 0.0])
+    judged, _ = safety.next_clearance(qpos, at_rest, proposal)
+    wall_free = safety.path_clearance(*safety.model.step(qpos, at_rest, proposal))
+    assert float(judged) == pytest.approx(float(wall_free))
