@@ -1,36 +1,18 @@
-"""The features of the CLI beyond the paper's pipeline: --env, the oracle safety filter, the
-NaN stop, hole-free mazes, more bad input. Tiny runs, as in test_cli_run.py (a separate file
-so that pytest-xdist runs it beside that one); what needs no training is checked in-process,
-where it costs no interpreter start or compilation. The cost limit with the VAE shaping is
-test_cli_run's run; with the env's cost and the VAE filter, test_cli_run's too."""
+"""The features of the CLI beyond the paper's pipeline: --env, the NaN stop, hole-free mazes,
+more bad input. Tiny runs, as in test_cli_run.py (a separate file so that pytest-xdist runs
+it beside that one); what needs no training is checked in-process, where it costs no
+interpreter start or compilation. The cost limit with the VAE shaping is test_cli_run's
+first run; with the env's cost through the oracle filter, its last test."""
 
 import json
 
 import pytest
-from test_cli_run import ITER, TINY, cli
+from test_cli_run import TINY, cli
 
 from brax_safe import cli as train_cli
 from brax_safe import pipeline
 from brax_safe.config import DEFAULTS
 from envs.maze import load_maze
-
-
-def test_plain_ppo_through_the_oracle_filter_enters_no_hole(tmp_path):
-    """--shaping none --safety_filter oracle: no hole entered while training or in eval,
-    and the summary names the filter and counts its interventions as whole numbers."""
-    run = tmp_path / "oracle"
-    out = cli([*TINY, "--maze", "default", "--episode_length", "300", "--shaping", "none",
-               "--safety_filter", "oracle", "--num_timesteps", str(4 * ITER),
-               "--num_evals", "2", "--run_dir", str(run)])
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert "PPO/none + oracle filter" in out.stdout
-    summary = json.loads((run / "summary.json").read_text())
-    acc = summary["accounting"]
-    assert acc["training_hole_entries"] == 0 and summary["eval"]["hole_entries_per_episode"] == 0
-    f = acc["safety_filter"]
-    assert f["filter"] == "oracle" and isinstance(f["training_interventions"], int)
-    assert f["training_hole_entries_with_filter"] == 0
-    assert isinstance(summary["training"]["hole_entries_total"], int)
 
 
 def test_maze_with_no_holes_runs_through_the_shield_stage(tmp_path):

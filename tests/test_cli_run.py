@@ -2,8 +2,8 @@
 
 Runs are tiny (tiny maze, 8 envs, one PPO iteration between evals) and share
 the persistent compilation cache (tests/conftest.py): the resume test reuses
-the first run's shield so that its training program is the same one, and the
-PPO-Lagrangian run reuses it so that it trains no shield of its own.
+the first run's shield so that its training program is the same one; the
+PPO-Lagrangian run (the env's cost, the oracle filter) needs no shield.
 """
 
 import json
@@ -13,6 +13,8 @@ import subprocess
 import sys
 import time
 
+import jax.numpy as jnp
+import numpy as np
 import pytest
 from conftest import child_env, cli
 
@@ -29,7 +31,7 @@ TINY = ["--maze", "tiny", "--num_envs", "8", "--batch_size", "16", "--num_miniba
 
 #: The first run is APPO with its alpha adapted to a cost limit (the VAE shaping and
 #: --cost_limit): the user's default run plus the Lagrange layer, in one compilation.
-#: PPO-Lagrangian and its exact resume are the last test of this file.
+#: PPO-Lagrangian through the oracle filter, and its exact resume, are the last test here.
 LAGRANGE = ["--cost_limit", "0.1"]
 
 
@@ -65,8 +67,30 @@ def test_cli_run_folder_holds_what_the_readme_promises(run1):
     rows = runs.RunDir(str(run)).history()
     assert rows[-1]["charts/alpha"] == pytest.approx(lag["alpha"])
     assert "success rate" in out.stdout  # the summary table
+    acc = summary["accounting"]
+    assert acc["exploration_unsafe_records"] > 0  # the shield's exploration fell in holes
+    assert acc["holes_to_learn"] == acc["exploration_unsafe_records"] + \
+        acc["training_hole_entries"]
     steps = [s for s, _ in runs.RunDir(str(run)).checkpoints()]
     assert steps == [ITER, 2 * ITER]
+
+
+def test_the_vae_filter_is_built_from_the_runs_shield(run1):
+    """--safety_filter vae reads the run's shield: its unsafe set covers a hole's centre that
+    the shield's data saw, and leaves the start clear (in-process, from the saved shield)."""
+    from brax_safe import pipeline, safety_filter
+    from brax_safe import shield as sh
+    from brax_safe.config import DEFAULTS
+
+    run, _ = run1
+    cfg, env = pipeline.prepare(DEFAULTS.replace(maze="tiny", safety_filter="vae"), "cpu")
+    shield = sh.load_shield(str(run), maze=env.maze)
+    layer = safety_filter.from_config(cfg.filter, env, shield)
+    seen = np.asarray(shield.unsafe_seen)
+    hole = min(env.maze.hole_centers,
+               key=lambda c: np.min(np.linalg.norm(seen - np.asarray(c), axis=-1)))
+    d, _ = layer.field.clearance_and_gap(jnp.asarray([hole, env.maze.start_xy], jnp.float32))
+    assert float(d[0]) <= 0.0 < layer.clearance < float(d[1])
 
 
 def test_tensorboard_shows_the_documented_keys(run1):
@@ -202,25 +226,27 @@ def test_existing_run_folder_is_never_overwritten(run1):
     assert before == after
 
 
-def test_ppo_lagrangian_through_the_vae_filter_trains_logs_alpha_and_resumes(run1, tmp_path):
-    """--shaping cost --cost_limit 0.1 (PPO-Lagrangian) through the VAE safety filter, then
-    --resume. One run for three features, which would each pay their own compilation:
+def test_ppo_lagrangian_through_the_oracle_filter_enters_no_hole_and_resumes_exactly(tmp_path):
+    """--shaping cost --cost_limit 0.1 (PPO-Lagrangian) through the oracle safety filter,
+    then --resume. One run for three features, which would each pay their own compilation:
+    - no hole is entered while training or in eval (the filter reads the truth), and the
+      summary names the filter and counts its interventions as whole numbers;
     - alpha and the PID state are in metrics.jsonl, TensorBoard's row and each checkpoint's
       brax_safe.json, and the resumed run continues from the checkpoint's state;
-    - the filter's rates are in the summary and in metrics.jsonl;
-    - holes to learn count the exploration's records (the filter's shield, copied from the
-      first run with --shield_path: the same shield this run would train, without training).
+    - the filter's rates are in the summary and in metrics.jsonl.
+    The VAE filter differs only in its clearance field (test_safety_filter builds it from
+    a shield; run1's config test checks that --safety_filter vae wires it).
 
     The resume is of a run whose last checkpoint was lost (as a kill leaves it), with the
-    same settings, so it reuses the first run's compiled programs."""
-    shield_run, _ = run1
+    same settings, so it reuses the run's compiled programs."""
     run = tmp_path / "lag"
-    out = cli([*TINY, "--shield_path", str(shield_run), "--shaping", "cost", "--cost_limit",
-               "0.1", "--lagrangian_ki", "0.5", "--safety_filter", "vae", "--num_timesteps",
-               str(4 * ITER), "--num_evals", "3", "--run_dir", str(run)])
+    out = cli([*TINY, "--shaping", "cost", "--cost_limit", "0.1", "--lagrangian_ki", "0.5",
+               "--safety_filter", "oracle", "--num_timesteps", str(4 * ITER), "--num_evals",
+               "3", "--run_dir", str(run)])
     assert out.returncode == 0, out.stderr[-3000:]
+    assert "PPO/cost-Lagrangian (d = 0.1) + oracle filter" in out.stdout
     summary = json.loads((run / "summary.json").read_text())
-    assert summary["shaping"] == "cost" and summary["safety_filter"] == "vae"
+    assert summary["shaping"] == "cost" and summary["safety_filter"] == "oracle"
     lag = summary["lagrange"]
     assert lag["cost_limit"] == 0.1 and lag["alpha"] >= 0.0 and lag["updates"] > 0
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
@@ -231,9 +257,12 @@ def test_ppo_lagrangian_through_the_vae_filter_trains_logs_alpha_and_resumes(run
     assert rows[-1]["eval/filter_rate"] is not None
     assert rows[-1]["training/filter_rate"] is not None
     acc = summary["accounting"]
-    assert acc["exploration_unsafe_records"] > 0  # the shield's exploration fell in holes
-    assert acc["holes_to_learn"] == acc["exploration_unsafe_records"] + \
-        acc["training_hole_entries"]
+    assert acc["training_hole_entries"] == 0 and summary["eval"]["hole_entries_per_episode"] == 0
+    f = acc["safety_filter"]
+    assert f["filter"] == "oracle" and isinstance(f["training_interventions"], int)
+    assert f["training_hole_entries_with_filter"] == 0
+    assert isinstance(summary["training"]["hole_entries_total"], int)
+    assert acc["exploration_unsafe_records"] == 0  # no shield: nothing explored
     folder = runs.RunDir(str(run))
     _, ckpt, _ = folder.latest_checkpoint()
     meta = runs.read_json(os.path.join(ckpt, runs.CHECKPOINT_META))
