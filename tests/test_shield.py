@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import cli
+from test_cli_run import TINY
 
 import envs
 from brax_safe import explore as ex
@@ -180,8 +181,8 @@ def test_loading_for_another_maze_fails_clearly(trained, tmp_path):
 
 def test_cli_shield_stage_end_to_end(tmp_path):
     run = tmp_path / "run"
-    out = cli(["--stage", "shield", "--maze", "tiny", "--explore_samples", "20000",
-                "--explore_envs", "250", "--shield_steps", "500", "--run_dir", str(run)])
+    # test_cli_run's shield settings, so that its programs are in the compilation cache.
+    out = cli([*TINY, "--stage", "shield", "--run_dir", str(run)])
     assert out.returncode == 0, out.stderr[-2000:]
     for name in ("config.json", "exploration.npz", "shield/config.json", "shield/params",
                  "shield_metrics.json", "shield_heatmap.png"):
