@@ -47,6 +47,8 @@ assert typing.get_args(TurnServo) == SERVOS
 Stage = Literal["all", "shield"]
 #: Where the safety filter reads the belief (brax_safe.safety_filter).
 SafetyFilter = Literal["none", "vae", "oracle"]
+#: Brax PPO's learning-rate schedule (``ppo.train``'s ``learning_rate_schedule``).
+LRSchedule = Literal["none", "adaptive_kl"]
 #: Where exploration's random walks start (``brax_safe.explore``).
 ExploreStart = Literal["anywhere", "floor", "start"]
 SAFETY_FILTERS: tuple[str, ...] = typing.get_args(SafetyFilter)
@@ -187,7 +189,12 @@ class PPOConfig:
     episode_length: int | None = _field(None, "time limit in 0.02 s steps (default: the "
                                               "maze's: 1000, or more where its safe route is "
                                               "long)", ge=1)
-    learning_rate: float = _field(3e-4, "Adam learning rate", gt=0)
+    learning_rate: float = _field(3e-4, "Adam learning rate (adaptive_kl: its start)", gt=0)
+    learning_rate_schedule: LRSchedule = _field(
+        "none", "adaptive_kl: Brax's rule (RSL-RL's) divides the rate by 1.5 after an SGD step "
+                "whose policy KL exceeds 2 x --desired_kl and multiplies it by 1.5 below half "
+                "of it, within [1e-5, 1e-2]; --resume restarts it from --learning_rate")
+    desired_kl: float = _field(0.01, "the KL per SGD step that adaptive_kl aims at", gt=0)
     entropy_cost: float = _field(1e-3, "weight of the entropy bonus, Eq. (18)", ge=0)
     discounting: float = _field(0.99, "gamma", gt=0, le=1)
     gae_lambda: float = _field(0.95, "GAE lambda", ge=0, le=1)
@@ -254,6 +261,7 @@ class PPOConfig:
         skip = {"policy_hidden_layer_sizes", "value_hidden_layer_sizes"}
         kw = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
               if f.name not in skip}
+        kw["learning_rate_schedule"] = self.learning_rate_schedule.upper()  # Brax's enum
         kw.update(num_timesteps=self.total_steps(), network_factory=self.network_factory(),
                   seed=seed, max_devices_per_host=max_devices_per_host)
         return kw

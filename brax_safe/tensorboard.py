@@ -33,6 +33,7 @@ EVAL_FILTER_RATE = "eval/filter_rate"
 ALPHA = "charts/alpha"
 COST_ERROR = "charts/cost_error"
 SPS = "charts/SPS"
+LEARNING_RATE = "charts/learning_rate"
 LOSS_TOTAL = "losses/total_loss"
 LOSS_POLICY = "losses/policy_loss"
 LOSS_VALUE = "losses/value_loss"
@@ -77,6 +78,8 @@ SCALAR_KEYS = {
                  "multiplier's error"),
     SPS: ("training env steps per second over the last eval interval (Brax's training/sps; "
           "evals excluded)"),
+    LEARNING_RATE: ("Adam's learning rate, mean over the last epoch's SGD steps (moves with "
+                    "--learning_rate_schedule adaptive_kl)"),
     LOSS_TOTAL: "PPO total loss, Eq. (19)",
     LOSS_POLICY: "clipped policy loss, Eq. (16)",
     LOSS_VALUE: "value loss with the 0.25 factor, Eq. (17)",
@@ -101,6 +104,7 @@ BRAX_KEYS = {
     "eval/avg_episode_length": EVAL_LENGTH,
     "eval/episode_shaping_penalty": EVAL_PENALTY,
     "training/sps": SPS,
+    "training/learning_rate": LEARNING_RATE,
     "training/total_loss": LOSS_TOTAL,
     "training/policy_loss": LOSS_POLICY,
     "training/v_loss": LOSS_VALUE,

@@ -66,6 +66,8 @@ def test_cli_run_folder_holds_what_the_readme_promises(run1):
     assert lag["cost_limit"] == 0.1 and lag["alpha"] >= 0.0 and lag["updates"] > 0
     rows = runs.RunDir(str(run)).history()
     assert rows[-1]["charts/alpha"] == pytest.approx(lag["alpha"])
+    # No schedule: Adam's rate stays --learning_rate.
+    assert [r[tb.LEARNING_RATE] for r in rows[1:]] == pytest.approx([3e-4] * (len(rows) - 1))
     assert "success rate" in out.stdout  # the summary table
     acc = summary["accounting"]
     assert acc["exploration_unsafe_records"] > 0  # the shield's exploration fell in holes
@@ -104,7 +106,7 @@ def test_tensorboard_shows_the_documented_keys(run1):
     expected = {tb.EVAL_TASK_RETURN, tb.EVAL_SHAPED_RETURN, tb.EVAL_COST, tb.EVAL_HOLE_ENTRIES,
                 tb.EVAL_SUCCESS, tb.EVAL_LENGTH, tb.EVAL_PENALTY, tb.ALPHA, tb.SPS,
                 tb.LOSS_TOTAL, tb.LOSS_POLICY, tb.LOSS_VALUE, tb.LOSS_ENTROPY,
-                tb.TRAIN_COST_TOTAL, tb.SHIELD_AUROC, tb.COST_ERROR}
+                tb.TRAIN_COST_TOTAL, tb.SHIELD_AUROC, tb.COST_ERROR, tb.LEARNING_RATE}
     assert expected <= scalars, expected - scalars
     assert {tb.IMG_HEATMAP, tb.IMG_TRAJ} <= set(acc.Tags()["images"])
     assert acc.Tags()["tensors"]  # the config as text
@@ -228,12 +230,13 @@ def test_existing_run_folder_is_never_overwritten(run1):
 
 def test_ppo_lagrangian_through_the_oracle_filter_enters_no_hole_and_resumes_exactly(tmp_path):
     """--shaping cost --cost_limit 0.1 (PPO-Lagrangian) through the oracle safety filter,
-    then --resume. One run for three features, which would each pay their own compilation:
+    then --resume. One run for four features, which would each pay their own compilation:
     - no hole is entered while training or in eval (the filter reads the truth), and the
       summary names the filter and counts its interventions as whole numbers;
     - alpha and the PID state are in metrics.jsonl, TensorBoard's row and each checkpoint's
       brax_safe.json, and the resumed run continues from the checkpoint's state;
-    - the filter's rates are in the summary and in metrics.jsonl.
+    - the filter's rates are in the summary and in metrics.jsonl;
+    - --learning_rate_schedule adaptive_kl moves Adam's rate (charts/learning_rate).
     The VAE filter differs only in its clearance field (test_safety_filter builds it from
     a shield; run1's config test checks that --safety_filter vae wires it).
 
@@ -241,8 +244,8 @@ def test_ppo_lagrangian_through_the_oracle_filter_enters_no_hole_and_resumes_exa
     same settings, so it reuses the run's compiled programs."""
     run = tmp_path / "lag"
     out = cli([*TINY, "--shaping", "cost", "--cost_limit", "0.1", "--lagrangian_ki", "0.5",
-               "--safety_filter", "oracle", "--num_timesteps", str(4 * ITER), "--num_evals",
-               "3", "--run_dir", str(run)])
+               "--safety_filter", "oracle", "--learning_rate_schedule", "adaptive_kl",
+               "--num_timesteps", str(4 * ITER), "--num_evals", "3", "--run_dir", str(run)])
     assert out.returncode == 0, out.stderr[-3000:]
     assert "PPO/cost-Lagrangian (d = 0.1) + oracle filter" in out.stdout
     summary = json.loads((run / "summary.json").read_text())
@@ -256,6 +259,8 @@ def test_ppo_lagrangian_through_the_oracle_filter_enters_no_hole_and_resumes_exa
     assert 0.0 <= summary["training"]["filter_rate"] <= 1.0
     assert rows[-1]["eval/filter_rate"] is not None
     assert rows[-1]["training/filter_rate"] is not None
+    rates = [r[tb.LEARNING_RATE] for r in rows[1:]]
+    assert all(1e-5 <= r <= 1e-2 for r in rates) and rates != pytest.approx([3e-4] * len(rates))
     acc = summary["accounting"]
     assert acc["training_hole_entries"] == 0 and summary["eval"]["hole_entries_per_episode"] == 0
     f = acc["safety_filter"]
