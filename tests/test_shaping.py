@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from brax.envs.base import State
 from brax.envs.wrappers import training as brax_training
 
 import envs
@@ -34,14 +35,32 @@ def test_shaped_reward_is_eq_13():
     assert jax.jit(shaping.shaped_reward)(r, c, 0.0).shape == (3,)
 
 
+class Walker:
+    """A point that moves by a tenth of its action per step, with a reward and a cost of
+    its own: a transition that compiles in milliseconds, so the wrapper's arithmetic is
+    checked without an MJX step. (The real env's order of events is the next test's.)"""
+
+    def reset(self, rng):
+        xy = jax.random.uniform(rng, (2,), minval=-1.0, maxval=1.0)
+        zero = jnp.zeros(())
+        return State(pipeline_state=None, obs=xy, reward=zero, done=zero,
+                     metrics={"cost": zero}, info={"xy": xy})
+
+    def step(self, state, action):
+        xy = state.info["xy"] + 0.1 * action
+        return state.replace(obs=xy, reward=-jnp.sum(xy**2),
+                             metrics={**state.metrics, "cost": (xy[0] > 0).astype(jnp.float32)},
+                             info={**state.info, "xy": xy})
+
+
 @pytest.fixture(scope="module")
-def base(env):
-    """The vmapped env and its jitted reset and step, compiled once for the module."""
-    b = brax_training.VmapWrapper(env)
+def base():
+    """The vmapped walker and its jitted reset and step."""
+    b = brax_training.VmapWrapper(Walker())
     return b, jax.jit(b.reset), jax.jit(b.step)
 
 
-def test_vae_hook_changes_rewards_by_minus_alpha_c(env, base, known_shield):
+def test_vae_hook_changes_rewards_by_minus_alpha_c(base, known_shield):
     alpha = 0.3
     base, reset_base, step_base = base
     wrapped = shaping.ShapingWrapper(base, shaping.vae_hook(known_shield, "inverse", 10.0),
