@@ -45,8 +45,9 @@ assert typing.get_args(Reward) == REWARDS  # the env's list is the definition
 TurnServo = Literal["exact", "mjx"]
 assert typing.get_args(TurnServo) == SERVOS
 Stage = Literal["all", "shield"]
-#: Where the safety filter reads the belief (brax_safe.safety_filter).
-SafetyFilter = Literal["none", "vae", "oracle"]
+#: Where the safety filter reads the belief (brax_safe.safety_filter); ``auto`` is resolved
+#: to ``vae`` under APPO's shaping and to ``none`` under every other (:func:`resolve`).
+SafetyFilter = Literal["auto", "none", "vae", "oracle"]
 #: Brax PPO's learning-rate schedule (``ppo.train``'s ``learning_rate_schedule``).
 LRSchedule = Literal["none", "adaptive_kl"]
 #: Where exploration's random walks start (``brax_safe.explore``).
@@ -166,8 +167,9 @@ class FilterConfig:
     """The safety filter: replaces proposals predicted to lead into a hole."""
 
     safety_filter: SafetyFilter = _field(
-        "none", "none; vae: the shield's belief along the predicted path; oracle: the ground "
-                "truth along it (brax_safe.safety_filter)")
+        "auto", "none; vae: the shield's belief along the predicted path; oracle: the ground "
+                "truth along it (brax_safe.safety_filter); auto: vae with --shaping vae "
+                "(APPO's shield), else none")
     filter_threshold: float = _field(0.5, "the belief above which a location is unsafe (the "
                                           "set the filter keeps the robot out of)", gt=0, lt=1)
     filter_margin: float = _field(0.05, "clearance, m, that the backup's path to rest keeps "
@@ -191,9 +193,11 @@ class PPOConfig:
                                               "long)", ge=1)
     learning_rate: float = _field(3e-4, "Adam learning rate (adaptive_kl: its start)", gt=0)
     learning_rate_schedule: LRSchedule = _field(
-        "none", "adaptive_kl: Brax's rule (RSL-RL's) divides the rate by 1.5 after an SGD step "
-                "whose policy KL exceeds 2 x --desired_kl and multiplies it by 1.5 below half "
-                "of it, within [1e-5, 1e-2]; --resume restarts it from --learning_rate")
+        "adaptive_kl",
+        "adaptive_kl: Brax's rule (RSL-RL's) divides the rate by 1.5 after an SGD step whose "
+        "policy KL exceeds 2 x --desired_kl and multiplies it by 1.5 below half of it, within "
+        "[1e-5, 1e-2]; --resume restarts it from --learning_rate; none: the constant "
+        "--learning_rate")
     desired_kl: float = _field(0.01, "the KL per SGD step that adaptive_kl aims at", gt=0)
     entropy_cost: float = _field(1e-3, "weight of the entropy bonus, Eq. (18)", ge=0)
     discounting: float = _field(0.99, "gamma", gt=0, le=1)
@@ -422,8 +426,11 @@ def machine_defaults(platform: str) -> dict:
 
 
 def resolve(cfg: RunConfig, platform: str) -> RunConfig:
-    """Fills every machine-dependent field still ``None``; checks the ranges."""
+    """Fills every machine-dependent field still ``None`` and ``--safety_filter auto``;
+    checks the ranges."""
     fill = {k: v for k, v in machine_defaults(platform).items() if cfg.flat()[k] is None}
+    if cfg.filter.safety_filter == "auto":
+        fill["safety_filter"] = "vae" if cfg.shaping.shaping == "vae" else "none"
     cfg = cfg.replace(**fill)
     cfg.validate()
     return cfg

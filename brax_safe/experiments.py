@@ -130,6 +130,10 @@ def cmd_run(args, extra: list[str]) -> None:
         if r["shaping"] != "none":
             argv += ["--cost_form", r["cost_form"], "--alpha", f"{r['alpha']:g}",
                      "--max_cost", f"{r['max_cost']:g}"]
+        if not any(a.split("=")[0] == "--safety_filter" for a in extra):
+            # The grid compares the shapings themselves: no filter, unless the train flags
+            # ask for one (train.py's default filters APPO's runs).
+            argv += ["--safety_filter", "none"]
         if r["shaping"] == "vae":
             shield = os.path.join(args.out, f"shield-{r['maze']}")
             if not runs.RunDir(shield).has_shield():

@@ -575,6 +575,8 @@ def from_config(f: FilterConfig, env, shield=None) -> SafetyFilter | None:
     Raises:
       FilterError: the env lacks the robot model the filter reads.
     """
+    if f.safety_filter == "auto":
+        raise ValueError("--safety_filter auto is resolved by config.resolve first")
     if f.safety_filter == "none":
         return None
     return build(env, f.safety_filter, f.filter_threshold, f.filter_margin, f.filter_points,

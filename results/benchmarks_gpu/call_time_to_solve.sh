@@ -1,7 +1,7 @@
 #!/bin/bash
 # Time to a solved maze on one GPU, alone on a fresh machine: the default run cold (empty
-# compilation cache), then the same command warm (the cache the first one filled), each with
-# JAX_LOG_COMPILES so the log says which programs compiled and when.
+# compilation cache), then the same command with another seed, warm (the cache the first one
+# filled), each with JAX_LOG_COMPILES so the log says which programs compiled and when.
 # Run: bash results/benchmarks_gpu/call_time_to_solve.sh   (writes under $OUT)
 set -u
 out=${OUT:-/tmp/out}; mkdir -p "$out"
@@ -10,9 +10,9 @@ out=${OUT:-/tmp/out}; mkdir -p "$out"
   git rev-parse HEAD 2>/dev/null; } > "$out/machine.txt" 2>&1
 export JAX_COMPILATION_CACHE_DIR=/tmp/jax-cache-ttS PYTHONUNBUFFERED=1
 for kind in cold warm; do
-  s=$(date +%s.%N)
-  JAX_LOG_COMPILES=1 timeout "${LIMIT:-230}" python3 train.py --num_envs 2048 \
-      --run_dir runs/gpu/default_compile_once_$kind > "$out/$kind.log" 2>&1
+  s=$(date +%s.%N); seed=0; [ "$kind" = warm ] && seed=1
+  JAX_LOG_COMPILES=1 timeout "${LIMIT:-230}" python3 train.py --num_envs 2048 --seed $seed \
+      --run_dir runs/gpu/default_$kind > "$out/$kind.log" 2>&1
   echo "$kind rc=$? process wall $(python3 -c "import time;print(round(time.time()-$s,1))") s" >> "$out/machine.txt"
 done
 find runs/gpu \( -name summary.json -o -name metrics.jsonl -o -name config.json \) -print0 | tar -czf "$out/runs.tar.gz" --null -T -
