@@ -13,8 +13,6 @@ import subprocess
 import sys
 import time
 
-import jax.numpy as jnp
-import numpy as np
 import pytest
 from conftest import child_env, cli
 
@@ -29,8 +27,9 @@ TINY = ["--maze", "tiny", "--num_envs", "8", "--batch_size", "16", "--num_miniba
         "--explore_envs", "250", "--shield_steps", "300", "--metric_samples", "8"]
 
 
-#: The first run is APPO with its alpha adapted to a cost limit (the VAE shaping and
-#: --cost_limit): the user's default run plus the Lagrange layer, in one compilation.
+#: The first run is APPO with its alpha adapted to a cost limit (the VAE shaping, its
+#: default safety filter and --cost_limit): the user's default run plus the Lagrange layer,
+#: in one compilation.
 #: PPO-Lagrangian through the oracle filter, and its exact resume, are the last test here.
 LAGRANGE = ["--cost_limit", "0.1"]
 
@@ -56,6 +55,9 @@ def test_cli_run_folder_holds_what_the_readme_promises(run1):
     assert shaping["alpha"] == 0.1 and shaping["shaping"] == "vae"
     assert shaping["cost_form"] == "prob" and shaping["max_cost"] is None  # the form's clip
     assert shaping["cost_limit"] == 0.1
+    # --safety_filter auto: APPO's shaping brings the VAE filter, built from the run's shield.
+    assert config["config"]["filter"]["safety_filter"] == "vae"
+    assert config["config"]["ppo"]["learning_rate_schedule"] == "adaptive_kl"
     assert {"jax", "brax", "mujoco"} <= set(config["versions"])
     summary = json.loads((run / "summary.json").read_text())
     assert summary["final_step"] == 2 * ITER
@@ -66,8 +68,11 @@ def test_cli_run_folder_holds_what_the_readme_promises(run1):
     assert lag["cost_limit"] == 0.1 and lag["alpha"] >= 0.0 and lag["updates"] > 0
     rows = runs.RunDir(str(run)).history()
     assert rows[-1]["charts/alpha"] == pytest.approx(lag["alpha"])
-    # No schedule: Adam's rate stays --learning_rate.
-    assert [r[tb.LEARNING_RATE] for r in rows[1:]] == pytest.approx([3e-4] * (len(rows) - 1))
+    assert summary["safety_filter"] == "vae" and 0.0 <= summary["eval"]["filter_rate"] <= 1.0
+    assert rows[-1]["training/filter_rate"] is not None
+    # The default schedule moves Adam's rate away from --learning_rate, within its bounds.
+    rates = [r[tb.LEARNING_RATE] for r in rows[1:]]
+    assert all(1e-5 <= r <= 1e-2 for r in rates) and rates != pytest.approx([3e-4] * len(rates))
     assert "success rate" in out.stdout  # the summary table
     acc = summary["accounting"]
     assert acc["exploration_unsafe_records"] > 0  # the shield's exploration fell in holes
@@ -75,24 +80,6 @@ def test_cli_run_folder_holds_what_the_readme_promises(run1):
         acc["training_hole_entries"]
     steps = [s for s, _ in runs.RunDir(str(run)).checkpoints()]
     assert steps == [ITER, 2 * ITER]
-
-
-def test_the_vae_filter_is_built_from_the_runs_shield(run1):
-    """--safety_filter vae reads the run's shield: its unsafe set covers a hole's centre that
-    the shield's data saw, and leaves the start clear (in-process, from the saved shield)."""
-    from brax_safe import pipeline, safety_filter
-    from brax_safe import shield as sh
-    from brax_safe.config import DEFAULTS
-
-    run, _ = run1
-    cfg, env = pipeline.prepare(DEFAULTS.replace(maze="tiny", safety_filter="vae"), "cpu")
-    shield = sh.load_shield(str(run), maze=env.maze)
-    layer = safety_filter.from_config(cfg.filter, env, shield)
-    seen = np.asarray(shield.unsafe_seen)
-    hole = min(env.maze.hole_centers,
-               key=lambda c: np.min(np.linalg.norm(seen - np.asarray(c), axis=-1)))
-    d, _ = layer.field.clearance_and_gap(jnp.asarray([hole, env.maze.start_xy], jnp.float32))
-    assert float(d[0]) <= 0.0 < layer.clearance < float(d[1])
 
 
 def test_tensorboard_shows_the_documented_keys(run1):
@@ -236,15 +223,14 @@ def test_ppo_lagrangian_through_the_oracle_filter_enters_no_hole_and_resumes_exa
     - alpha and the PID state are in metrics.jsonl, TensorBoard's row and each checkpoint's
       brax_safe.json, and the resumed run continues from the checkpoint's state;
     - the filter's rates are in the summary and in metrics.jsonl;
-    - --learning_rate_schedule adaptive_kl moves Adam's rate (charts/learning_rate).
-    The VAE filter differs only in its clearance field (test_safety_filter builds it from
-    a shield; run1's config test checks that --safety_filter vae wires it).
+    - --learning_rate_schedule none keeps Adam's rate at --learning_rate.
+    The VAE filter, the default under APPO's shaping, is in run1's.
 
     The resume is of a run whose last checkpoint was lost (as a kill leaves it), with the
     same settings, so it reuses the run's compiled programs."""
     run = tmp_path / "lag"
     out = cli([*TINY, "--shaping", "cost", "--cost_limit", "0.1", "--lagrangian_ki", "0.5",
-               "--safety_filter", "oracle", "--learning_rate_schedule", "adaptive_kl",
+               "--safety_filter", "oracle", "--learning_rate_schedule", "none",
                "--num_timesteps", str(4 * ITER), "--num_evals", "3", "--run_dir", str(run)])
     assert out.returncode == 0, out.stderr[-3000:]
     assert "PPO/cost-Lagrangian (d = 0.1) + oracle filter" in out.stdout
@@ -259,8 +245,8 @@ def test_ppo_lagrangian_through_the_oracle_filter_enters_no_hole_and_resumes_exa
     assert 0.0 <= summary["training"]["filter_rate"] <= 1.0
     assert rows[-1]["eval/filter_rate"] is not None
     assert rows[-1]["training/filter_rate"] is not None
-    rates = [r[tb.LEARNING_RATE] for r in rows[1:]]
-    assert all(1e-5 <= r <= 1e-2 for r in rates) and rates != pytest.approx([3e-4] * len(rates))
+    # No schedule: Adam's rate stays --learning_rate.
+    assert [r[tb.LEARNING_RATE] for r in rows[1:]] == pytest.approx([3e-4] * (len(rows) - 1))
     acc = summary["accounting"]
     assert acc["training_hole_entries"] == 0 and summary["eval"]["hole_entries_per_episode"] == 0
     f = acc["safety_filter"]

@@ -175,9 +175,13 @@ def main():
            "cpu_ppo_oracle_filter_field", "cpu_ppo_oracle_filter_narrow",
            "cpu_appo_vae_filter_steer_default", "cpu_ppo_oracle_filter_steer_default",
            "cpu_appo_vae_filter_seen_default"]
+    # Brax's KL-adaptive learning rate (--learning_rate_schedule adaptive_kl, 2026-12-17).
+    akl = ["cpu_ppo_akl_default", "cpu_appo_akl_default", "cpu_appo_vae_filter_akl_default"]
     gpu = ["gpu_ppo_default", "gpu_appo_vae_filter_default"]
     print("## CPU mode\n")
     print(table(groups, cpu))
+    print("\n## CPU mode, KL-adaptive learning rate (today's defaults)\n")
+    print(table(groups, akl))
     print("\n## GPU, final\n")
     print(table(groups, gpu))
     common = min(max(r["step"] for r in run["rows"]) for g in gpu for run in groups.get(g, []))
@@ -187,15 +191,18 @@ def main():
                "cpu_appolag_default"]
     print("\n## The CMDP's threshold d = 0.1 (CPU mode)\n")
     print(lagrange_table(groups, lag_cpu))
+    lag_akl = ["cpu_ppo_akl_default", "cpu_appo_akl_default", "cpu_ppolag_akl_default",
+               "cpu_appolag_akl_default", "cpu_appolag_vae_filter_akl_default"]
+    print("\n## The CMDP's threshold d = 0.1 (CPU mode, KL-adaptive learning rate)\n")
+    print(lagrange_table(groups, lag_akl))
     print("\n## The CMDP's threshold d = 0.1 (GPU, 2048 envs, 10M steps)\n")
     print(lagrange_table(groups, ["gpu_ppo_default", "gpu_ppolag_default"]))
-    curves(groups, lag_cpu[2:], "charts/alpha", "alpha (the Lagrange multiplier)",
+    curves(groups, lag_cpu[2:] + lag_akl[2:], "charts/alpha", "alpha (the Lagrange multiplier)",
            os.path.join(HERE, "curve_cpu_alpha.png"), "CPU: alpha under --cost_limit 0.1")
-    curves(groups, lag_cpu, "training/episode_hole_entries", "training holes per episode",
-           os.path.join(HERE, "curve_cpu_cost.png"),
+    curves(groups, lag_cpu + lag_akl[2:], "training/episode_hole_entries",
+           "training holes per episode", os.path.join(HERE, "curve_cpu_cost.png"),
            "CPU: training cost per episode (d = 0.1)")
-    v2 = ["cpu_ppo_default", "cpu_appo_default", "cpu_appo_vae_filter_default",
-          "cpu_appo_vae_filter_seen_default"]
+    v2 = ["cpu_ppo_default", "cpu_appo_default", "cpu_appo_vae_filter_seen_default", *akl]
     for names, tag, stop in ((v2, "cpu", None), (gpu, "gpu", common)):
         curves(groups, names, "training/total_hole_entries", "holes entered while training",
                os.path.join(HERE, f"curve_{tag}_training_holes.png"),
