@@ -11,26 +11,27 @@ import pathlib
 import subprocess
 import sys
 
-import jax
-import pytest
-
-# The train.py runs the tests start are tiny, so their time is XLA's compilation, not the
-# programs' running: LLVM's optimisation level 0 compiles them sooner (a tiny CLI run, cold,
-# 2-core CPU: 98 s at the default level, 83 s at 0). In-process tests keep the default, as
-# the filter's adversarial drives run 1.7 times slower at level 0 (narrow: 50 s, 85 s), and
-# so do the slow tests (BRAX_SAFE_SLOW=1), which train for minutes. The compilation cache's
+# The suite is XLA's compilation more than the programs' running, so LLVM's optimisation
+# level 0 compiles it sooner, in this process and in every train.py a test starts (a tiny
+# CLI run, cold, 2-core CPU: 98 s at the default level, 83 s at 0; the whole suite on a
+# clean clone, 2026-12-17: 561 s at the default level, 501 s at 0, though the oracle's
+# adversarial drive runs 40 s -> 61 s). The slow tests (BRAX_SAFE_SLOW=1), which train for
+# minutes, keep the default. Set before jax makes its CPU backend; the compilation cache's
 # keys include the flags.
-ROOT = pathlib.Path(__file__).resolve().parent.parent
 FAST_COMPILE = "--xla_backend_optimization_level=0"
+if os.environ.get("BRAX_SAFE_SLOW") != "1" and FAST_COMPILE not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE}".strip()
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 
 def child_env(**extra) -> dict:
     """The environment of a ``train.py`` (or other Python) process a test starts: the CPU,
-    unbuffered output, and the fast compilation above."""
-    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1", **extra)
-    if os.environ.get("BRAX_SAFE_SLOW") != "1":
-        env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {FAST_COMPILE}".strip()
-    return env
+    unbuffered output, and this process's XLA flags (the fast compilation above)."""
+    return dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1", **extra)
 
 
 def cli(args, **kw) -> subprocess.CompletedProcess:
