@@ -14,6 +14,9 @@ for kind in cold warm; do
   JAX_LOG_COMPILES=1 timeout "${LIMIT:-230}" python3 train.py --num_envs 2048 --seed $seed \
       --run_dir runs/gpu/default_$kind > "$out/$kind.log" 2>&1
   echo "$kind rc=$? process wall $(python3 -c "import time;print(round(time.time()-$s,1))") s" >> "$out/machine.txt"
+  # After each run, so that a call cut short still brings back the runs it finished.
+  find runs/gpu \( -name summary.json -o -name metrics.jsonl -o -name config.json \) -print0 \
+    | tar -czf "$out/runs.tar.gz" --null -T -
+  [ -n "${ONLY_COLD:-}" ] && break
 done
-find runs/gpu \( -name summary.json -o -name metrics.jsonl -o -name config.json \) -print0 | tar -czf "$out/runs.tar.gz" --null -T -
 cat "$out/machine.txt"
