@@ -331,6 +331,10 @@ class RunConfig:
             for k, v in values.items():
                 if isinstance(v, list):
                     values[k] = tuple(v)
+            if name == "ppo" and values and "learning_rate_schedule" not in values:
+                # Written before the schedule existed (2026-12-17): those runs had the
+                # constant rate, and a resume keeps it.
+                values["learning_rate_schedule"] = "none"
             parts[name] = section(**values)
         return cls(**parts)
 

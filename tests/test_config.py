@@ -21,6 +21,12 @@ def test_config_json_round_trip():
     assert C.RunConfig.from_json(json.loads(json.dumps(cfg.to_json()))) == cfg
     with pytest.raises(C.ConfigError, match="unknown setting"):
         C.RunConfig.from_json({"ppo": {"num_envz": 3}})
+    # A run saved before the learning-rate schedule existed had the constant rate, and its
+    # --resume keeps it; a new run gets the default.
+    old = cfg.to_json()
+    del old["ppo"]["learning_rate_schedule"]
+    assert C.RunConfig.from_json(old).ppo.learning_rate_schedule == "none"
+    assert cfg.ppo.learning_rate_schedule == "adaptive_kl"
 
 
 def test_library_defaults_are_the_cli_defaults():
