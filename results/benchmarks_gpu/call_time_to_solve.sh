@@ -3,6 +3,8 @@
 # compilation cache), then the same command with another seed, warm (the cache the first one
 # filled), each with JAX_LOG_COMPILES so the log says which programs compiled and when.
 # Run: bash results/benchmarks_gpu/call_time_to_solve.sh   (writes under $OUT)
+# Try on the CPU at a tiny size: TRAIN_FLAGS="<the tests' tiny flags>" OUT=/tmp/out bash ...
+# (TRAIN_FLAGS comes after train.py's flags, so it wins; ONLY_COLD=1 skips the warm run.)
 set -u
 out=${OUT:-/tmp/out}; mkdir -p "$out"
 { nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader
@@ -12,7 +14,7 @@ export JAX_COMPILATION_CACHE_DIR=/tmp/jax-cache-ttS PYTHONUNBUFFERED=1
 for kind in cold warm; do
   s=$(date +%s.%N); seed=0; [ "$kind" = warm ] && seed=1
   JAX_LOG_COMPILES=1 timeout "${LIMIT:-230}" python3 train.py --num_envs 2048 --seed $seed \
-      --run_dir runs/gpu/default_$kind > "$out/$kind.log" 2>&1
+      ${TRAIN_FLAGS:-} --run_dir runs/gpu/default_$kind > "$out/$kind.log" 2>&1
   echo "$kind rc=$? process wall $(python3 -c "import time;print(round(time.time()-$s,1))") s" >> "$out/machine.txt"
   # After each run, so that a call cut short still brings back the runs it finished.
   find runs/gpu \( -name summary.json -o -name metrics.jsonl -o -name config.json \) -print0 \
