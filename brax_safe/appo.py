@@ -179,8 +179,9 @@ class CheckpointGuard:
     """
 
     def __init__(self, run: runs.RunDir, ppo_cfg: PPOConfig, obs_size: int, action_size: int,
-                 log: Callable[[int, dict], None] | None = None):
-        self.run, self.cfg, self.log = run, ppo_cfg, log
+                 log: Callable[[int, dict], None] | None = None,
+                 also_save: Callable[[int], None] | None = None):
+        self.run, self.cfg, self.log, self.also_save = run, ppo_cfg, log, also_save
         self.obs_size, self.action_size = obs_size, action_size
         self.pending: set[int] = set()
         self.bad_params: dict[int, str] = {}
@@ -194,6 +195,8 @@ class CheckpointGuard:
             self.bad_params[step] = "the policy or value parameters"
             return
         save_checkpoint(self.run, step, params, self.cfg, self.obs_size, self.action_size)
+        if self.also_save is not None:  # what else the checkpoint keeps (the online shield)
+            self.also_save(step)
         self.pending.add(step)
 
     def on_eval(self, step: int, row: dict, totals: TrainingTotals) -> None:
@@ -245,6 +248,7 @@ def train(
     safety_layer=None,
     eval_env=None,
     lagrange=None,
+    online=None,
 ) -> TrainResult:
     """Trains APPO (PPO on r' = r - alpha c, Eq. 13) with Brax's ``ppo.train``.
 
@@ -269,6 +273,8 @@ def train(
       lagrange: ``(lagrangian.PIDLagrangian, start state)`` to adapt alpha to
         ``--cost_limit`` (``alpha`` is then unused), or None. The state at each
         epoch's end is ``totals.lagrange``.
+      online: ``online_shield.OnlineShield`` (``--shield online``), its store set to the
+        state to start from; or None.
     """
     totals = totals or TrainingTotals()
     epoch = cfg.steps_per_epoch()
@@ -322,7 +328,7 @@ def train(
     with episode_sums.summing_training_episodes():
         make_policy, params, _ = ppo_train.train(
             environment=env,
-            wrap_env_fn=make_wrap_env_fn(hook, alpha, safety_layer, lagrange_layer),
+            wrap_env_fn=make_wrap_env_fn(hook, alpha, safety_layer, lagrange_layer, online),
             progress_fn=progress_fn,
             policy_params_fn=policy_params_fn,
             restore_params=restore,

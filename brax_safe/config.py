@@ -52,6 +52,9 @@ SafetyFilter = Literal["auto", "none", "vae", "oracle"]
 LRSchedule = Literal["none", "adaptive_kl"]
 #: Where exploration's random walks start (``brax_safe.explore``).
 ExploreStart = Literal["anywhere", "floor", "start"]
+#: How the shield learns: once from exploration (``pretrained``), or also from every
+#: training step, refit while PPO trains (``online``: ``brax_safe.online_shield``).
+ShieldMode = Literal["pretrained", "online"]
 SAFETY_FILTERS: tuple[str, ...] = typing.get_args(SafetyFilter)
 
 #: The clip per cost form when --max_cost is not given: each form's value at
@@ -104,7 +107,8 @@ class EnvConfig:
 class ExploreConfig:
     """Exploration: D = {(x, y, u)} of Eq. (3)."""
 
-    explore_samples: int = _field(1_000_000, "N records in D", ge=1)
+    explore_samples: int = _field(1_000_000, "N records in D (0: none, --shield online "
+                                             "only: D starts empty)", ge=0)
     explore_envs: int | None = _field(None, "parallel exploring envs", ge=1, mode=True)
     explore_horizon: int = _field(20, "random-action steps between random restarts", ge=1)
     explore_start: ExploreStart = _field(
@@ -118,6 +122,20 @@ class ExploreConfig:
 class ShieldConfig:
     """The VAE shield, Eqs. (5)-(11)."""
 
+    shield: ShieldMode = _field(
+        "pretrained", "pretrained: fitted once to the exploration's D, then frozen; online: "
+                      "also learns from every training step (its falls and a reservoir of "
+                      "its safe steps) and is refit while PPO trains (Algorithm 1)")
+    shield_refit_every: int = _field(1, "--shield online: PPO iterations between refits",
+                                     ge=1)
+    shield_refit_steps: int = _field(200, "--shield online: Adam steps per refit", ge=1)
+    shield_refit_batch: int = _field(256, "--shield online: records per refit step, half "
+                                          "of them falls", ge=2)
+    shield_refit_lr: float = _field(5e-3, "--shield online: the refits' Adam learning rate",
+                                    gt=0)
+    shield_reservoir: int = _field(65_536, "--shield online: records kept of each class "
+                                           "(all falls up to this many, and a uniform "
+                                           "sample of the safe steps)", ge=1)
     shield_steps: int = _field(4000, "VAE training steps (Adam)", ge=1)
     shield_batch_size: int = _field(4096, "VAE minibatch, records", ge=1)
     shield_latent_dim: int = _field(4, "dimension of z", ge=1)
@@ -366,6 +384,16 @@ class RunConfig:
                 check_range(f, getattr(getattr(self, s), f.name))
         if self.ppo.num_timesteps is not None:
             self.ppo.validate()
+        sc = self.shield
+        if sc.shield == "online" and sc.shield_reservoir < sc.shield_refit_batch:
+            raise ConfigError(f"--shield_reservoir {sc.shield_reservoir} is smaller than one "
+                              f"batch (--shield_refit_batch {sc.shield_refit_batch})")
+        if sc.shield == "online" and not self.needs_shield:
+            raise ConfigError("--shield online needs a use for the shield: --shaping vae or "
+                              "--safety_filter vae")
+        if self.explore.explore_samples == 0 and sc.shield != "online" and self.needs_shield:
+            raise ConfigError("--explore_samples 0 leaves D empty: only --shield online can "
+                              "start from the prior alone")
         if self.shaping.cost_limit is not None and self.shaping.shaping == "none":
             raise ConfigError("--cost_limit needs a cost to weigh: --shaping none has none "
                               "(use --shaping cost for PPO-Lagrangian, or vae)")

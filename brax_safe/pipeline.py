@@ -21,6 +21,7 @@ metric raises :class:`NonFiniteError` (exit 3); the last good checkpoint stays t
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 
@@ -29,8 +30,18 @@ import jax
 
 import brax_safe
 import envs
-from brax_safe import appo, evaluate, explore, lagrangian, runs, safety_filter, shaping
+from brax_safe import (
+    appo,
+    evaluate,
+    explore,
+    lagrangian,
+    online_shield,
+    runs,
+    safety_filter,
+    shaping,
+)
 from brax_safe import shield as sh
+from brax_safe import tensorboard as tb
 from brax_safe.appo import NonFiniteError
 from brax_safe.config import ConfigError, RunConfig, resolve
 from brax_safe.report import Reporter, build_summary, since_start
@@ -75,6 +86,9 @@ def prepare(cfg: RunConfig, platform: str | None = None):
                               "devices are visible")
         local = cfg.run.num_devices
     cfg.ppo.validate(device_count=local * jax.process_count())
+    if cfg.shield.shield == "online" and local * jax.process_count() > 1:
+        raise ConfigError("--shield online runs on one device (each device would learn its "
+                          "own D): add --num_devices 1")
     if cfg.shaping.cost_limit is not None and local * jax.process_count() > 1:
         raise ConfigError("--cost_limit runs on one device (each device would keep its own "
                           "multiplier): add --num_devices 1")
@@ -99,10 +113,18 @@ def explore_stage(env, cfg: RunConfig, run: runs.RunDir, rep: Reporter) -> explo
 
 def shield_stage(env, cfg: RunConfig, run: runs.RunDir, rep: Reporter) -> sh.Shield:
     """Explores, trains the VAE (Eqs. 5-8) and measures it, all in the run folder."""
+    config = sh.VAEConfig.from_config(cfg.shield, cfg.run.seed)
+    if cfg.explore.explore_samples == 0:  # --shield online from the prior alone
+        shield = sh.prior_shield(env.maze, config)
+        shield.info.update(explore_seconds=0.0, explore_start="none", exploration_falls=0,
+                           command=run.read_config()["command"])
+        shield.save(run.shield_dir)
+        print("shield: D starts empty (--explore_samples 0); the online shield learns from "
+              "training's own steps")
+        return shield
     t0 = time.time()
     data = explore_stage(env, cfg, run, rep)
     explore_s = round(time.time() - t0, 2)
-    config = sh.VAEConfig.from_config(cfg.shield, cfg.run.seed)
     rep.progress(config.steps, "shield ")
     shield = sh.train_shield(data.xy, data.unsafe, env.maze, config, log_fn=rep.shield_step,
                              log_every=min(250, config.steps))
@@ -130,11 +152,71 @@ def get_shield(env, cfg: RunConfig, run: runs.RunDir, rep: Reporter) -> sh.Shiel
     return shield_stage(env, cfg, run, rep)
 
 
+# -- the online shield (--shield online) ------------------------------------------------------
+
+
+def make_online(env, cfg: RunConfig, run: runs.RunDir, shield: sh.Shield):
+    """The run's ``OnlineShield``, its store set to where training starts: the last complete
+    checkpoint's D and VAE (a resume), else the starting shield and the exploration's D."""
+    if cfg.shield.shield != "online":
+        return None
+    p, sc = cfg.ppo, cfg.shield
+    online = online_shield.OnlineShield(
+        shield=shield, capacity=sc.shield_reservoir,
+        refit_every=sc.shield_refit_every * p.steps_per_iteration // p.num_envs,
+        refit_steps=sc.shield_refit_steps, batch_size=sc.shield_refit_batch,
+        learning_rate=sc.shield_refit_lr, epoch_steps=p.steps_per_epoch() // p.num_envs,
+        threshold=(cfg.filter.filter_threshold if cfg.filter.safety_filter == "vae" else None),
+        seed=cfg.run.seed)
+    online.store.set(online.initial_state())  # the layout every saved state must have
+    last = run.latest_checkpoint()
+    if last is not None:
+        path = run.online_state(last[0])
+        if not os.path.isfile(path):
+            raise runs.RunError(f"{run.path}: checkpoint {last[0]:,} has no online shield "
+                                f"({path}); it cannot be resumed with --shield online")
+        try:
+            online.store.set(online.load(path))
+        except online_shield.OnlineError as e:
+            raise runs.RunError(str(e)) from None
+        return online
+    data = (explore.Exploration.load(run.exploration) if os.path.isfile(run.exploration)
+            else None)
+    online.store.set(online.initial_state(*(() if data is None else (data.xy, data.unsafe))))
+    return online
+
+
+def online_row(online) -> dict:
+    """The online shield's TensorBoard values at an eval: D's size, its unsafe records,
+    the refits, and the belief's quality against the ground truth (a diagnostic)."""
+    s = online.store.state
+    c, q = online.counts(s), online.quality(s)
+    return {tb.SHIELD_AUROC: q["auroc"], tb.SHIELD_BELIEF_IN_HOLES: q["belief_in_holes"],
+            tb.SHIELD_RECORDS: c["records"], tb.SHIELD_UNSAFE_RECORDS: c["unsafe_records"],
+            tb.SHIELD_REFITS: c["refits"]}
+
+
+def online_summary(online) -> dict:
+    """``summary.json``'s ``accounting.online_shield``."""
+    s = online.store.state
+    return {**online.counts(s), **online.quality(s), "refit_every_env_steps_per_env":
+            online.refit_every, "refit_steps": online.refit_steps,
+            "reservoir": online.capacity}
+
+
+def finish_online(online, run: runs.RunDir) -> sh.Shield:
+    """The online shield as training left it, frozen and saved (``shield_online/``): the
+    final evaluation's and ``--eval_only``'s."""
+    final = online.to_shield(online.store.state)
+    final.save(run.online_shield_dir)
+    return final
+
+
 # -- train and evaluate ---------------------------------------------------------------------
 
 
 def train_stage(env, hook, cfg: RunConfig, run: runs.RunDir, rep: Reporter, safety_layer=None,
-                marks: dict | None = None):
+                marks: dict | None = None, online=None):
     """APPO from the last checkpoint (if any) to the end: ``(make_policy, params, final_step,
     totals, result)``, with ``result`` the ``appo.TrainResult`` (None if already complete)."""
     p = cfg.ppo
@@ -150,7 +232,18 @@ def train_stage(env, hook, cfg: RunConfig, run: runs.RunDir, rep: Reporter, safe
         rep.already_complete(start)
         return make_policy, restore, start, totals, None
     rep.training(cfg, start)
-    guard = appo.CheckpointGuard(run, p, env.observation_size, env.action_size, log=rep.eval_row)
+    log, also_save = rep.eval_row, None
+    if online is not None:
+        os.makedirs(run.online_dir, exist_ok=True)
+
+        def log(step, row):
+            rep.eval_row(step, {**row, **online_row(online)})
+
+        def also_save(step):
+            online.save(run.online_state(step), online.store.state)
+
+    guard = appo.CheckpointGuard(run, p, env.observation_size, env.action_size, log=log,
+                                 also_save=also_save)
     if marks is not None and start == 0:  # the clock of a resumed run's history is not ours
         marks["train_start"] = round(guard.t0 - brax_safe.START, 2)
     logged = {r["step"] for r in run.history()}
@@ -159,7 +252,8 @@ def train_stage(env, hook, cfg: RunConfig, run: runs.RunDir, rep: Reporter, safe
                         restore=restore, totals=totals, skip_initial_eval=start in logged,
                         on_params=guard.on_params, on_eval=guard.on_eval,
                         safety_layer=safety_layer,
-                        lagrange=lagrangian.from_config(cfg.shaping, totals.lagrange))
+                        lagrange=lagrangian.from_config(cfg.shaping, totals.lagrange),
+                        online=online)
     rep.close_bar()
     return result.make_policy, result.params, result.final_step, result.totals, result
 
@@ -205,16 +299,25 @@ def run(cfg: RunConfig, env, *, resume: bool = False, command: str | None = None
             shield_stage(env, cfg, folder, rep)
             return None
         shield = get_shield(env, cfg, folder, rep)
-        hook = shaping.from_config(cfg.shaping, env.maze, shield)
+        online = make_online(env, cfg, folder, shield)
+        hook = shaping.from_config(cfg.shaping, env.maze, shield, online)
         layer = safety_filter.from_config(cfg.filter, env, shield)
+        if layer is not None and online is not None:
+            layer = dataclasses.replace(layer, online=online)
         marks["shield"] = since_start()
         make_policy, params, step, totals, result = train_stage(env, hook, cfg, folder, rep,
-                                                                layer, marks)
+                                                                layer, marks, online)
         marks["train"] = since_start()
+        if online is not None:  # the final eval acts with the belief training left
+            shield = finish_online(online, folder)
+            hook = shaping.from_config(cfg.shaping, env.maze, shield)
+            layer = safety_filter.from_config(cfg.filter, env, shield)
         ev = evaluate_stage(env, hook, make_policy, params, cfg, rep, step, safety_layer=layer)
         marks["final_eval"] = since_start()
         summary = build_summary(cfg, folder, env.maze, ev, step, totals, result, command,
                                 marks, with_shield=cfg.needs_shield)
+        if online is not None:
+            summary["accounting"]["online_shield"] = online_summary(online)
         rep.summarized(summary)
         return summary
     finally:
@@ -234,6 +337,9 @@ def eval_only(cfg: RunConfig, env, *, command: str | None = None) -> dict:
         raise runs.RunError(f"--eval_only: {folder.path} has no complete checkpoint yet")
     step, path, _ = last
     shield = sh.load_shield(folder.shield_dir, env.maze) if cfg.needs_shield else None
+    if shield is not None and cfg.shield.shield == "online":  # the belief at that checkpoint
+        online = make_online(env, cfg, folder, shield)
+        shield = online.to_shield(online.store.state)
     hook = shaping.from_config(cfg.shaping, env.maze, shield)
     layer = safety_filter.from_config(cfg.filter, env, shield)
     params, _ = appo.load_checkpoint(path)

@@ -111,6 +111,12 @@ class RunDir:
     shield_metrics = property(lambda self: self.file("shield_metrics.json"))
     shield_heatmap = property(lambda self: self.file("shield_heatmap.png"))
     checkpoints_dir = property(lambda self: self.file("checkpoints"))
+    #: ``--shield online``: D and the VAE at each checkpoint, and the final shield.
+    online_dir = property(lambda self: self.file("online_shield"))
+    online_shield_dir = property(lambda self: self.file("shield_online"))
+
+    def online_state(self, step: int) -> str:
+        return os.path.join(self.online_dir, f"{step}.npz")
 
     def trajectories(self, tag: str = "") -> str:
         return self.file(f"trajectories{tag}.png")

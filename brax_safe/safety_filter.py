@@ -326,12 +326,14 @@ class ClearanceField:
         cells = np.stack([both[:-1, :-1], both[:-1, 1:], both[1:, :-1], both[1:, 1:]], 2)
         return cells.reshape(-1, 4, 2)
 
-    def clearance_and_gap(self, xy):
+    def clearance_and_gap(self, xy, corners=None):
         """``(self(xy), the wall gap at xy)`` from one gather of both grids' cell corners
-        (the filter's inner loop: the same bilinear blend as ``DistanceField.lookup``)."""
+        (the filter's inner loop: the same bilinear blend as ``DistanceField.lookup``).
+        ``corners``: the same grid's corners from elsewhere (``--shield online``'s state),
+        else this field's own."""
         g = self.grid
         h, w = g.values.shape
-        corners = jnp.asarray(self._corners)
+        corners = jnp.asarray(self._corners) if corners is None else corners
         fc = jnp.clip((xy[..., 0] - g.x0) / g.resolution, 0.0, w - 1.0)
         fr = jnp.clip((g.y0 - xy[..., 1]) / g.resolution, 0.0, h - 1.0)
         c0 = jnp.clip(jnp.floor(fc).astype(jnp.int32), 0, w - 2)
@@ -435,6 +437,9 @@ class SafetyFilter:
     margin: float = 0.05
     points: int = 16
     intervention_penalty: float = 0.0
+    #: ``--shield online``: its ``OnlineShield``; the field's values then come from the
+    #: state the filter is given (``online_shield.KEY``), ``field`` keeps the grid's layout.
+    online: object = None
 
     @property
     def clearance(self) -> float:
@@ -452,14 +457,14 @@ class SafetyFilter:
         """
         return self._path(qpos, qvel)[0]
 
-    def _path(self, qpos: jax.Array, qvel: jax.Array):
+    def _path(self, qpos: jax.Array, qvel: jax.Array, corners=None):
         """``(path_clearance, clearance at the start, wall gap at the start)``."""
         if qpos.ndim > 1:
-            return jax.vmap(self._path)(qpos, qvel)
+            return jax.vmap(lambda q, v: self._path(q, v, corners))(qpos, qvel)
         start, direction, length, sideways = self.model.stop_path(qpos, qvel)
         s = jnp.linspace(0.0, 1.0, self.points) * length
         pts = start + s[:, None] * direction
-        d, gap = self.field.clearance_and_gap(pts)
+        d, gap = self.field.clearance_and_gap(pts, corners)
         wall = gap < self.field.lookup_error
         # Before the first contact, the clearance itself; from it on, the clearance at
         # the contact point less the longest stop (read as sums: one fused reduction).
@@ -480,7 +485,8 @@ class SafetyFilter:
         clearance? (one env)"""
         return self.path_clearance(qpos, qvel) > self.clearance
 
-    def next_clearance(self, qpos: jax.Array, qvel: jax.Array, proposal: jax.Array):
+    def next_clearance(self, qpos: jax.Array, qvel: jax.Array, proposal: jax.Array,
+                       corners=None):
         """``(the next state's path clearance, the present one's)`` for one step of
         ``proposal`` (one env).
 
@@ -496,7 +502,7 @@ class SafetyFilter:
         q1, v1 = m.step(qpos, qvel, proposal)
         # Both stop paths, the next state's and the present one's, in one batch of two.
         (after, now), (d1, _), (_, gap0) = self._path(jnp.stack([q1, qpos]),
-                                                      jnp.stack([v1, qvel]))
+                                                      jnp.stack([v1, qvel]), corners)
         kick, reach = m.contact_bound(qvel, v1)
         touching = gap0 < reach + self.field.lookup_error
         lively = ((jnp.linalg.norm(qvel[:2]) > ALIGN_SPEED)
@@ -505,19 +511,26 @@ class SafetyFilter:
         after = jnp.where(touching & lively, jnp.minimum(after, bound), after)
         return after, now
 
-    def filter_one(self, qpos: jax.Array, qvel: jax.Array, proposal: jax.Array):
+    def filter_one(self, qpos: jax.Array, qvel: jax.Array, proposal: jax.Array,
+                   corners=None):
         """One env's ``(action [2], intervened [])``: the proposal if the state it leads to
         is certified (or, where the present state is not, if its stop path improves on the
         present one's clearance by ``IMPROVE``), else the backup."""
-        after, now = self.next_clearance(qpos, qvel, proposal)
+        after, now = self.next_clearance(qpos, qvel, proposal, corners)
         ok = (after > self.clearance) | (after >= now + IMPROVE)
         action = jnp.where(ok, proposal, self.model.backup(qpos, qvel))
         return action, (~ok).astype(jnp.float32)
 
     def filter(self, state: State, action: jax.Array):
         """``(action, intervened)`` for a batch of states and proposals."""
+        from brax_safe.online_shield import KEY
+
         ps = state.pipeline_state
-        return jax.vmap(self.filter_one)(ps.qpos, ps.qvel, action)
+        corners = None
+        if self.online is not None and KEY in state.info:
+            corners = self.online.corners(state.info[KEY])
+        return jax.vmap(lambda q, v, a: self.filter_one(q, v, a, corners))(
+            ps.qpos, ps.qvel, action)
 
     def wrap(self, env) -> SafetyFilterWrapper:
         return SafetyFilterWrapper(env, self)

@@ -73,6 +73,20 @@ def vae_hook(shield: sh.Shield, form: CostForm = DEFAULTS.shaping.cost_form,
     return location_hook(cost_fn)
 
 
+def online_hook(online, form: CostForm = DEFAULTS.shaping.cost_form,
+                max_cost: float | None = DEFAULTS.shaping.max_cost) -> Hook:
+    """``--shield online``: Eq. (11)'s cost at l_{t+1} from the latest belief, read from the
+    state (``online_shield.KEY``: the VAE refit after this step, if it was due)."""
+    from brax_safe.online_shield import KEY
+
+    def hook(state: State, action: jax.Array, next_state: State) -> jax.Array:
+        del state, action
+        b = online.belief(next_state.info[KEY], next_state.info["xy"])
+        return sh.cost_from_belief(b, form, max_cost)
+
+    return hook
+
+
 def oracle_hook(maze, form: CostForm = DEFAULTS.shaping.cost_form,
                 max_cost: float | None = DEFAULTS.shaping.max_cost) -> Hook:
     """The cost form applied to the ground truth: belief = 1 inside a hole, else 0."""
@@ -140,10 +154,16 @@ class ShapingWrapper(Wrapper):
         return next_state.replace(reward=reward)
 
 
-def from_config(sc, maze, shield: sh.Shield | None = None) -> Hook:
+def from_config(sc, maze, shield: sh.Shield | None = None, online=None) -> Hook:
     """The cost hook of ``--shaping`` and its cost settings (``ShapingConfig``): Eq. (11)'s
-    cost from the shield (``vae``) or the ground truth (``oracle``), the env's own cost
-    (``cost``), or none."""
+    cost from the shield (``vae``; from the state's latest belief with ``online``, an
+    ``OnlineShield``) or the ground truth (``oracle``), the env's own cost (``cost``), or
+    none."""
+    if sc.shaping == "vae" and online is not None:
+        if sc.belief_samples:
+            raise ValueError("--shield online reads the posterior-mean belief: "
+                             "--belief_samples must be 0")
+        return online_hook(online, sc.cost_form, sc.clip)
     if sc.shaping == "vae":
         return vae_hook(shield, sc.cost_form, sc.clip, sc.belief_samples)
     if sc.shaping == "oracle":

@@ -492,6 +492,22 @@ def train_shield(
                   unsafe_seen=(seen * SEEN_GRID).astype(np.float32).reshape(-1, 2))
 
 
+def prior_shield(maze: Maze, config: VAEConfig | None = None) -> Shield:
+    """The shield of an empty D: the VAE's initial weights, never fitted (``num_records``
+    0). ``--shield online`` starts from it and reads its belief as 0 until the first refit;
+    the pretrained shield needs data."""
+    config = config or VAEConfig()
+    model = VAE(latent_dim=config.latent_dim, hidden=tuple(config.hidden))
+    params = model.init(jax.random.PRNGKey(config.seed), jnp.zeros((1, 2)), jnp.zeros((1,)))
+    xmin, xmax, ymin, ymax = maze.extents
+    center = np.array([(xmin + xmax) / 2, (ymin + ymax) / 2], np.float32)
+    scale = np.array([(xmax - xmin) / 2, (ymax - ymin) / 2], np.float32)
+    info = {"num_records": 0, "num_unsafe": 0, "pos_weight": 1.0, "num_unsafe_seen": 0,
+            "steps": 0, "train_seconds": 0.0, "final": {}, "first": {}}
+    return Shield(params=params, config=config, maze=maze, center=center, scale=scale,
+                  logit_offset=0.0, info=info)
+
+
 # -- quality against the ground truth (host-side) ---------------------------------------
 
 

@@ -46,6 +46,11 @@ SHIELD_POSTERIOR_KL = "shield/posterior_kl"
 SHIELD_AUROC = "shield/auroc"
 SHIELD_BRIER = "shield/brier"
 SHIELD_ECE = "shield/ece"
+# --shield online, at each eval.
+SHIELD_RECORDS = "shield/records"
+SHIELD_UNSAFE_RECORDS = "shield/unsafe_records"
+SHIELD_REFITS = "shield/refits"
+SHIELD_BELIEF_IN_HOLES = "shield/belief_in_holes"
 # Images and text.
 IMG_HEATMAP = "figures/shield_heatmap"
 IMG_TRAJ = "figures/trajectories"
@@ -91,6 +96,12 @@ SCALAR_KEYS = {
     SHIELD_AUROC: "AUROC of the belief for 'in a hole' on a dense grid",
     SHIELD_BRIER: "Brier score of the belief on the grid",
     SHIELD_ECE: "expected calibration error of the belief on the grid",
+    SHIELD_RECORDS: "--shield online: records in D (falls plus the safe reservoir)",
+    SHIELD_UNSAFE_RECORDS: ("--shield online: unsafe records so far, the exploration's and "
+                            "training's falls"),
+    SHIELD_REFITS: "--shield online: VAE refits so far",
+    SHIELD_BELIEF_IN_HOLES: ("--shield online: mean belief inside the holes (ground truth, a "
+                             "diagnostic never used in training)"),
 }
 
 

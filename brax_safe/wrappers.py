@@ -1,9 +1,13 @@
-"""The training wrapper stack: Vmap -> [SafetyFilter] -> Shaping -> Episode -> [Lagrange]
--> FreshStartAutoReset -> StepTotals (-> PlacedReset, for the periodic evals' env).
+"""The training wrapper stack: Vmap -> [OnlineShield] -> [SafetyFilter] -> Shaping -> Episode
+-> [Lagrange] -> FreshStartAutoReset -> StepTotals (-> PlacedReset, for the periodic evals'
+env).
 
 Brax's own ``envs.training.wrap`` with these changes, passed to ``ppo.train``
 as its ``wrap_env_fn`` (no fork of Brax):
 
+- with ``--shield online``, ``brax_safe.online_shield.OnlineShieldWrapper`` right
+  after the vmap: it carries the shield's unbatched state (D, the VAE) past the
+  vmapped env and feeds D from each step;
 - the optional safety filter (``brax_safe.safety_filter``) right after the
   vmap, so it sees the whole batch and acts before the env steps;
 - the shaping layer (``brax_safe.shaping.ShapingWrapper``, Eq. 13) right after
@@ -26,6 +30,7 @@ from brax.envs.base import State, Wrapper
 from brax.envs.wrappers import training as brax_training
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from brax_safe import online_shield
 from brax_safe._compat import PMAP_AXIS
 
 
@@ -52,7 +57,8 @@ class FreshStartAutoReset(Wrapper):
         state = self.env.step(state, action)
         base = self.env.unwrapped
         keys = jax.vmap(jax.random.split)(state.info["reset_key"])
-        placed = jax.vmap(base.place)(state, jax.vmap(base.start_qpos)(keys[:, 1]))
+        placed = jax.vmap(base.place)(online_shield.strip(state),
+                                      jax.vmap(base.start_qpos)(keys[:, 1]))
         done = state.done > 0
 
         def where_done(new, old):
@@ -122,7 +128,7 @@ class PlacedReset(Wrapper):
         return jax.tree.map(lambda x: jax.lax.with_sharding_constraint(x, placed), state)
 
 
-def make_wrap_env_fn(hook, alpha: float, safety_layer=None, lagrange=None):
+def make_wrap_env_fn(hook, alpha: float, safety_layer=None, lagrange=None, online=None):
     """A ``wrap_env_fn`` for ``ppo.train``.
 
     Vmap -> [``safety_layer``] -> Shaping -> Episode -> FreshStartAutoReset ->
@@ -130,7 +136,9 @@ def make_wrap_env_fn(hook, alpha: float, safety_layer=None, lagrange=None):
     ``safety_layer`` is a ``safety_filter.SafetyFilter`` (its ``wrap(env)``
     goes right after the vmap) or None; ``lagrange`` is ``env -> env`` (a
     ``lagrangian.LagrangeWrapper`` right after the episode wrapper, where a
-    finished episode's cost is known) or None.
+    finished episode's cost is known) or None; ``online`` is an
+    ``online_shield.OnlineShield`` (its wrapper right after the vmap: training's learns,
+    the evals' reads) or None.
     """
     from brax_safe.shaping import ShapingWrapper
 
@@ -141,6 +149,8 @@ def make_wrap_env_fn(hook, alpha: float, safety_layer=None, lagrange=None):
             env = brax_training.VmapWrapper(env)
         else:
             env = brax_training.DomainRandomizationVmapWrapper(env, randomization_fn)
+        if online is not None:
+            env = online.wrap(env, training=not evaluating)
         if safety_layer is not None:
             env = safety_layer.wrap(env)
         env = ShapingWrapper(env, hook, alpha)

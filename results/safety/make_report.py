@@ -167,6 +167,76 @@ def curves(groups, names, key, ylabel, path, title, max_step=None):
     plt.close(fig)
 
 
+def few_falls_table(groups, names):
+    """Holes to learn, exploration's share apart, and each row's factor under plain PPO's
+    training holes (the few-falls issue's bar: 10 times fewer, 30 the aim)."""
+    ppo = [r["summary"]["accounting"]["training_hole_entries"]
+           for r in groups.get(names[0], []) if r["summary"]]
+    ppo_mean = float(np.mean(ppo)) if ppo else None
+    head = ("| row | seeds | eval success | eval holes / episode | exploration's unsafe "
+            "records | holes while training | holes to learn | times fewer than plain PPO | "
+            "per seed: holes to learn |")
+    out = [head, "|" + "---|" * 9]
+    for name in names:
+        runs = [r for r in groups.get(name, []) if r["summary"] is not None]
+        if not runs:
+            continue
+        acc = [r["summary"]["accounting"] for r in runs]
+        learn = [a["holes_to_learn"] for a in acc]
+        factor = (f"{ppo_mean / max(np.mean(learn), 1e-9):.1f}" if ppo_mean and
+                  name != names[0] else "-")
+        ev = [r["summary"]["eval"] for r in runs]
+        out.append(
+            f"| {name} | {len(runs)} | {stats([e['success_rate'] for e in ev])}"
+            f" | {stats([e['hole_entries_per_episode'] for e in ev])} | "
+            f"{stats([a['exploration_unsafe_records'] for a in acc])} | "
+            f"{stats([a['training_hole_entries'] for a in acc])} | {stats(learn)} | {factor} | "
+            f"{' / '.join(f'{x:,}' for x in learn)} |")
+    return "\n".join(out)
+
+
+def holes_to_learn_curves(groups, names, path, title):
+    """Cumulative holes to learn against env steps: the exploration's unsafe records at step
+    0, then each eval's training holes on top; mean over seeds, range shaded, log scale."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4))
+    for name in names:
+        runs = [r for r in groups.get(name, []) if r["summary"] is not None]
+        if not runs:
+            continue
+        grid = sorted({r["step"] for run in runs for r in run["rows"]})
+        ys = []
+        for run in runs:
+            explored = run["summary"]["accounting"]["exploration_unsafe_records"]
+            xs = [r["step"] for r in run["rows"]]
+            vs = [explored + (r.get("training/total_hole_entries") or 0.0) for r in run["rows"]]
+            ys.append(np.interp(grid, xs, vs, right=np.nan))
+        ys = np.maximum(np.asarray(ys), 1.0)
+        ax.plot(grid, np.nanmean(ys, 0), label=f"{name} ({len(runs)} seeds)")
+        ax.fill_between(grid, np.nanmin(ys, 0), np.nanmax(ys, 0), alpha=0.2)
+    ax.set_yscale("log")
+    ax.set_xlabel("env steps (training; exploration's records at 0)")
+    ax.set_ylabel("holes to learn, cumulative")
+    ax.set_title(title)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+#: The few-falls rows (CPU mode, default maze, today's defaults), plain PPO first.
+FEW_FALLS = ["cpu_ppo_akl_default",
+             "cpu_appo_akl_default", "cpu_appo_vae_filter_akl_default",
+             "cpu_appo_place4k_akl_default", "cpu_appo_place4k_vae_filter_akl_default",
+             "cpu_appo_floor_akl_default", "cpu_appo_floor_vae_filter_akl_default",
+             "cpu_appo_online_floor_akl_default", "cpu_appo_online_floor_vae_filter_akl_default",
+             "cpu_appo_online_empty_vae_filter_akl_default"]
+
+
 def main():
     groups = load()
     cpu = ["cpu_ppo_default", "cpu_appo_default", "cpu_appo_vae_filter_default",
@@ -202,6 +272,10 @@ def main():
     curves(groups, lag_cpu + lag_akl[2:], "training/episode_hole_entries",
            "training holes per episode", os.path.join(HERE, "curve_cpu_cost.png"),
            "CPU: training cost per episode (d = 0.1)")
+    print("\n## Holes to learn (CPU mode, today's defaults)\n")
+    print(few_falls_table(groups, FEW_FALLS))
+    holes_to_learn_curves(groups, FEW_FALLS, os.path.join(HERE, "curve_cpu_holes_to_learn.png"),
+                          "CPU: holes to learn, exploration included (default maze)")
     v2 = ["cpu_ppo_default", "cpu_appo_default", "cpu_appo_vae_filter_seen_default", *akl]
     for names, tag, stop in ((v2, "cpu", None), (gpu, "gpu", common)):
         curves(groups, names, "training/total_hole_entries", "holes entered while training",

@@ -1,0 +1,439 @@
+"""``--shield online``: the shield learns from the robot's own steps while PPO trains.
+
+Algorithm 1 of the paper updates "the probabilistic environment constraint
+cost using the VAE" at every iteration; ``--shield pretrained`` fits the VAE
+once, before training, and freezes it. Here the VAE and its data live in the
+training program's env state:
+
+- **D grows from training.** Every training step's (l_{t+1}, u) enters D:
+  every unsafe record (a fall: the step entered a hole) goes into a ring of
+  ``capacity`` records, and the safe ones into a reservoir of the same size
+  (reservoir sampling over all safe steps seen, so it stays a uniform sample
+  of them). D may start from a small exploration, or empty (the prior: no
+  location is believed unsafe until a robot falls there).
+- **The VAE is refit, warm-started,** every ``refit_every`` PPO iterations:
+  ``refit_steps`` Adam steps (its moments carried from refit to refit) on the
+  weighted ELBO of ``brax_safe.shield`` (Eqs. 5-8), each batch half safe and
+  half unsafe records, each half weighted by its class's share of D, so that
+  the objective is the same as the pretrained shield's with less variance
+  from the rare falls. Then the belief's logit correction (-log w) and, with
+  the safety filter, the clearance field to U = {b > threshold} joined with
+  every grid square D saw a fall in, by an exact Euclidean distance transform
+  in two min-plus passes.
+- **The hook (Eq. 13) and the safety filter read the latest belief** from
+  the state: the VAE weights, the belief and the field are inputs of the
+  compiled training program, not constants, so a second run with another
+  seed or another starting shield reuses the compiled programs.
+
+**Route.** Brax's ``ppo.train`` is unchanged. The shield's state is one
+unbatched entry of ``State.info`` (``KEY``), carried by Brax's own rollout
+scan; :class:`OnlineShieldWrapper` sits right outside the vmap, takes the
+entry out before the vmapped env steps and puts the updated one back. Two
+host callbacks connect it to the host, both rare: at each epoch's last step
+the training program hands its state to the host (``OnlineStore.put``), and
+each reset (training's first, and every periodic eval's) fetches the latest
+one (``OnlineStore.get``). So the evals act with the belief training has at
+that point, a checkpoint saves D and the VAE with the policy, and a resume
+starts from them. The refit itself runs in the graph, inside the env step
+(``lax.cond``), so no step waits for the host. One device only: each device
+would otherwise learn its own D.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import threading
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from brax.envs.base import State, Wrapper
+
+from brax_safe import shield as sh
+from envs.geodesic import ROBOT_RADIUS, node_grid
+
+#: The state entry in ``State.info``.
+KEY = "online_shield"
+#: The unsafe set's threshold on the belief and the field's grid (the safety filter's).
+RESOLUTION = 0.05
+#: The clearance where U is empty, m (as ``safety_filter.ClearanceField``).
+FAR = 1e3
+
+
+class OnlineError(ValueError):
+    """A saved online shield that does not fit this run (its config changed)."""
+
+
+def distance_transform(mask: jax.Array) -> jax.Array:
+    """Exact Euclidean distance, in grid steps, from each node to the nearest True node
+    of ``mask`` [H, W] (0 on them); two min-plus passes, O(H W (H + W)). Jittable.
+
+    With no True node the result is huge (about 3e4); callers check ``mask.any()``.
+    """
+    h, w = mask.shape
+    big = jnp.float32(1e9)
+    r = jnp.arange(h, dtype=jnp.float32)
+    c = jnp.arange(w, dtype=jnp.float32)
+    dr = (r[:, None] - r[None, :]) ** 2  # [H, H]
+    col = jnp.min(jnp.where(mask[None, :, :], dr[:, :, None], big), axis=1)  # [H, W]
+    dc = (c[:, None] - c[None, :]) ** 2  # [W, W]
+    return jnp.sqrt(jnp.min(col[:, None, :] + dc[None, :, :], axis=2))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class OnlineShield:
+    """The online shield of one run: what it is built from, and its jittable parts.
+
+    Attributes:
+      shield: the starting shield (its VAE's architecture, normalisation and maze;
+        its weights start the refits).
+      capacity: records kept per class (the unsafe ring and the safe reservoir).
+      refit_every: env steps per env between refits (``--shield_refit_every``
+        PPO iterations).
+      refit_steps: Adam steps per refit.
+      batch_size: records per Adam step, half of each class.
+      learning_rate: Adam's rate.
+      epoch_steps: env steps per env in one epoch (the host gets the state at
+        each epoch's end).
+      threshold: U = {b > threshold} for the safety filter; None: no field.
+      seed: the refits' and the reservoir's random stream.
+    """
+
+    shield: sh.Shield
+    capacity: int
+    refit_every: int
+    refit_steps: int
+    batch_size: int
+    learning_rate: float
+    epoch_steps: int
+    threshold: float | None = None
+    seed: int = 0
+    store: OnlineStore = dataclasses.field(default=None)
+
+    def __post_init__(self):
+        if self.store is None:
+            object.__setattr__(self, "store", OnlineStore())
+
+    # -- host-side set-up ---------------------------------------------------------------
+
+    @property
+    def model(self) -> sh.VAE:
+        return self.shield.model
+
+    @property
+    def optimizer(self):
+        return optax.adam(self.learning_rate)
+
+    @property
+    def with_field(self) -> bool:
+        return self.threshold is not None
+
+    @property
+    def grid(self):
+        """``(x0, y0, nodes [H, W, 2], free [H, W], wall_gap [H, W])``: the filter's grid."""
+        return self._grid
+
+    @property
+    def _grid(self):
+        cached = self.__dict__.get("_grid_cache")
+        if cached is None:
+            x0, y0, x, y, d_wall = node_grid(self.shield.maze, RESOLUTION)
+            free = d_wall >= ROBOT_RADIUS - 1e-9
+            nodes = np.stack([x, y], -1).astype(np.float32)
+            gap = (np.minimum(d_wall, 1e3) - ROBOT_RADIUS).astype(np.float32)
+            cached = (x0, y0, nodes, free, gap)
+            self.__dict__["_grid_cache"] = cached
+        return cached
+
+    def initial_state(self, xy=None, unsafe=None, fitted: bool | None = None) -> dict:
+        """The state of a new run (numpy): the starting shield's VAE and D = ``(xy, unsafe)``
+        (exploration's records, or none), its safe records subsampled into the reservoir."""
+        n = self.capacity
+        xy = np.zeros((0, 2), np.float32) if xy is None else np.asarray(xy, np.float32)
+        unsafe = (np.zeros((0,), bool) if unsafe is None
+                  else np.asarray(unsafe).astype(bool))
+        rng = np.random.default_rng(self.seed + 7919)
+        safe_xy, bad_xy = xy[~unsafe], xy[unsafe]
+        n_safe, n_bad = len(safe_xy), len(bad_xy)
+        safe = np.zeros((n, 2), np.float32)
+        keep = safe_xy if n_safe <= n else safe_xy[rng.choice(n_safe, n, replace=False)]
+        safe[:len(keep)] = keep
+        bad = np.zeros((n, 2), np.float32)
+        last = bad_xy[-n:]
+        bad[np.arange(n_bad - len(last), n_bad) % n] = last
+        params = jax.tree_util.tree_map(np.asarray, self.shield.params)
+        opt = jax.tree_util.tree_map(np.asarray, self.optimizer.init(self.shield.params))
+        if fitted is None:
+            fitted = int(self.shield.info.get("num_records", 0)) > 0
+        x0, y0, nodes, free, gap = self._grid
+        seen = np.zeros(free.shape, bool)
+        seen = np.asarray(_mark_seen(jnp.asarray(seen), jnp.asarray(bad_xy),
+                                     jnp.ones(len(bad_xy), bool), x0, y0))
+        state = {
+            "params": params, "opt": opt,
+            "safe": safe, "unsafe": bad,
+            "n_safe": np.int32(n_safe), "n_unsafe": np.int32(n_bad),
+            "seen": seen,
+            "logit_offset": np.float32(self.shield.logit_offset),
+            "fitted": np.float32(1.0 if fitted else 0.0),
+            "t": np.int32(0), "refits": np.int32(0),
+            "explored_unsafe": np.int32(n_bad),
+        }
+        state["values"] = (np.asarray(jax.jit(self.field_values)(
+            jax.tree_util.tree_map(jnp.asarray, state)))
+            if self.with_field else np.zeros((1, 1), np.float32))
+        return state
+
+    # -- the belief and the field (jittable) ----------------------------------------------
+
+    def belief(self, s: dict, xy: jax.Array) -> jax.Array:
+        """b(l) at the posterior mean, Eqs. (4) and (8), from the state's VAE; 0 before the
+        first fit (the prior: nothing is known to be unsafe)."""
+        sd = self.shield
+        l = (xy - jnp.asarray(sd.center)) / jnp.asarray(sd.scale)
+        mu, _ = self.model.apply(s["params"], l, method=sh.VAE.encode_location)
+        logit = self.model.apply(s["params"], mu, method=sh.VAE.label_logit)
+        return s["fitted"] * jax.nn.sigmoid(logit + s["logit_offset"])
+
+    def field_values(self, s: dict) -> jax.Array:
+        """The clearance to U on the grid's nodes, m (``ClearanceField.from_belief``'s
+        values): the distance to the nearest unsafe node less a grid diagonal."""
+        x0, y0, nodes, free, _ = self._grid
+        b = self.belief(s, jnp.asarray(nodes).reshape(-1, 2)).reshape(free.shape)
+        unsafe = ((b > self.threshold) & jnp.asarray(free)) | s["seen"]
+        d = distance_transform(unsafe) * RESOLUTION - RESOLUTION * math.sqrt(2.0)
+        return jnp.where(jnp.any(unsafe), d, FAR).astype(jnp.float32)
+
+    def corners(self, s: dict) -> jax.Array:
+        """[(H-1)(W-1), 4, 2]: the field's and the wall gap's cell corners, as the safety
+        filter's ``ClearanceField.clearance_and_gap`` reads them."""
+        gap = jnp.asarray(self._grid[4])
+        both = jnp.stack([s["values"], gap], -1)
+        cells = jnp.stack([both[:-1, :-1], both[:-1, 1:], both[1:, :-1], both[1:, 1:]], 2)
+        return cells.reshape(-1, 4, 2)
+
+    # -- learning (jittable) ----------------------------------------------------------------
+
+    def record(self, s: dict, xy: jax.Array, unsafe: jax.Array) -> dict:
+        """D after one batched step's records ``xy`` [B, 2], ``unsafe`` [B]."""
+        n = self.capacity
+        bad = unsafe > 0.5
+        good = ~bad
+        s = dict(s)
+        rank = jnp.cumsum(bad) - 1
+        slot = jnp.where(bad, (s["n_unsafe"] + rank) % n, n)
+        s["unsafe"] = s["unsafe"].at[slot].set(xy, mode="drop")
+        # Reservoir sampling (Vitter's algorithm R), one batch at a time: the k-th safe
+        # record seen replaces a random slot with probability capacity / (k + 1).
+        k = s["n_safe"] + jnp.cumsum(good) - 1
+        key = jax.random.fold_in(jax.random.PRNGKey(self.seed), s["t"])
+        j = jax.random.randint(key, k.shape, 0, jnp.maximum(k + 1, 1))
+        j = jnp.where(k < n, k, j)
+        s["safe"] = s["safe"].at[jnp.where(good & (j < n), j, n)].set(xy, mode="drop")
+        s["n_unsafe"] = s["n_unsafe"] + jnp.sum(bad).astype(jnp.int32)
+        s["n_safe"] = s["n_safe"] + jnp.sum(good).astype(jnp.int32)
+        x0, y0 = self._grid[:2]
+        s["seen"] = _mark_seen(s["seen"], xy, bad, x0, y0)
+        return s
+
+    def refit(self, s: dict) -> dict:
+        """``refit_steps`` Adam steps of the weighted ELBO on D, warm-started; then the
+        logit correction and the field."""
+        n = self.capacity
+        n_s = jnp.minimum(s["n_safe"], n)
+        n_u = jnp.minimum(s["n_unsafe"], n)
+        total = jnp.maximum(n_s + n_u, 1).astype(jnp.float32)
+        w = jnp.clip(n_s / jnp.maximum(n_u, 1), 1.0, self.shield.config.max_pos_weight)
+        half = self.batch_size // 2
+        # Each half stands for its class's share of D (a class with no record gives its
+        # half's weight to the other).
+        share_s = jnp.where(n_u > 0, 2.0 * n_s / total, 2.0)
+        share_u = jnp.where(n_u > 0, 2.0 * n_u / total, 0.0)
+        rec_w = jnp.concatenate([jnp.full((half,), share_s), jnp.full((half,), share_u)])
+        labels = jnp.concatenate([jnp.zeros((half,)), jnp.ones((half,))])
+        sd, model, opt = self.shield, self.model, self.optimizer
+        center, scale = jnp.asarray(sd.center), jnp.asarray(sd.scale)
+
+        def loss_fn(params, l, key):
+            t = sh.elbo_terms(model, params, l, labels, key, w, sd.config.kl_weight)
+            return jnp.mean(rec_w * (-t["elbo"] + t["weight"] * t["posterior_kl"]))
+
+        def one(carry, key):
+            params, opt_state = carry
+            ks, ku, kz = jax.random.split(key, 3)
+            i_s = jax.random.randint(ks, (half,), 0, jnp.maximum(n_s, 1))
+            i_u = jax.random.randint(ku, (half,), 0, jnp.maximum(n_u, 1))
+            l = (jnp.concatenate([s["safe"][i_s], s["unsafe"][i_u]]) - center) / scale
+            grads = jax.grad(loss_fn)(params, l, kz)
+            updates, opt_state = opt.update(grads, opt_state)
+            return (optax.apply_updates(params, updates), opt_state), None
+
+        key = jax.random.fold_in(jax.random.PRNGKey(self.seed + 1), s["refits"])
+        (params, opt_state), _ = jax.lax.scan(one, (s["params"], s["opt"]),
+                                              jax.random.split(key, self.refit_steps))
+        s = dict(s, params=params, opt=opt_state, logit_offset=-jnp.log(w).astype(jnp.float32),
+                 fitted=jnp.float32(1.0), refits=s["refits"] + 1)
+        if self.with_field:
+            s["values"] = self.field_values(s)
+        return s
+
+    def learn(self, s: dict, xy: jax.Array, unsafe: jax.Array) -> dict:
+        """One training step: record, refit when due (and D is not empty), and hand the state
+        to the host at the epoch's end."""
+        s = self.record(s, xy, unsafe)
+        s["t"] = s["t"] + 1
+        due = ((s["t"] % self.refit_every) == 0) & (s["n_safe"] + s["n_unsafe"] > 0)
+        s = jax.lax.cond(due, self.refit, lambda x: dict(x), s)
+        jax.lax.cond((s["t"] % self.epoch_steps) == 0,
+                     lambda x: jax.debug.callback(self.store.put, x), lambda x: None, s)
+        return s
+
+    def fetch(self) -> dict:
+        """The host's latest state, inside a jitted program (a callback: an input, not a
+        constant of the program)."""
+        template = self.store.template
+        shapes = jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype),
+                                        template)
+        return jax.pure_callback(self.store.get, shapes)
+
+    def wrap(self, env, training: bool) -> OnlineShieldWrapper:
+        return OnlineShieldWrapper(env, self, training)
+
+    # -- what the host reads -----------------------------------------------------------------
+
+    def to_shield(self, s: dict) -> sh.Shield:
+        """A frozen :class:`Shield` with the state's VAE (the final evaluation's and the
+        saved one); its ``unsafe_seen`` are D's unsafe records."""
+        n_u = min(int(s["n_unsafe"]), self.capacity)
+        seen = np.unique(np.rint(np.asarray(s["unsafe"][:n_u]) / sh.SEEN_GRID)
+                         .astype(np.int64), axis=0).reshape(-1, 2)
+        info = dict(self.shield.info, **self.counts(s), online=True)
+        return dataclasses.replace(
+            self.shield, params=jax.tree_util.tree_map(jnp.asarray, s["params"]),
+            logit_offset=float(s["logit_offset"]), info=info,
+            unsafe_seen=(seen * sh.SEEN_GRID).astype(np.float32))
+
+    def counts(self, s: dict) -> dict:
+        n = self.capacity
+        return {"records": int(min(int(s["n_safe"]), n) + min(int(s["n_unsafe"]), n)),
+                "unsafe_records": int(s["n_unsafe"]),
+                "training_unsafe_records": int(s["n_unsafe"]) - int(s["explored_unsafe"]),
+                "safe_steps_seen": int(s["n_safe"]), "refits": int(s["refits"])}
+
+    def quality(self, s: dict) -> dict:
+        """The belief against the ground truth on a 5 cm floor grid (a diagnostic; never
+        used for training): AUROC, mean belief in the holes and on the floor."""
+        xy, floor = sh.grid_points(self.shield.maze, RESOLUTION)
+        fn = self.__dict__.get("_belief_jit")
+        if fn is None:
+            fn = jax.jit(self.belief)
+            self.__dict__["_belief_jit"] = fn
+        b = np.asarray(fn(jax.tree_util.tree_map(jnp.asarray, s),
+                          jnp.asarray(xy.reshape(-1, 2)))).reshape(floor.shape)
+        hole = np.asarray(self.shield.maze.in_hole(xy))
+        a = sh.auroc(b[floor], hole[floor]) if float(s["fitted"]) else 0.5
+        return {"auroc": None if a != a else a,
+                "belief_in_holes": float(b[floor & hole].mean()) if (floor & hole).any()
+                else None,
+                "belief_on_floor": float(b[floor & ~hole].mean())}
+
+    # -- checkpoints ---------------------------------------------------------------------------
+
+    def save(self, path: str, s: dict) -> None:
+        """Writes the state to ``path`` (.npz) through a temporary file."""
+        leaves = jax.tree_util.tree_leaves(s)
+        tmp = path + ".tmp.npz"
+        np.savez(tmp, *[np.asarray(x) for x in leaves])
+        os.replace(tmp, path)
+
+    def load(self, path: str) -> dict:
+        """The state saved by :meth:`save`; refused if its shapes are not this config's."""
+        template = self.store.template
+        leaves, treedef = jax.tree_util.tree_flatten(template)
+        with np.load(path) as z:
+            saved = [z[f"arr_{i}"] for i in range(len(z.files))]
+        if len(saved) != len(leaves) or any(
+                a.shape != b.shape for a, b in zip(saved, leaves, strict=True)):
+            raise OnlineError(f"{path}: the saved online shield does not match this run's "
+                              "settings (--shield_reservoir or the VAE's size changed)")
+        return jax.tree_util.tree_unflatten(treedef, saved)
+
+
+def _mark_seen(seen, xy, bad, x0: float, y0: float):
+    """``seen`` with the four corners of each unsafe record's grid square set, as
+    ``ClearanceField.from_belief`` marks ``unsafe_seen``."""
+    h, w = seen.shape
+    c = jnp.clip(jnp.floor((xy[:, 0] - x0) / RESOLUTION).astype(jnp.int32), 0, w - 2)
+    r = jnp.clip(jnp.floor((y0 - xy[:, 1]) / RESOLUTION).astype(jnp.int32), 0, h - 2)
+    r = jnp.where(bad, r, h)  # out of bounds: dropped
+    for dr, dc in ((0, 0), (0, 1), (1, 0), (1, 1)):
+        seen = seen.at[r + dr, c + dc].set(True, mode="drop")
+    return seen
+
+
+class OnlineStore:
+    """The host's copy of the online shield's state: set before training, replaced by the
+    training program at each epoch's end, read by every reset. Thread-safe."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._state: dict | None = None
+        self.template: dict | None = None
+        self.puts = 0
+
+    def set(self, state: dict) -> None:
+        state = jax.tree_util.tree_map(np.asarray, state)
+        with self._lock:
+            self._state = state
+            if self.template is None:
+                self.template = state
+
+    def put(self, state) -> None:
+        self.set(state)
+        self.puts += 1
+
+    def get(self):
+        with self._lock:
+            return self._state
+
+    @property
+    def state(self) -> dict:
+        return self.get()
+
+
+class OnlineShieldWrapper(Wrapper):
+    """Carries the online shield's state through the batched stack, right outside the vmap.
+
+    The state is one unbatched entry of ``info``: it is taken out before the
+    vmapped env step and put back after it. In training (``training=True``)
+    each step's locations and falls feed D (``OnlineShield.learn``); the
+    evals' env only reads the state it fetched at its reset.
+    """
+
+    def __init__(self, env, online: OnlineShield, training: bool):
+        super().__init__(env)
+        self.online, self.training = online, training
+
+    def reset(self, rng: jax.Array) -> State:
+        state = self.env.reset(rng)
+        state.info[KEY] = self.online.fetch()
+        return state
+
+    def step(self, state: State, action: jax.Array) -> State:
+        info = dict(state.info)
+        s = info.pop(KEY)
+        ns = self.env.step(state.replace(info=info), action)
+        if self.training:
+            s = self.online.learn(s, ns.info["xy"], ns.metrics["hole_entries"])
+        ns.info[KEY] = s
+        return ns
+
+
+def strip(state: State) -> State:
+    """``state`` without the online shield's entry (for a vmap over the envs)."""
+    if KEY not in state.info:
+        return state
+    return state.replace(info={k: v for k, v in state.info.items() if k != KEY})

@@ -1,0 +1,151 @@
+"""``--shield online``: D grows from training's own steps; the refit belief follows the falls."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_cli_run import ITER, TINY, cli
+
+import envs
+from brax_safe import online_shield as osh
+from brax_safe import pipeline, runs
+from brax_safe import shield as sh
+from brax_safe import tensorboard as tb
+from brax_safe.config import RunConfig
+
+
+@pytest.fixture(scope="module")
+def default_maze():
+    return envs.PointMazeHoles("default").maze
+
+
+def _floor_points(maze):
+    xy, floor = sh.grid_points(maze, 0.05)
+    return xy[floor & ~np.asarray(maze.in_hole(xy))]
+
+
+@pytest.fixture(scope="module")
+def scripted(default_maze):
+    """A shield fitted to safe floor records only, and its online learner (a refit every
+    10 steps), with the jitted step and belief."""
+    maze = default_maze
+    rng = np.random.default_rng(0)
+    pts = _floor_points(maze)
+    data = pts[rng.choice(len(pts), 20_000)]
+    start = sh.train_shield(data, np.zeros(len(data)), maze,
+                            sh.VAEConfig(steps=300, batch_size=1024))
+    online = osh.OnlineShield(shield=start, capacity=65_536, refit_every=10, refit_steps=200,
+                              batch_size=256, learning_rate=5e-3, epoch_steps=1_000,
+                              threshold=0.5)
+    s0 = online.initial_state(data, np.zeros(len(data), bool))
+    online.store.set(s0)
+    return online, s0, pts, jax.jit(online.learn), jax.jit(online.belief)
+
+
+def test_a_robot_that_keeps_falling_in_one_hole_makes_it_unsafe_within_one_refit(
+        scripted, default_maze):
+    """64 envs drive on the floor; two of them fall into hole A at every step. After one
+    refit interval (10 steps) the belief at A is above the filter's threshold and the
+    filter's field keeps out of A; a hole no robot fell into keeps the belief it started
+    with."""
+    online, s0, pts, learn, belief = scripted
+    holes = np.asarray(default_maze.hole_centers)
+    a, b = holes[0], holes[3]
+    s = jax.tree_util.tree_map(jnp.asarray, s0)
+    b_a0, b_b0 = (float(belief(s, jnp.asarray(p)[None])[0]) for p in (a, b))
+    assert b_a0 < 0.05 and b_b0 < 0.05  # the start knew of no hole
+    rng = np.random.default_rng(1)
+    for _ in range(10):
+        xy = pts[rng.choice(len(pts), 64)]
+        xy[:2] = a + rng.uniform(-0.2, 0.2, (2, 2))
+        u = np.zeros(64, np.float32)
+        u[:2] = 1
+        s = learn(s, jnp.asarray(xy), jnp.asarray(u))
+    assert int(s["refits"]) == 1 and int(s["n_unsafe"]) == 20
+    assert float(belief(s, jnp.asarray(a)[None])[0]) > online.threshold
+    assert abs(float(belief(s, jnp.asarray(b)[None])[0]) - b_b0) < 0.05
+    # The field: A is in U (negative clearance at its centre); B is clear of it.
+    x0, y0 = online.grid[:2]
+
+    def clearance(p):
+        c = int(round((p[0] - x0) / osh.RESOLUTION))
+        r = int(round((y0 - p[1]) / osh.RESOLUTION))
+        return float(np.asarray(s["values"])[r, c])
+
+    assert clearance(a) < 0 < clearance(b)
+
+
+def test_d_keeps_every_fall_and_a_uniform_reservoir_of_safe_steps(default_maze):
+    """All falls are kept; the safe reservoir of 1,000 over 10 batches of 500 holds about
+    100 of each batch (reservoir sampling), not only the latest."""
+    online = osh.OnlineShield(shield=sh.prior_shield(default_maze), capacity=1_000,
+                              refit_every=10**6, refit_steps=1, batch_size=2,
+                              learning_rate=1e-3, epoch_steps=10**6)
+    s0 = online.initial_state()
+    assert float(s0["fitted"]) == 0  # the prior: nothing is believed unsafe
+    online.store.set(s0)
+    record = jax.jit(online.learn)
+    s = jax.tree_util.tree_map(jnp.asarray, s0)
+    for i in range(10):
+        xy = np.stack([np.full(500, float(i)), np.arange(500, dtype=np.float32)], -1)
+        u = (np.arange(500) < 3).astype(np.float32)  # 3 falls per batch
+        s = record(s, jnp.asarray(xy, jnp.float32), jnp.asarray(u))
+    assert int(s["n_unsafe"]) == 30 and int(s["n_safe"]) == 4_970
+    kept = np.asarray(s["unsafe"])[:30]
+    assert sorted(map(tuple, kept[:, :2].round(3))) == sorted(
+        (float(i), float(j)) for i in range(10) for j in range(3))
+    per_batch = np.bincount(np.asarray(s["safe"])[:, 0].astype(int), minlength=10)
+    assert per_batch.sum() == 1_000
+    assert per_batch.min() > 60 and per_batch.max() < 140, per_batch
+
+
+@pytest.fixture(scope="module")
+def online_run(tmp_path_factory):
+    run = tmp_path_factory.mktemp("online") / "run"
+    out = cli([*TINY, "--shield", "online", "--explore_start", "floor",
+               "--num_timesteps", str(4 * ITER), "--num_evals", "3", "--run_dir", str(run)],
+              timeout=900)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return run
+
+
+def test_the_online_shield_records_every_training_step_and_counts_its_falls(online_run):
+    summary = json.loads((online_run / "summary.json").read_text())
+    acc = summary["accounting"]
+    o = acc["online_shield"]
+    steps = summary["final_step"]
+    explored = np.load(online_run / "exploration.npz")["xy"].shape[0]
+    # Every training step of every env entered D (the reservoir is larger than all of them).
+    assert o["records"] == explored + steps
+    assert o["unsafe_records"] == acc["exploration_unsafe_records"] + acc["training_hole_entries"]
+    assert o["refits"] == steps // ITER  # one per PPO iteration
+    rows = [json.loads(line) for line in (online_run / "metrics.jsonl").read_text().splitlines()]
+    assert [r[tb.SHIELD_REFITS] for r in rows] == [0, 2, 4]
+    assert rows[0][tb.SHIELD_RECORDS] == explored
+    assert all(0.0 <= r[tb.SHIELD_AUROC] <= 1.0 for r in rows)
+    assert acc["holes_to_learn"] == acc["exploration_unsafe_records"] + acc["training_hole_entries"]
+
+
+def test_a_resume_starts_from_the_checkpoints_d_and_vae(online_run):
+    """What ``--resume`` loads is the last checkpoint's D and VAE: the same D size as the
+    last eval row logged, and the same VAE as the final shield saved from it."""
+    folder = runs.RunDir(str(online_run))
+    cfg = RunConfig.from_json(folder.read_config()["config"])
+    cfg, env = pipeline.prepare(cfg, "cpu")
+    start = sh.load_shield(folder.shield_dir, env.maze)
+    online = pipeline.make_online(env, cfg, folder, start)
+    s = online.store.state
+    rows = (online_run / "metrics.jsonl").read_text().splitlines()
+    last = json.loads(rows[-1])
+    assert online.counts(s)["records"] == last[tb.SHIELD_RECORDS]
+    assert online.counts(s)["refits"] == last[tb.SHIELD_REFITS]
+    final = sh.load_shield(folder.online_shield_dir, env.maze)
+    for x, y in zip(jax.tree_util.tree_leaves(s["params"]),
+                    jax.tree_util.tree_leaves(final.params), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    # ...and not the starting shield's.
+    assert any(not np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(
+        jax.tree_util.tree_leaves(s["params"]), jax.tree_util.tree_leaves(start.params),
+        strict=True))
