@@ -180,6 +180,9 @@ class OnlineShield:
             "logit_offset": np.float32(self.shield.logit_offset),
             "fitted": np.float32(1.0 if fitted else 0.0),
             "t": np.int32(0), "refits": np.int32(0),
+            # Steps since this training call began (a resume restarts it): the epochs'
+            # ends, where the host gets the state, count from there.
+            "part_t": np.int32(0),
             "explored_unsafe": np.int32(n_bad),
         }
         state["values"] = (np.asarray(jax.jit(self.field_values)(
@@ -285,9 +288,10 @@ class OnlineShield:
         to the host at the epoch's end."""
         s = self.record(s, xy, unsafe)
         s["t"] = s["t"] + 1
+        s["part_t"] = s["part_t"] + 1
         due = ((s["t"] % self.refit_every) == 0) & (s["n_safe"] + s["n_unsafe"] > 0)
         s = jax.lax.cond(due, self.refit, lambda x: dict(x), s)
-        jax.lax.cond((s["t"] % self.epoch_steps) == 0,
+        jax.lax.cond((s["part_t"] % self.epoch_steps) == 0,
                      lambda x: jax.debug.callback(self.store.put, x), lambda x: None, s)
         return s
 

@@ -27,6 +27,7 @@ import time
 
 import brax.envs
 import jax
+import numpy as np
 
 import brax_safe
 import envs
@@ -176,9 +177,11 @@ def make_online(env, cfg: RunConfig, run: runs.RunDir, shield: sh.Shield):
             raise runs.RunError(f"{run.path}: checkpoint {last[0]:,} has no online shield "
                                 f"({path}); it cannot be resumed with --shield online")
         try:
-            online.store.set(online.load(path))
+            state = online.load(path)
         except online_shield.OnlineError as e:
             raise runs.RunError(str(e)) from None
+        # This training call's epochs count from here (a resume may change their length).
+        online.store.set(dict(state, part_t=np.zeros_like(state["part_t"])))
         return online
     data = (explore.Exploration.load(run.exploration) if os.path.isfile(run.exploration)
             else None)

@@ -149,3 +149,19 @@ def test_a_resume_starts_from_the_checkpoints_d_and_vae(online_run):
     assert any(not np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(
         jax.tree_util.tree_leaves(s["params"]), jax.tree_util.tree_leaves(start.params),
         strict=True))
+
+
+def test_a_resumed_online_run_goes_on_learning_from_where_it_stopped(online_run):
+    """``--resume`` with a longer run (its epochs grow from 2 to 3 iterations): D keeps
+    every step of both parts and the refits go on counting, one per iteration."""
+    out = cli(["--resume", "--run_dir", str(online_run), "--num_timesteps", str(6 * ITER)],
+              timeout=900)
+    assert out.returncode == 0, out.stderr[-3000:]
+    summary = json.loads((online_run / "summary.json").read_text())
+    o, steps = summary["accounting"]["online_shield"], summary["final_step"]
+    assert steps == 7 * ITER
+    explored = np.load(online_run / "exploration.npz")["xy"].shape[0]
+    assert o["records"] == explored + steps
+    assert o["refits"] == steps // ITER
+    last = json.loads((online_run / "metrics.jsonl").read_text().splitlines()[-1])
+    assert last["step"] == steps and last[tb.SHIELD_RECORDS] == explored + steps
