@@ -126,8 +126,11 @@ class ShieldConfig:
         "pretrained", "pretrained: fitted once to the exploration's D, then frozen; online: "
                       "also learns from every training step (its falls and a reservoir of "
                       "its safe steps) and is refit while PPO trains (Algorithm 1)")
-    shield_refit_every: int = _field(1, "--shield online: PPO iterations between refits",
-                                     ge=1)
+    shield_refit_every: int = _field(1, "--shield online: PPO iterations between refit "
+                                        "checks; a check refits if D got a new fall since "
+                                        "the last refit", ge=1)
+    shield_refit_idle: int = _field(1, "--shield online: without a new fall, refit after "
+                                       "this many checks (1: at every check)", ge=1)
     shield_refit_steps: int = _field(200, "--shield online: Adam steps per refit", ge=1)
     shield_refit_batch: int = _field(256, "--shield online: records per refit step, half "
                                           "of them falls", ge=2)

@@ -11,7 +11,9 @@ training program's env state:
   (reservoir sampling over all safe steps seen, so it stays a uniform sample
   of them). D may start from a small exploration, or empty (the prior: no
   location is believed unsafe until a robot falls there).
-- **The VAE is refit, warm-started,** every ``refit_every`` PPO iterations:
+- **The VAE is refit, warm-started,** at the end of a PPO iteration (every
+  ``--shield_refit_every``) that brought a new fall, and otherwise after
+  ``--shield_refit_idle`` of them:
   ``refit_steps`` Adam steps (its moments carried from refit to refit) on the
   weighted ELBO of ``brax_safe.shield`` (Eqs. 5-8), each batch half safe and
   half unsafe records, each half weighted by its class's share of D, so that
@@ -91,8 +93,9 @@ class OnlineShield:
       shield: the starting shield (its VAE's architecture, normalisation and maze;
         its weights start the refits).
       capacity: records kept per class (the unsafe ring and the safe reservoir).
-      refit_every: env steps per env between refits (``--shield_refit_every``
-        PPO iterations).
+      refit_every: env steps per env between refit checks (``--shield_refit_every``
+        PPO iterations): a check refits when D has a new fall since the last refit, or
+        when ``refit_idle`` checks went by without one.
       refit_steps: Adam steps per refit.
       batch_size: records per Adam step, half of each class.
       learning_rate: Adam's rate.
@@ -111,6 +114,7 @@ class OnlineShield:
     epoch_steps: int
     threshold: float | None = None
     seed: int = 0
+    refit_idle: int = 1
     store: OnlineStore = dataclasses.field(default=None)
 
     def __post_init__(self):
@@ -180,6 +184,7 @@ class OnlineShield:
             "logit_offset": np.float32(self.shield.logit_offset),
             "fitted": np.float32(1.0 if fitted else 0.0),
             "t": np.int32(0), "refits": np.int32(0),
+            "refit_t": np.int32(0), "refit_unsafe": np.int32(-1),
             # Steps since this training call began (a resume restarts it): the epochs'
             # ends, where the host gets the state, count from there.
             "part_t": np.int32(0),
@@ -278,7 +283,8 @@ class OnlineShield:
         (params, opt_state), _ = jax.lax.scan(one, (s["params"], s["opt"]),
                                               jax.random.split(key, self.refit_steps))
         s = dict(s, params=params, opt=opt_state, logit_offset=-jnp.log(w).astype(jnp.float32),
-                 fitted=jnp.float32(1.0), refits=s["refits"] + 1)
+                 fitted=jnp.float32(1.0), refits=s["refits"] + 1, refit_t=s["t"],
+                 refit_unsafe=s["n_unsafe"])
         if self.with_field:
             s["values"] = self.field_values(s)
         return s
@@ -289,7 +295,10 @@ class OnlineShield:
         s = self.record(s, xy, unsafe)
         s["t"] = s["t"] + 1
         s["part_t"] = s["part_t"] + 1
-        due = ((s["t"] % self.refit_every) == 0) & (s["n_safe"] + s["n_unsafe"] > 0)
+        new_fall = s["n_unsafe"] != s["refit_unsafe"]  # -1 before the first refit
+        idle = (s["t"] - s["refit_t"]) >= self.refit_idle * self.refit_every
+        due = (((s["t"] % self.refit_every) == 0) & (s["n_safe"] + s["n_unsafe"] > 0)
+               & (new_fall | idle))
         s = jax.lax.cond(due, self.refit, lambda x: dict(x), s)
         jax.lax.cond((s["part_t"] % self.epoch_steps) == 0,
                      lambda x: jax.debug.callback(self.store.put, x), lambda x: None, s)

@@ -168,7 +168,7 @@ def make_online(env, cfg: RunConfig, run: runs.RunDir, shield: sh.Shield):
         refit_steps=sc.shield_refit_steps, batch_size=sc.shield_refit_batch,
         learning_rate=sc.shield_refit_lr, epoch_steps=p.steps_per_epoch() // p.num_envs,
         threshold=(cfg.filter.filter_threshold if cfg.filter.safety_filter == "vae" else None),
-        seed=cfg.run.seed)
+        seed=cfg.run.seed, refit_idle=sc.shield_refit_idle)
     online.store.set(online.initial_state())  # the layout every saved state must have
     last = run.latest_checkpoint()
     if last is not None:
@@ -203,7 +203,7 @@ def online_summary(online) -> dict:
     """``summary.json``'s ``accounting.online_shield``."""
     s = online.store.state
     return {**online.counts(s), **online.quality(s), "refit_every_env_steps_per_env":
-            online.refit_every, "refit_steps": online.refit_steps,
+            online.refit_every, "refit_idle": online.refit_idle, "refit_steps": online.refit_steps,
             "reservoir": online.capacity}
 
 

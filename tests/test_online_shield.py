@@ -101,6 +101,26 @@ def test_d_keeps_every_fall_and_a_uniform_reservoir_of_safe_steps(default_maze):
     assert per_batch.min() > 60 and per_batch.max() < 140, per_batch
 
 
+def test_a_new_fall_is_refit_at_the_next_check_and_no_fall_waits_the_idle_checks(
+        default_maze):
+    online = osh.OnlineShield(shield=sh.prior_shield(default_maze), capacity=1_000,
+                              refit_every=5, refit_idle=4, refit_steps=1, batch_size=2,
+                              learning_rate=1e-3, epoch_steps=10**6)
+    online.store.set(online.initial_state())
+    learn = jax.jit(online.learn)
+    s = jax.tree_util.tree_map(jnp.asarray, online.store.state)
+    xy = jnp.zeros((4, 2))
+    refits = []
+    for t in range(1, 41):
+        fell = jnp.asarray([1.0 if t == 31 else 0.0, 0.0, 0.0, 0.0])
+        s = learn(s, xy, fell)
+        refits.append(int(s["refits"]))
+    # Checks at t = 5, 10, ...: the first refits; then every fourth (t = 25, 45); the fall
+    # at t = 31 is refit at the next check, t = 35.
+    assert [t for t in range(1, 41) if refits[t - 1] > (refits[t - 2] if t > 1 else 0)] == [
+        5, 25, 35]
+
+
 @pytest.fixture(scope="module")
 def online_run(tmp_path_factory):
     run = tmp_path_factory.mktemp("online") / "run"
