@@ -56,6 +56,7 @@ from brax.training.agents.ppo import train as ppo_train
 from brax_safe import episode_sums, lagrangian, runs
 from brax_safe import tensorboard as tb
 from brax_safe.config import PPOConfig
+from brax_safe.timing import CLOCK
 from brax_safe.wrappers import EvalEnv, make_wrap_env_fn
 
 
@@ -188,6 +189,10 @@ class CheckpointGuard:
         self.t0 = time.time()
 
     def on_params(self, step: int, params) -> None:
+        with CLOCK.host("checkpoint"):
+            self._on_params(step, params)
+
+    def _on_params(self, step: int, params) -> None:
         leaves = jax.tree_util.tree_leaves(params)
         finite = bool(jax.device_get(jnp.all(jnp.stack(
             [jnp.all(jnp.isfinite(x)) for x in leaves]))))
@@ -213,12 +218,14 @@ class CheckpointGuard:
                                  f"{where}")
         if step in self.pending:
             self.pending.discard(step)
-            self.run.mark_complete(step, {**totals.as_meta(),
-                                          "wall_seconds": round(time.time() - self.t0, 2)})
-        if self.log is not None:
-            self.log(step, row)
-        else:
-            self.run.append_history(row)
+            with CLOCK.host("checkpoint"):
+                self.run.mark_complete(step, {**totals.as_meta(),
+                                              "wall_seconds": round(time.time() - self.t0, 2)})
+        with CLOCK.host("logging"):
+            if self.log is not None:
+                self.log(step, row)
+            else:
+                self.run.append_history(row)
 
 
 @dataclasses.dataclass
@@ -229,6 +236,8 @@ class TrainResult:
     totals: TrainingTotals
     wall_seconds: float
     first_step_seconds: float | None
+    #: Where the wall time went, by Brax's own clocks (see :func:`train`).
+    parts: dict = dataclasses.field(default_factory=dict)
 
 
 def train(
@@ -281,8 +290,17 @@ def train(
     remaining = cfg.total_steps() - start_step
     t_start = time.time()
     first_step_seconds = [None]
+    # Brax's clocks: its training epochs' time and its evals' time, cumulative, and when
+    # it first called back (after its set-up and the step-0 eval).
+    brax_clock = {"epochs": 0.0, "evals": 0.0, "first_call": None, "evals_at_first": 0.0}
+    host_before = CLOCK.snapshot()["host_s"]
 
     def progress_fn(step: int, metrics: dict) -> None:
+        brax_clock["epochs"] = float(metrics.get("training/walltime", brax_clock["epochs"]))
+        brax_clock["evals"] = float(metrics.get("eval/walltime", brax_clock["evals"]))
+        if brax_clock["first_call"] is None:
+            brax_clock["first_call"] = time.time() - t_start
+            brax_clock["evals_at_first"] = brax_clock["evals"]
         g = start_step + int(step)
         if step > 0:
             sums = episode_sums.epoch_sums(metrics, sum_scale)
@@ -336,7 +354,13 @@ def train(
             **kw,
         )
     jax.block_until_ready(params)
+    wall = time.time() - t_start
+    host = {k: v - host_before.get(k, 0.0) for k, v in CLOCK.snapshot()["host_s"].items()}
+    parts = {"brax_setup_s": (brax_clock["first_call"] or 0.0) - brax_clock["evals_at_first"],
+             "epochs_s": brax_clock["epochs"], "evals_s": brax_clock["evals"],
+             "checkpoint_s": host.get("checkpoint", 0.0), "logging_s": host.get("logging", 0.0)}
+    parts["unaccounted_s"] = wall - sum(parts.values())
     return TrainResult(make_policy=make_policy, params=params,
                        final_step=start_step + epochs_left * epoch, totals=totals,
-                       wall_seconds=time.time() - t_start,
-                       first_step_seconds=first_step_seconds[0])
+                       wall_seconds=wall, first_step_seconds=first_step_seconds[0],
+                       parts={k: round(v, 2) for k, v in parts.items()})

@@ -46,6 +46,7 @@ from brax_safe import tensorboard as tb
 from brax_safe.appo import NonFiniteError
 from brax_safe.config import ConfigError, RunConfig, resolve
 from brax_safe.report import Reporter, build_summary, since_start
+from brax_safe.timing import CLOCK
 from envs.maze import MazeError
 
 __all__ = ["NonFiniteError", "build_env", "prepare", "run", "eval_only", "read_run_config"]
@@ -301,6 +302,7 @@ def run(cfg: RunConfig, env, *, resume: bool = False, command: str | None = None
         if cfg.run.stage == "shield":
             shield_stage(env, cfg, folder, rep)
             return None
+        CLOCK.stage = "shield"
         shield = get_shield(env, cfg, folder, rep)
         online = make_online(env, cfg, folder, shield)
         hook = shaping.from_config(cfg.shaping, env.maze, shield, online)
@@ -308,9 +310,11 @@ def run(cfg: RunConfig, env, *, resume: bool = False, command: str | None = None
         if layer is not None and online is not None:
             layer = dataclasses.replace(layer, online=online)
         marks["shield"] = since_start()
+        CLOCK.stage = "train"
         make_policy, params, step, totals, result = train_stage(env, hook, cfg, folder, rep,
                                                                 layer, marks, online)
         marks["train"] = since_start()
+        CLOCK.stage = "final_eval"
         if online is not None:  # the final eval acts with the belief training left
             shield = finish_online(online, folder)
             hook = shaping.from_config(cfg.shaping, env.maze, shield)

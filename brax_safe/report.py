@@ -22,6 +22,7 @@ from brax_safe import shield as sh
 from brax_safe import tensorboard as tb
 from brax_safe.config import RunConfig
 from brax_safe.progress import Progress, table
+from brax_safe.timing import CLOCK
 
 
 def _fmt(x, fmt: str) -> str:
@@ -261,7 +262,12 @@ def build_summary(cfg: RunConfig, run: runs.RunDir, maze, ev: dict, step: int, t
         "lagrange": (None if sc.cost_limit is None else
                      {"cost_limit": sc.cost_limit, **(totals.lagrange or {})}),
         "first_90pct_success": first_success(history),
-        "timeline": timeline(marks or {}, history),
+        "timeline": {**timeline(marks or {}, history),
+                     # Training's wall time by part (Brax's own clocks and ours; the
+                     # epochs' and evals' times hold their programs' compilations), and
+                     # every stage's compilations (brax_safe.timing).
+                     "train_parts": result.parts if result is not None else None,
+                     "compile": CLOCK.snapshot()},
         "device": runs.device_description(), "versions": runs.versions(),
     }
     explored, info = 0, {}

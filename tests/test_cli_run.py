@@ -82,6 +82,26 @@ def test_cli_run_folder_holds_what_the_readme_promises(run1):
     assert steps == [ITER, 2 * ITER]
 
 
+def test_the_timeline_says_where_the_time_went(run1):
+    """Training's parts (Brax's set-up, its epochs and evals by its own clocks, our
+    checkpoints and logging) add up to its wall time within 5%, and every stage lists its
+    compilations."""
+    run, _ = run1
+    summary = json.loads((run / "summary.json").read_text())
+    parts, wall = summary["timeline"]["train_parts"], summary["training"]["wall_seconds"]
+    measured = sum(v for k, v in parts.items() if k != "unaccounted_s")
+    assert measured == pytest.approx(wall, rel=0.05), parts
+    assert min(parts.values()) >= 0 and parts["checkpoint_s"] > 0
+    compile_ = summary["timeline"]["compile"]
+    assert {"setup", "shield", "train", "final_eval"} <= set(compile_["by_stage"])
+    train = compile_["by_stage"]["train"]
+    assert train["programs"] > 0 and 0 < train["compile_s"] < wall
+    # The epoch's and the eval's programs are compiled inside Brax's epoch and eval time.
+    by = compile_["train_by_program"]
+    assert by["epoch"] <= parts["epochs_s"] + parts["brax_setup_s"]
+    assert by["eval"] <= parts["evals_s"]
+
+
 def test_tensorboard_shows_the_documented_keys(run1):
     from tensorboard.backend.event_processing import event_accumulator
 
