@@ -234,7 +234,10 @@ FEW_FALLS = ["cpu_ppo_akl_default",
              "cpu_appo_place4k_akl_default", "cpu_appo_place4k_vae_filter_akl_default",
              "cpu_appo_floor_akl_default", "cpu_appo_floor_vae_filter_akl_default",
              "cpu_appo_online_floor_akl_default", "cpu_appo_online_floor_vae_filter_akl_default",
-             "cpu_appo_online_empty_vae_filter_akl_default"]
+             "cpu_appo_online_empty_vae_filter_akl_default",
+             "cpu_appo_online_idle10_floor_vae_filter_akl_default"]
+#: The same at twice the steps (--num_timesteps 5120000).
+FEW_FALLS_5M = ["cpu_ppo_5m_akl_default", "cpu_appo_online_5m_floor_vae_filter_akl_default"]
 
 
 def main():
@@ -274,7 +277,10 @@ def main():
            "CPU: training cost per episode (d = 0.1)")
     print("\n## Holes to learn (CPU mode, today's defaults)\n")
     print(few_falls_table(groups, FEW_FALLS))
-    holes_to_learn_curves(groups, FEW_FALLS, os.path.join(HERE, "curve_cpu_holes_to_learn.png"),
+    print("\n## Holes to learn at twice the steps (CPU mode)\n")
+    print(few_falls_table(groups, FEW_FALLS_5M))
+    holes_to_learn_curves(groups, FEW_FALLS + FEW_FALLS_5M,
+                          os.path.join(HERE, "curve_cpu_holes_to_learn.png"),
                           "CPU: holes to learn, exploration included (default maze)")
     v2 = ["cpu_ppo_default", "cpu_appo_default", "cpu_appo_vae_filter_seen_default", *akl]
     for names, tag, stop in ((v2, "cpu", None), (gpu, "gpu", common)):
