@@ -121,11 +121,47 @@ def test_a_new_fall_is_refit_at_the_next_check_and_no_fall_waits_the_idle_checks
         5, 25, 35]
 
 
+def test_the_filter_reads_its_unsafe_set_from_the_online_state(default_maze):
+    """With ``--shield online`` the safety filter's clearance comes from the state it is
+    given, not from the field it was built with: the same robot and proposal pass where the
+    state says U is empty, and get the backup where it says everything is unsafe."""
+    import dataclasses
+    import types
+
+    from brax_safe import safety_filter as sf
+
+    env = envs.PointMazeHoles("default")
+    online = osh.OnlineShield(shield=sh.prior_shield(default_maze), capacity=16,
+                              refit_every=10**6, refit_steps=1, batch_size=2,
+                              learning_rate=1e-3, epoch_steps=10**6, threshold=0.5)
+    online.store.set(online.initial_state())
+    layer = dataclasses.replace(sf.build(env, "oracle", 0.5, 0.05, 16), online=online)
+    s = jax.tree_util.tree_map(jnp.asarray, online.store.state)
+    qpos = jnp.asarray([[-2.5, 1.5, 0.0]])  # the start, at rest, far from every hole
+    qvel = jnp.zeros((1, 3))
+    push = jnp.asarray([[1.0, 0.0]])
+
+    def hit(values):
+        state = types.SimpleNamespace(pipeline_state=types.SimpleNamespace(qpos=qpos, qvel=qvel),
+                                      info={osh.KEY: dict(s, values=values)})
+        return layer.filter(state, push)[1][0]
+
+    hit = jax.jit(hit)
+
+    def intervened(values):
+        return float(hit(values))
+
+    assert intervened(jnp.full_like(s["values"], osh.FAR)) == 0.0
+    assert intervened(jnp.full_like(s["values"], -1.0)) == 1.0
+
+
 @pytest.fixture(scope="module")
 def online_run(tmp_path_factory):
     run = tmp_path_factory.mktemp("online") / "run"
-    out = cli([*TINY, "--shield", "online", "--explore_start", "floor",
-               "--num_timesteps", str(4 * ITER), "--num_evals", "3", "--run_dir", str(run)],
+    # No filter here: its compilation is the suite's time, and the test above checks what
+    # it reads from the online state.
+    out = cli([*TINY, "--shield", "online", "--explore_start", "floor", "--safety_filter",
+               "none", "--num_timesteps", str(4 * ITER), "--num_evals", "3", "--run_dir", str(run)],
               timeout=900)
     assert out.returncode == 0, out.stderr[-3000:]
     return run
