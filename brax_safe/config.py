@@ -391,6 +391,9 @@ class RunConfig:
         if sc.shield == "online" and sc.shield_reservoir < sc.shield_refit_batch:
             raise ConfigError(f"--shield_reservoir {sc.shield_reservoir} is smaller than one "
                               f"batch (--shield_refit_batch {sc.shield_refit_batch})")
+        if sc.shield == "online" and self.shaping.belief_samples:
+            raise ConfigError("--shield online reads the posterior-mean belief: "
+                              "--belief_samples must be 0")
         if sc.shield == "online" and not self.needs_shield:
             raise ConfigError("--shield online needs a use for the shield: --shaping vae or "
                               "--safety_filter vae")

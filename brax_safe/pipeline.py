@@ -121,8 +121,7 @@ def shield_stage(env, cfg: RunConfig, run: runs.RunDir, rep: Reporter) -> sh.Shi
         shield.info.update(explore_seconds=0.0, explore_start="none", exploration_falls=0,
                            command=run.read_config()["command"])
         shield.save(run.shield_dir)
-        print("shield: D starts empty (--explore_samples 0); the online shield learns from "
-              "training's own steps")
+        rep.shield_prior()
         return shield
     t0 = time.time()
     data = explore_stage(env, cfg, run, rep)

@@ -107,6 +107,10 @@ class Reporter:
                                    tb.SHIELD_KL: m["kl"],
                                    tb.SHIELD_POSTERIOR_KL: m["posterior_kl"]})
 
+    def shield_prior(self) -> None:
+        print("shield: D starts empty (--explore_samples 0); the online shield learns from "
+              "training's own steps")
+
     def shield_copied(self, path: str) -> None:
         print(f"shield: {path} (copied into the run folder)")
 

@@ -159,10 +159,7 @@ def from_config(sc, maze, shield: sh.Shield | None = None, online=None) -> Hook:
     cost from the shield (``vae``; from the state's latest belief with ``online``, an
     ``OnlineShield``) or the ground truth (``oracle``), the env's own cost (``cost``), or
     none."""
-    if sc.shaping == "vae" and online is not None:
-        if sc.belief_samples:
-            raise ValueError("--shield online reads the posterior-mean belief: "
-                             "--belief_samples must be 0")
+    if sc.shaping == "vae" and online is not None:  # the posterior mean (config checks it)
         return online_hook(online, sc.cost_form, sc.clip)
     if sc.shaping == "vae":
         return vae_hook(shield, sc.cost_form, sc.clip, sc.belief_samples)

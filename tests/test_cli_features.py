@@ -75,6 +75,7 @@ def test_non_finite_training_stops_with_one_line_and_exit_3(tmp_path, capsys, mo
      "--shield_reservoir 100 is smaller than one batch (--shield_refit_batch 256)"),
     (["--shield", "online", "--shaping", "none"], "--shield online needs a use for the shield"),
     (["--explore_samples", "0"], "--explore_samples 0 leaves D empty"),
+    (["--shield", "online", "--belief_samples", "4"], "--belief_samples must be 0"),
 ])
 def test_more_bad_input_exits_with_one_line(tmp_path, capsys, extra, message):
     run = tmp_path / "never"
