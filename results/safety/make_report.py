@@ -237,7 +237,8 @@ FEW_FALLS = ["cpu_ppo_akl_default",
              "cpu_appo_online_empty_vae_filter_akl_default",
              "cpu_appo_online_idle10_floor_vae_filter_akl_default"]
 #: The same at twice the steps (--num_timesteps 5120000).
-FEW_FALLS_5M = ["cpu_ppo_5m_akl_default", "cpu_appo_online_5m_floor_vae_filter_akl_default"]
+FEW_FALLS_5M = ["cpu_ppo_5m_akl_default", "cpu_appo_online_5m_floor_vae_filter_akl_default",
+                "cpu_appo_online_5m_empty_vae_filter_akl_default"]
 
 
 def main():
