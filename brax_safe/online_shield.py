@@ -44,6 +44,7 @@ would otherwise learn its own D.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
 import threading
@@ -135,22 +136,14 @@ class OnlineShield:
     def with_field(self) -> bool:
         return self.threshold is not None
 
-    @property
+    @functools.cached_property
     def grid(self):
         """``(x0, y0, nodes [H, W, 2], free [H, W], wall_gap [H, W])``: the filter's grid."""
-        return self._grid
-
-    @property
-    def _grid(self):
-        cached = self.__dict__.get("_grid_cache")
-        if cached is None:
-            x0, y0, x, y, d_wall = node_grid(self.shield.maze, RESOLUTION)
-            free = d_wall >= ROBOT_RADIUS - 1e-9
-            nodes = np.stack([x, y], -1).astype(np.float32)
-            gap = (np.minimum(d_wall, 1e3) - ROBOT_RADIUS).astype(np.float32)
-            cached = (x0, y0, nodes, free, gap)
-            self.__dict__["_grid_cache"] = cached
-        return cached
+        x0, y0, x, y, d_wall = node_grid(self.shield.maze, RESOLUTION)
+        free = d_wall >= ROBOT_RADIUS - 1e-9
+        nodes = np.stack([x, y], -1).astype(np.float32)
+        gap = (np.minimum(d_wall, 1e3) - ROBOT_RADIUS).astype(np.float32)
+        return x0, y0, nodes, free, gap
 
     def initial_state(self, xy=None, unsafe=None, fitted: bool | None = None) -> dict:
         """The state of a new run (numpy): the starting shield's VAE and D = ``(xy, unsafe)``
@@ -172,7 +165,7 @@ class OnlineShield:
         opt = jax.tree_util.tree_map(np.asarray, self.optimizer.init(self.shield.params))
         if fitted is None:
             fitted = int(self.shield.info.get("num_records", 0)) > 0
-        x0, y0, nodes, free, gap = self._grid
+        x0, y0, nodes, free, gap = self.grid
         seen = np.zeros(free.shape, bool)
         seen = np.asarray(_mark_seen(jnp.asarray(seen), jnp.asarray(bad_xy),
                                      jnp.ones(len(bad_xy), bool), x0, y0))
@@ -190,9 +183,12 @@ class OnlineShield:
             "part_t": np.int32(0),
             "explored_unsafe": np.int32(n_bad),
         }
-        state["values"] = (np.asarray(jax.jit(self.field_values)(
-            jax.tree_util.tree_map(jnp.asarray, state)))
-            if self.with_field else np.zeros((1, 1), np.float32))
+        if self.with_field:
+            state = jax.tree_util.tree_map(np.asarray, jax.jit(self.with_new_field)(
+                jax.tree_util.tree_map(jnp.asarray, state)))
+        else:
+            state.update(values=np.zeros((1, 1), np.float32),
+                         corners=np.zeros((1, 4, 2), np.float32))
         return state
 
     # -- the belief and the field (jittable) ----------------------------------------------
@@ -209,19 +205,29 @@ class OnlineShield:
     def field_values(self, s: dict) -> jax.Array:
         """The clearance to U on the grid's nodes, m (``ClearanceField.from_belief``'s
         values): the distance to the nearest unsafe node less a grid diagonal."""
-        x0, y0, nodes, free, _ = self._grid
+        x0, y0, nodes, free, _ = self.grid
         b = self.belief(s, jnp.asarray(nodes).reshape(-1, 2)).reshape(free.shape)
         unsafe = ((b > self.threshold) & jnp.asarray(free)) | s["seen"]
         d = distance_transform(unsafe) * RESOLUTION - RESOLUTION * math.sqrt(2.0)
         return jnp.where(jnp.any(unsafe), d, FAR).astype(jnp.float32)
 
-    def corners(self, s: dict) -> jax.Array:
+    def corners_of(self, values: jax.Array) -> jax.Array:
         """[(H-1)(W-1), 4, 2]: the field's and the wall gap's cell corners, as the safety
         filter's ``ClearanceField.clearance_and_gap`` reads them."""
-        gap = jnp.asarray(self._grid[4])
-        both = jnp.stack([s["values"], gap], -1)
+        gap = jnp.asarray(self.grid[4])
+        both = jnp.stack([values, gap], -1)
         cells = jnp.stack([both[:-1, :-1], both[:-1, 1:], both[1:, :-1], both[1:, 1:]], 2)
         return cells.reshape(-1, 4, 2)
+
+    def with_new_field(self, s: dict) -> dict:
+        """``s`` with the field of its belief: its node values and, laid out once here
+        rather than at every step, the cell corners the filter reads."""
+        values = self.field_values(s)
+        return dict(s, values=values, corners=self.corners_of(values))
+
+    def corners(self, s: dict) -> jax.Array:
+        """The filter's cell corners of the state's field (see :meth:`corners_of`)."""
+        return s["corners"]
 
     # -- learning (jittable) ----------------------------------------------------------------
 
@@ -243,7 +249,7 @@ class OnlineShield:
         s["safe"] = s["safe"].at[jnp.where(good & (j < n), j, n)].set(xy, mode="drop")
         s["n_unsafe"] = s["n_unsafe"] + jnp.sum(bad).astype(jnp.int32)
         s["n_safe"] = s["n_safe"] + jnp.sum(good).astype(jnp.int32)
-        x0, y0 = self._grid[:2]
+        x0, y0 = self.grid[:2]
         s["seen"] = _mark_seen(s["seen"], xy, bad, x0, y0)
         return s
 
@@ -285,9 +291,7 @@ class OnlineShield:
         s = dict(s, params=params, opt=opt_state, logit_offset=-jnp.log(w).astype(jnp.float32),
                  fitted=jnp.float32(1.0), refits=s["refits"] + 1, refit_t=s["t"],
                  refit_unsafe=s["n_unsafe"])
-        if self.with_field:
-            s["values"] = self.field_values(s)
-        return s
+        return self.with_new_field(s) if self.with_field else s
 
     def learn(self, s: dict, xy: jax.Array, unsafe: jax.Array) -> dict:
         """One training step: record, refit when due (and D is not empty), and hand the state
@@ -339,19 +343,24 @@ class OnlineShield:
     def quality(self, s: dict) -> dict:
         """The belief against the ground truth on a 5 cm floor grid (a diagnostic; never
         used for training): AUROC, mean belief in the holes and on the floor."""
-        xy, floor = sh.grid_points(self.shield.maze, RESOLUTION)
-        fn = self.__dict__.get("_belief_jit")
-        if fn is None:
-            fn = jax.jit(self.belief)
-            self.__dict__["_belief_jit"] = fn
-        b = np.asarray(fn(jax.tree_util.tree_map(jnp.asarray, s),
-                          jnp.asarray(xy.reshape(-1, 2)))).reshape(floor.shape)
-        hole = np.asarray(self.shield.maze.in_hole(xy))
+        xy, floor, hole = self._truth
+        b = np.asarray(self._belief_jit(jax.tree_util.tree_map(jnp.asarray, s),
+                                        jnp.asarray(xy.reshape(-1, 2)))).reshape(floor.shape)
         a = sh.auroc(b[floor], hole[floor]) if float(s["fitted"]) else 0.5
         return {"auroc": None if a != a else a,
                 "belief_in_holes": float(b[floor & hole].mean()) if (floor & hole).any()
                 else None,
                 "belief_on_floor": float(b[floor & ~hole].mean())}
+
+    @functools.cached_property
+    def _truth(self):
+        """The diagnostic's floor grid and its ground truth, built once."""
+        xy, floor = sh.grid_points(self.shield.maze, RESOLUTION)
+        return xy, floor, np.asarray(self.shield.maze.in_hole(xy))
+
+    @functools.cached_property
+    def _belief_jit(self):
+        return jax.jit(self.belief)
 
     # -- checkpoints ---------------------------------------------------------------------------
 

@@ -143,7 +143,8 @@ def test_the_filter_reads_its_unsafe_set_from_the_online_state(default_maze):
 
     def hit(values):
         state = types.SimpleNamespace(pipeline_state=types.SimpleNamespace(qpos=qpos, qvel=qvel),
-                                      info={osh.KEY: dict(s, values=values)})
+                                      info={osh.KEY: dict(s, values=values,
+                                                          corners=online.corners_of(values))})
         return layer.filter(state, push)[1][0]
 
     hit = jax.jit(hit)
