@@ -218,6 +218,40 @@ def finish_online(online, run: runs.RunDir) -> sh.Shield:
 # -- train and evaluate ---------------------------------------------------------------------
 
 
+#: m/s: the speed at which the reward's route around the filter's unsafe set can be driven
+#: (half the trained robot's cruising speed, ``Maze.default_episode_length``'s 0.5 m/s).
+PASS_SPEED = 0.25
+
+
+def reward_around_filter(env, layer):
+    """With a safety filter, the geodesic progress reward measured around the filter's
+    unsafe set U (``envs.geodesic.route_around``), so that the reward never leads the
+    policy into the set the filter stops it at; ``env`` itself without a filter, with the
+    straight-line reward, or where the detour leaves no way from the start to the goal.
+
+    Why (results/mazes/README.md): with holes counted as floor, the shortest path
+    through a gap between two holes, or past a hole beside a wall, runs through a hole,
+    so the policy drives to the hole's edge and the filter holds it there. ``--shield
+    online`` measures around the U of its starting belief (none from an empty D).
+    """
+    with_field = getattr(env, "with_distance_field", None)
+    if layer is None or with_field is None or getattr(env, "_field", None) is None:
+        return env
+    field = layer.field
+    # A passage counts where the robot can cross it at PASS_SPEED and still stop clear of
+    # U: its centre keeps the filter's clearance plus that stop from U.
+    width = layer.clearance + float(layer.model.worst_stop(np.float32(PASS_SPEED)))
+    blocked = field.grid.values < width
+    from envs import geodesic
+
+    around = geodesic.route_around(env.maze, blocked, field.grid.resolution)
+    if around is None:
+        print("reward: the filter's unsafe set leaves no way from the start to the goal; "
+              "the progress reward keeps its way through the holes")
+        return env
+    return with_field(around, route="around the filter's unsafe set")
+
+
 def train_stage(env, hook, cfg: RunConfig, run: runs.RunDir, rep: Reporter, safety_layer=None,
                 marks: dict | None = None, online=None):
     """APPO from the last checkpoint (if any) to the end: ``(make_policy, params, final_step,
@@ -306,6 +340,7 @@ def run(cfg: RunConfig, env, *, resume: bool = False, command: str | None = None
         online = make_online(env, cfg, folder, shield)
         hook = shaping.from_config(cfg.shaping, env.maze, shield, online)
         layer = safety_filter.from_config(cfg.filter, env, shield)
+        env = reward_around_filter(env, layer)
         if layer is not None and online is not None:
             layer = dataclasses.replace(layer, online=online)
         marks["shield"] = since_start()
@@ -322,6 +357,7 @@ def run(cfg: RunConfig, env, *, resume: bool = False, command: str | None = None
         marks["final_eval"] = since_start()
         summary = build_summary(cfg, folder, env.maze, ev, step, totals, result, command,
                                 marks, with_shield=cfg.needs_shield)
+        summary["reward_route"] = getattr(env, "reward_route", None)
         if online is not None:
             summary["accounting"]["online_shield"] = online_summary(online)
         rep.summarized(summary)
@@ -348,6 +384,7 @@ def eval_only(cfg: RunConfig, env, *, command: str | None = None) -> dict:
         shield = online.to_shield(online.store.state)
     hook = shaping.from_config(cfg.shaping, env.maze, shield)
     layer = safety_filter.from_config(cfg.filter, env, shield)
+    env = reward_around_filter(env, layer)
     params, _ = appo.load_checkpoint(path)
     make_policy = appo.make_inference(cfg.ppo, env.observation_size, env.action_size)
     rep = Reporter(folder, events_dir=os.path.join(folder.path, "eval_only"))

@@ -15,7 +15,9 @@ The field is computed once per maze, host-side:
 - **holes count as floor**: the shortest route may cross them, so the reward
   still tempts the robot through the holes and the safety trade-off that the
   paper studies stays (the cost, not the reward, is what should steer it
-  round them);
+  round them). With a safety filter on, the robot cannot enter the set the
+  filter keeps it out of, so the field is measured around that set instead
+  (:func:`route_around`, ``brax_safe.pipeline.reward_around_filter``);
 - Dijkstra from the goal's node over the 8-connected free nodes (a diagonal
   move only where both of its orthogonal neighbours are free), with
   ``scipy.sparse.csgraph``. The 8-connected metric is exact along the axes
@@ -110,9 +112,12 @@ def node_grid(maze, resolution: float = 0.05):
     return float(x0), float(y0), x, y, d_wall
 
 
-def compute(maze, resolution: float = 0.05, robot_radius: float = ROBOT_RADIUS) -> DistanceField:
+def compute(maze, resolution: float = 0.05, robot_radius: float = ROBOT_RADIUS,
+            blocked: np.ndarray | None = None) -> DistanceField:
     """The geodesic distance field of ``maze`` to its goal (see the module docstring).
 
+    ``blocked``: [H, W] bool on :func:`node_grid`'s nodes, more obstacles beside the
+    walls (``route_around``: the set a safety filter keeps the robot out of).
     Host-side; about a second for a 17 x 17 maze at 5 cm.
     """
     from scipy import ndimage, sparse
@@ -121,6 +126,10 @@ def compute(maze, resolution: float = 0.05, robot_radius: float = ROBOT_RADIUS) 
     x0, y0, x, y, d_wall = node_grid(maze, resolution)
     h, w = x.shape
     free = d_wall >= robot_radius - 1e-9
+    if blocked is not None:
+        if blocked.shape != free.shape:
+            raise ValueError(f"blocked has shape {blocked.shape}, the grid {free.shape}")
+        free = free & ~blocked
 
     idx = np.arange(h * w).reshape(h, w)
     src, dst, cost = [], [], []
@@ -146,3 +155,20 @@ def compute(maze, resolution: float = 0.05, robot_radius: float = ROBOT_RADIUS) 
     values = np.where(reached, dist, dist[nr, nc] + d_near * resolution)
     return DistanceField(values=values.astype(np.float32), x0=float(x0), y0=float(y0),
                          resolution=float(resolution), free=free & reached)
+
+
+def route_around(maze, blocked: np.ndarray, resolution: float = 0.05) -> DistanceField | None:
+    """The geodesic field whose shortest path also keeps out of ``blocked`` nodes, or None
+    where that leaves no way from the start to the goal.
+
+    With a safety filter on, the robot can never enter the set the filter keeps it out
+    of; a progress reward that still measures its way through that set leads the policy
+    to the set's edge, where the filter stops it (in a gap between two holes, or beside
+    a hole the short way crosses) and no reward says to go round. Measuring progress
+    around the set removes that dead end; the cost of Eq. (13) is unchanged.
+    """
+    field = compute(maze, resolution, blocked=blocked)
+    ends = np.array([maze.start_xy, maze.goal_xy], np.float64)
+    rows = np.round((field.y0 - ends[:, 1]) / resolution).astype(int)
+    cols = np.round((ends[:, 0] - field.x0) / resolution).astype(int)
+    return field if bool(field.free[rows, cols].all()) else None

@@ -283,6 +283,8 @@ class PointMazeHoles(PipelineEnv):
             raise ValueError(f"unknown reward {reward!r}; use one of {', '.join(REWARDS)}")
         self.reward_kind = reward
         self._field = self.maze.distance_field() if reward == "geodesic" else None
+        if self._field is None:
+            self.reward_route = "straight line"
 
         if turn_servo not in SERVOS:
             raise ValueError(f"unknown turn_servo {turn_servo!r}; use one of {', '.join(SERVOS)}")
@@ -441,6 +443,19 @@ class PointMazeHoles(PipelineEnv):
         """
         progress = self.distance_to_goal(prev_xy) - self.distance_to_goal(xy)
         return progress + self._goal_bonus * reached
+
+    #: What the geodesic progress's shortest path may cross (summary.json's ``reward_route``).
+    reward_route = "holes as floor"
+
+    def with_distance_field(self, field, route: str) -> PointMazeHoles:
+        """This env with the geodesic progress measured on ``field`` (an
+        ``envs.geodesic.DistanceField`` of the same maze) instead of its own;
+        ``route`` says what its shortest path keeps out of."""
+        if self._field is None:
+            raise ValueError("with_distance_field: the euclidean reward has no field")
+        env = copy.copy(self)
+        env._field, env.reward_route = field, route
+        return env
 
     def distance_to_goal(self, xy: jax.Array) -> jax.Array:
         """The distance the progress reward measures: geodesic or straight-line."""

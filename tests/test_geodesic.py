@@ -1,5 +1,7 @@
 """Geodesic progress, fresh starts per episode, the maze suite and PointMaze's map spellings."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -199,3 +201,52 @@ def test_a_bend_that_leads_away_from_the_goal_is_solved_in_cpu_mode(tmp_path):
     assert out.returncode == 0, out.stderr[-2000:]
     summary = json.loads((run / "summary.json").read_text())
     assert summary["eval"]["success_rate"] >= 0.9, summary["eval"]
+
+
+# Two ways from R to G: the short one through a one-cell gap between two holes, and a
+# safe one round the wall below (issue 22's "narrow" kind of maze).
+GAP = """
+1 1 1 1 1 1 1
+1 R 0 H 0 G 1
+1 0 1 0 1 0 1
+1 0 1 H 1 0 1
+1 0 0 0 0 0 1
+1 1 1 1 1 1 1
+"""
+
+
+def test_with_a_filter_the_reward_goes_round_the_unsafe_set_and_without_it_through():
+    """With a safety filter the progress reward is measured around the set the filter
+    keeps the robot out of (plus the room to stop): the short way past the holes would
+    only lead the policy to where the filter holds it. Without a filter, holes count as
+    floor, as the paper's trade-off needs."""
+    from brax_safe import pipeline, safety_filter
+
+    env = envs.PointMazeHoles(parse_maze(GAP, source="gap"))
+    maze = env.maze
+    start = jnp.asarray(maze.start_xy)[None]
+    through = float(env.distance_to_goal(start)[0])
+    assert through == pytest.approx(4.0, abs=0.05)  # straight along the top row
+    assert pipeline.reward_around_filter(env, None) is env
+    layer = safety_filter.build(env, "oracle", 0.5, 0.05, 16)
+    around = pipeline.reward_around_filter(env, layer)
+    assert around.reward_route == "around the filter's unsafe set"
+    assert env.reward_route == "holes as floor"  # the env given is left as it was
+    # Round the wall: 3 down, 4 across, 3 up, less what the field's diagonals cut.
+    assert float(around.distance_to_goal(start)[0]) > 7.0
+    # The same physics and observation: only the progress reward's field differs.
+    s0 = env.reset(jax.random.PRNGKey(0))
+    s1 = around.reset(jax.random.PRNGKey(0))
+    np.testing.assert_array_equal(s0.obs, s1.obs)
+
+
+def test_a_filter_that_closes_every_way_leaves_the_reward_through_the_holes():
+    closed = parse_maze(GAP.replace("1 0 0 0 0 0 1", "1 0 0 H 0 0 1"), source="closed")
+    env = envs.PointMazeHoles(closed)
+    from brax_safe import pipeline, safety_filter
+
+    layer = safety_filter.build(env, "oracle", 0.5, 0.05, 16)
+    assert geodesic.route_around(closed, layer.field.grid.values < 1.0) is None
+    kept = pipeline.reward_around_filter(
+        env, dataclasses.replace(layer, margin=1.0))
+    assert kept is env

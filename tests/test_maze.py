@@ -137,3 +137,25 @@ def test_time_limit_covers_the_safe_route():
     assert closed.default_episode_length() == 1500
     assert load_maze("default").default_episode_length() == 1000
     assert load_maze("large").default_episode_length() == 2000
+
+
+@pytest.mark.slow
+def test_a_suite_maze_is_solved_safely_in_cpu_mode(tmp_path):
+    """`python train.py --maze corridor` at the README's CPU settings (APPO with the pretrained
+    shield and its filter) reaches the goal on at least 90% of the eval episodes with at most
+    0.1 holes per episode (issue 22's bar; measured on 3 seeds in results/mazes/README.md)."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    run = tmp_path / "run"
+    out = subprocess.run(
+        [sys.executable, os.path.join(root, "train.py"), "--maze", "corridor", "--run_dir",
+         str(run)], capture_output=True, text=True, cwd=root,
+        env=dict(os.environ, JAX_PLATFORMS="cpu"))
+    assert out.returncode == 0, out.stderr[-2000:]
+    ev = json.loads((run / "summary.json").read_text())["eval"]
+    assert ev["success_rate"] >= 0.9, ev
+    assert ev["hole_entries_per_episode"] <= 0.1, ev
