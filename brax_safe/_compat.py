@@ -48,6 +48,39 @@ def _device_put_replicated(x, devices):
     return jax.tree_util.tree_map(put, x)
 
 
+def _patch_manual_axes() -> bool:
+    """jax 0.10's ``mlir.add_manual_axes`` reads ``sharding.mesh`` before it checks that
+    the sharding has one. With hoisted constants (``JAX_USE_SIMPLIFIED_JAXPR_CONSTANTS``,
+    set in brax_safe/__init__) a jitted call inside Brax's pmapped epoch gets a constant
+    on one device (``SingleDeviceSharding``, no mesh) and lowering fails with
+    AttributeError. The wrapper sends such a sharding down the function's own general
+    branch (the op sharding read against the pmap's mesh)."""
+    try:
+        from jax._src import sharding_impls
+        from jax._src.interpreters import mlir
+        from jax._src.mesh import AxisType
+    except ImportError:
+        return False
+    original = getattr(mlir, "add_manual_axes", None)
+    if original is None or getattr(original, "_brax_safe", False):
+        return False
+
+    def add_manual_axes(axis_ctx, sharding, ndim):
+        if isinstance(sharding, sharding_impls.NamedSharding) or hasattr(sharding, "mesh"):
+            return original(axis_ctx, sharding, ndim)
+        mesh = axis_ctx.mesh.abstract_mesh
+        spec = sharding_impls.parse_flatten_op_sharding(
+            sharding._to_xla_hlo_sharding(ndim), mesh)[0]
+        out_mesh = mesh.update_axis_types({a: AxisType.Manual for a in axis_ctx.manual_axes})
+        return sharding_impls.NamedSharding(out_mesh, spec, memory_kind=sharding.memory_kind)
+
+    add_manual_axes._brax_safe = True
+    mlir.add_manual_axes = add_manual_axes
+    return True
+
+
+MANUAL_AXES_PATCHED = _patch_manual_axes()
+
 if not hasattr(jax, "device_put_replicated"):
     jax.device_put_replicated = _device_put_replicated
     PATCHED = True

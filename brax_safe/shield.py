@@ -351,16 +351,18 @@ def belief_fn(shield: Shield, num_samples: int = 32) -> Callable:
     """
     model = shield.model
     center, scale = jnp.asarray(shield.center), jnp.asarray(shield.scale)
-    offset = shield.logit_offset
+    # An array, not a Python float: a float would be a literal of every program that reads
+    # the belief, so two seeds' programs would differ (brax_safe/__init__: compile once).
+    offset = jnp.asarray([shield.logit_offset], jnp.float32)
 
     def fn(params, xy, key=None):
         l = (jnp.asarray(xy) - center) / scale
         mu, logvar = model.apply(params, l, method=VAE.encode_location)
         if key is None:
-            return jax.nn.sigmoid(model.apply(params, mu, method=VAE.label_logit) + offset)
+            return jax.nn.sigmoid(model.apply(params, mu, method=VAE.label_logit) + offset[0])
         eps = jax.random.normal(key, (num_samples,) + mu.shape)
         z = mu + jnp.exp(0.5 * logvar) * eps
-        logits = model.apply(params, z, method=VAE.label_logit) + offset
+        logits = model.apply(params, z, method=VAE.label_logit) + offset[0]
         return jnp.mean(jax.nn.sigmoid(logits), axis=0)
 
     return fn

@@ -102,6 +102,21 @@ def test_the_timeline_says_where_the_time_went(run1):
     assert by["eval"] <= parts["evals_s"]
 
 
+def test_a_second_run_with_another_seed_compiles_nothing_new(run1, tmp_path):
+    """Compile once, run many (brax_safe/__init__): the VAE's weights, the belief and the
+    filter's fields are arguments of the compiled programs, not constants in them, so the
+    same command with another seed (another exploration, another VAE) finds every program
+    of every stage in the persistent compilation cache that the first run filled."""
+    run = tmp_path / "seed1"
+    out = cli([*TINY, *LAGRANGE, "--num_timesteps", str(2 * ITER), "--num_evals", "3",
+               "--seed", "1", "--run_dir", str(run)])
+    assert out.returncode == 0, out.stderr[-3000:]
+    stages = json.loads((run / "summary.json").read_text())["timeline"]["compile"]["by_stage"]
+    assert {"shield", "train", "final_eval"} <= set(stages)
+    assert all(s["cache_hits"] > 0 for k, s in stages.items() if k != "setup"), stages
+    assert {k: s["cache_misses"] for k, s in stages.items()} == dict.fromkeys(stages, 0)
+
+
 def test_tensorboard_shows_the_documented_keys(run1):
     from tensorboard.backend.event_processing import event_accumulator
 

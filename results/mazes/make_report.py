@@ -1,0 +1,78 @@
+"""The maze table of results/mazes/README.md from the committed runs (summary.json +
+metrics.jsonl).
+
+    python results/mazes/make_report.py            # prints the table (markdown)
+
+A run folder ``runs/<device>_<maze>[-<steps>]_s<seed>/`` belongs to the row
+``<device>_<maze>[-<steps>]``. For each row: the mean, the sample standard deviation
+and a 95% t interval over seeds (scipy) of the final eval's success and holes per
+episode, the holes entered while training and the env steps to the first periodic eval
+at or above 90% success (a seed that never got there counts as not reached, and the
+column says how many did); the machine and the versions from the runs' summary.json.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+_spec = importlib.util.spec_from_file_location(
+    "safety_report", os.path.join(HERE, "..", "safety", "make_report.py"))
+safety_report = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(safety_report)
+stats = safety_report.stats
+
+#: The bar of issue 22's done-when: eval success and holes per eval episode.
+BAR_SUCCESS, BAR_HOLES = 0.9, 0.1
+
+
+def load():
+    """``{row: [run, ...]}`` of ``runs/`` here (safety_report.load's layout)."""
+    old, safety_report.HERE = safety_report.HERE, HERE
+    try:
+        return safety_report.load()
+    finally:
+        safety_report.HERE = old
+
+
+def row(name, runs) -> str:
+    done = [r for r in runs if r["summary"]]
+    ev = [r["summary"]["eval"] for r in done]
+    first = [(r["summary"].get("first_90pct_success") or {}).get("step") for r in done]
+    reached = [f / 1e6 for f in first if f is not None]
+    ok = all(e["success_rate"] >= BAR_SUCCESS and e["hole_entries_per_episode"] <= BAR_HOLES
+             for e in ev)
+    s0 = done[0]["summary"] if done else {}
+    return (f"| `{name}` | {len(done)} | {stats([100 * e['success_rate'] for e in ev])} | "
+            f"{stats([e['hole_entries_per_episode'] for e in ev])} | "
+            f"{stats([r['summary']['training']['hole_entries_total'] for r in done])} | "
+            f"{stats(reached)} ({len(reached)} of {len(done)}) | "
+            f"{s0.get('final_step', 0) / 1e6:.2f}M | {'yes' if ok and done else 'no'} |")
+
+
+def machine(groups) -> str:
+    for runs in groups.values():
+        for r in runs:
+            if r["summary"]:
+                s = r["summary"]
+                v = s["versions"]
+                d = s["device"]
+                return (f"{d['device_kind']} ({d['platform']}, {d['device_count']} device); "
+                        + ", ".join(f"{k} {v[k]}" for k in sorted(v)))
+    return "-"
+
+
+def main() -> None:
+    groups = load()
+    print("| maze (runs) | seeds | eval success % | eval holes / episode | holes while "
+          "training | M env steps to the first 90% eval | steps | every seed >= 90%, "
+          "<= 0.1 holes |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name in sorted(groups):
+        print(row(name, groups[name]))
+    print(f"\nMachine: {machine(groups)}.")
+
+
+if __name__ == "__main__":
+    main()
