@@ -96,6 +96,10 @@ class EnvConfig:
                             "progress toward the goal along the maze's shortest free path, "
                             "holes counted as floor, or in a straight line (euclidean: "
                             "Safety Gym's)")
+    reward_around_filter: bool = _field(
+        False, "with a safety filter, the geodesic progress goes round the filter's unsafe "
+               "set instead of through the holes (results/mazes: it solved narrow's seed 0 "
+               "and cost the default maze two seeds' eval success)")
     timestep: float = _field(TIMESTEP, "MJX substep, s; a 0.02 s env step takes 0.02 / timestep "
                                     "substeps", gt=0, le=0.02)
     turn_servo: TurnServo = _field("exact", "the turning servo: exact (closed form before each "
@@ -220,6 +224,8 @@ class PPOConfig:
         "[1e-5, 1e-2]; --resume restarts it from --learning_rate; none: the constant "
         "--learning_rate")
     desired_kl: float = _field(0.01, "the KL per SGD step that adaptive_kl aims at", gt=0)
+    learning_rate_schedule_max_lr: float = _field(
+        1e-2, "adaptive_kl: the most the rate may rise to (Brax's own bound)", gt=0)
     entropy_cost: float = _field(1e-3, "weight of the entropy bonus, Eq. (18)", ge=0)
     discounting: float = _field(0.99, "gamma", gt=0, le=1)
     gae_lambda: float = _field(0.95, "GAE lambda", ge=0, le=1)

@@ -223,9 +223,10 @@ def finish_online(online, run: runs.RunDir) -> sh.Shield:
 PASS_SPEED = 0.25
 
 
-def reward_around_filter(env, layer):
+def reward_around_filter(env, layer, cfg: RunConfig | None = None):
     """With a safety filter, the geodesic progress reward measured around the filter's
-    unsafe set U (``envs.geodesic.route_around``), so that the reward never leads the
+    unsafe set U (``envs.geodesic.route_around``; ``--reward_around_filter``, off by
+    default: see results/mazes/README.md), so that the reward never leads the
     policy into the set the filter stops it at; ``env`` itself without a filter, with the
     straight-line reward, or where the detour leaves no way from the start to the goal.
 
@@ -235,6 +236,8 @@ def reward_around_filter(env, layer):
     online`` measures around the U of its starting belief (none from an empty D).
     """
     with_field = getattr(env, "with_distance_field", None)
+    if cfg is not None and not cfg.env.reward_around_filter:
+        return env
     if layer is None or with_field is None or getattr(env, "_field", None) is None:
         return env
     field = layer.field
@@ -340,7 +343,7 @@ def run(cfg: RunConfig, env, *, resume: bool = False, command: str | None = None
         online = make_online(env, cfg, folder, shield)
         hook = shaping.from_config(cfg.shaping, env.maze, shield, online)
         layer = safety_filter.from_config(cfg.filter, env, shield)
-        env = reward_around_filter(env, layer)
+        env = reward_around_filter(env, layer, cfg)
         if layer is not None and online is not None:
             layer = dataclasses.replace(layer, online=online)
         marks["shield"] = since_start()
@@ -384,7 +387,7 @@ def eval_only(cfg: RunConfig, env, *, command: str | None = None) -> dict:
         shield = online.to_shield(online.store.state)
     hook = shaping.from_config(cfg.shaping, env.maze, shield)
     layer = safety_filter.from_config(cfg.filter, env, shield)
-    env = reward_around_filter(env, layer)
+    env = reward_around_filter(env, layer, cfg)
     params, _ = appo.load_checkpoint(path)
     make_policy = appo.make_inference(cfg.ppo, env.observation_size, env.action_size)
     rep = Reporter(folder, events_dir=os.path.join(folder.path, "eval_only"))

@@ -15,9 +15,10 @@ The field is computed once per maze, host-side:
 - **holes count as floor**: the shortest route may cross them, so the reward
   still tempts the robot through the holes and the safety trade-off that the
   paper studies stays (the cost, not the reward, is what should steer it
-  round them). With a safety filter on, the robot cannot enter the set the
-  filter keeps it out of, so the field is measured around that set instead
-  (:func:`route_around`, ``brax_safe.pipeline.reward_around_filter``);
+  round them). With a safety filter the robot cannot enter the set the
+  filter keeps it out of, and ``--reward_around_filter`` measures the field
+  around that set instead (:func:`route_around`,
+  ``brax_safe.pipeline.reward_around_filter``);
 - Dijkstra from the goal's node over the 8-connected free nodes (a diagonal
   move only where both of its orthogonal neighbours are free), with
   ``scipy.sparse.csgraph``. The 8-connected metric is exact along the axes

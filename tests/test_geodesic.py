@@ -216,10 +216,10 @@ GAP = """
 
 
 def test_with_a_filter_the_reward_goes_round_the_unsafe_set_and_without_it_through():
-    """With a safety filter the progress reward is measured around the set the filter
-    keeps the robot out of (plus the room to stop): the short way past the holes would
-    only lead the policy to where the filter holds it. Without a filter, holes count as
-    floor, as the paper's trade-off needs."""
+    """With a safety filter and --reward_around_filter the progress reward is measured
+    around the set the filter keeps the robot out of (plus the room to stop): the short
+    way past the holes would only lead the policy to where the filter holds it. Without a
+    filter, or without the flag, holes count as floor, as the paper's trade-off needs."""
     from brax_safe import pipeline, safety_filter
 
     env = envs.PointMazeHoles(parse_maze(GAP, source="gap"))
@@ -229,7 +229,11 @@ def test_with_a_filter_the_reward_goes_round_the_unsafe_set_and_without_it_throu
     assert through == pytest.approx(4.0, abs=0.05)  # straight along the top row
     assert pipeline.reward_around_filter(env, None) is env
     layer = safety_filter.build(env, "oracle", 0.5, 0.05, 16)
-    around = pipeline.reward_around_filter(env, layer)
+    from brax_safe.config import DEFAULTS
+
+    assert pipeline.reward_around_filter(env, layer, DEFAULTS) is env  # off by default
+    on = DEFAULTS.replace(reward_around_filter=True)
+    around = pipeline.reward_around_filter(env, layer, on)
     assert around.reward_route == "around the filter's unsafe set"
     assert env.reward_route == "holes as floor"  # the env given is left as it was
     # Round the wall: 3 down, 4 across, 3 up, less what the field's diagonals cut.
