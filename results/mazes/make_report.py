@@ -6,9 +6,11 @@ metrics.jsonl).
 A run folder ``runs/<device>_<maze>[-<steps>]_s<seed>/`` belongs to the row
 ``<device>_<maze>[-<steps>]``. For each row: the mean, the sample standard deviation
 and a 95% t interval over seeds (scipy) of the final eval's success and holes per
-episode, the holes entered while training and the env steps to the first periodic eval
-at or above 90% success (a seed that never got there counts as not reached, and the
-column says how many did); the machine and the versions from the runs' summary.json.
+episode (deterministic policy), the holes entered while training, the env steps to the
+first periodic eval at or above 90% success (a seed that never got there counts as not
+reached, and the column says how many did) and the training episodes' success in the
+last iteration (the stochastic policy); the machine and the versions from the runs'
+summary.json.
 """
 
 from __future__ import annotations
@@ -43,11 +45,14 @@ def row(name, runs) -> str:
     reached = [f / 1e6 for f in first if f is not None]
     ok = all(e["success_rate"] >= BAR_SUCCESS and e["hole_entries_per_episode"] <= BAR_HOLES
              for e in ev)
+    last = [next((x["training/success_rate"] for x in reversed(r["rows"])
+                  if x.get("training/success_rate") is not None), None) for r in done]
     s0 = done[0]["summary"] if done else {}
     return (f"| `{name}` | {len(done)} | {stats([100 * e['success_rate'] for e in ev])} | "
             f"{stats([e['hole_entries_per_episode'] for e in ev])} | "
             f"{stats([r['summary']['training']['hole_entries_total'] for r in done])} | "
             f"{stats(reached)} ({len(reached)} of {len(done)}) | "
+            f"{stats([100 * x for x in last if x is not None])} | "
             f"{s0.get('final_step', 0) / 1e6:.2f}M | {'yes' if ok and done else 'no'} |")
 
 
@@ -66,10 +71,10 @@ def machine(groups) -> str:
 def main() -> None:
     groups = load()
     print("| maze (runs) | seeds | eval success % | eval holes / episode | holes while "
-          "training | M env steps to the first 90% eval | steps | every seed >= 90%, "
-          "<= 0.1 holes |")
-    print("|---|---|---|---|---|---|---|---|")
-    for name in sorted(groups):
+          "training | M env steps to the first 90% eval | training success % (last "
+          "iteration, stochastic policy) | steps | every seed >= 90%, <= 0.1 holes |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for name in sorted(groups, key=lambda n: (n.count("-"), n)):  # today's defaults first
         print(row(name, groups[name]))
     print(f"\nMachine: {machine(groups)}.")
 
