@@ -22,11 +22,6 @@ FAST_COMPILE = "--xla_backend_optimization_level=0"
 if os.environ.get("BRAX_SAFE_SLOW") != "1" and FAST_COMPILE not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE}".strip()
 
-# The tests' own jax runs as train.py's does: closed-over arrays hoisted out of the compiled
-# programs (brax_safe/__init__, which jax would otherwise be imported before).
-os.environ.setdefault("JAX_USE_SIMPLIFIED_JAXPR_CONSTANTS", "True")
-os.environ.setdefault("JAX_EMBEDDED_CONSTANTS_MAX_BYTES", "0")
-
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
