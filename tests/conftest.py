@@ -30,8 +30,8 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 #: brax_safe/__init__'s hoisting of closed-over arrays (compile once, run many). The tests'
 #: processes run without it (jax's default) unless a test asks: every run here is cold,
-#: and the hoisted programs compile about 10% slower cold (CI 2026-12-18: 653 s against
-#: 518 s with it on everywhere).
+#: and the hoisted programs compile about 10% slower cold (CI 2026-12-18 with it on
+#: everywhere: 653 s, one more test run included, against 518 s the day before).
 HOISTED = {"JAX_USE_SIMPLIFIED_JAXPR_CONSTANTS": "True", "JAX_EMBEDDED_CONSTANTS_MAX_BYTES": "0"}
 
 
