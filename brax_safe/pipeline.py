@@ -239,6 +239,9 @@ def reward_around_filter(env, layer, cfg: RunConfig | None = None):
     if cfg is not None and not cfg.env.reward_around_filter:
         return env
     if layer is None or with_field is None or getattr(env, "_field", None) is None:
+        if cfg is not None:
+            print("reward: --reward_around_filter needs a safety filter and --reward "
+                  "geodesic; the progress reward is unchanged")
         return env
     field = layer.field
     # A passage counts where the robot can cross it at PASS_SPEED and still stop clear of
