@@ -215,7 +215,7 @@ GAP = """
 """
 
 
-def test_with_a_filter_the_reward_goes_round_the_unsafe_set_and_without_it_through():
+def test_with_a_filter_the_reward_goes_round_the_unsafe_set_and_without_it_through(capsys):
     """With a safety filter and --reward_around_filter the progress reward is measured
     around the set the filter keeps the robot out of (plus the room to stop): the short
     way past the holes would only lead the policy to where the filter holds it. Without a
@@ -234,6 +234,8 @@ def test_with_a_filter_the_reward_goes_round_the_unsafe_set_and_without_it_throu
     assert pipeline.reward_around_filter(env, layer, DEFAULTS) is env  # off by default
     on = DEFAULTS.replace(reward_around_filter=True)
     around = pipeline.reward_around_filter(env, layer, on)
+    assert pipeline.reward_around_filter(env, None, on) is env  # no filter: a note, no change
+    assert "needs a safety filter" in capsys.readouterr().out
     assert around.reward_route == "around the filter's unsafe set"
     assert env.reward_route == "holes as floor"  # the env given is left as it was
     # Round the wall: 3 down, 4 across, 3 up, less what the field's diagonals cut.
