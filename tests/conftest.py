@@ -28,27 +28,16 @@ import pytest  # noqa: E402
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 
-#: brax_safe/__init__'s hoisting of closed-over arrays (compile once, run many). The tests'
-#: processes run without it (jax's default) unless a test asks: every run here is cold,
-#: and the hoisted programs compile about 10% slower cold (CI 2026-12-18 with it on
-#: everywhere: 653 s, one more test run included, against 518 s the day before).
-HOISTED = {"JAX_USE_SIMPLIFIED_JAXPR_CONSTANTS": "True", "JAX_EMBEDDED_CONSTANTS_MAX_BYTES": "0"}
-
-
 def child_env(**extra) -> dict:
     """The environment of a ``train.py`` (or other Python) process a test starts: the CPU,
-    unbuffered output, this process's XLA flags (the fast compilation above) and jax's
-    default constants (``HOISTED`` in ``extra`` turns the hoisting on)."""
-    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1",
-               JAX_USE_SIMPLIFIED_JAXPR_CONSTANTS="False")
-    env.update(extra)
-    return env
+    unbuffered output, and this process's XLA flags (the fast compilation above)."""
+    return dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1", **extra)
 
 
-def cli(args, env=None, **kw) -> subprocess.CompletedProcess:
+def cli(args, **kw) -> subprocess.CompletedProcess:
     """``python train.py ARGS`` from the project root, as a user runs it (``child_env``)."""
     return subprocess.run([sys.executable, str(ROOT / "train.py"), *args], capture_output=True,
-                          text=True, cwd=ROOT, env=env or child_env(), **kw)
+                          text=True, cwd=ROOT, env=child_env(), **kw)
 
 
 _CACHE = pathlib.Path(

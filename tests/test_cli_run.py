@@ -14,7 +14,7 @@ import sys
 import time
 
 import pytest
-from conftest import HOISTED, child_env, cli
+from conftest import child_env, cli
 
 from brax_safe import appo, lagrangian, runs
 from brax_safe import tensorboard as tb
@@ -102,17 +102,14 @@ def test_the_timeline_says_where_the_time_went(run1):
     assert by["eval"] <= parts["evals_s"]
 
 
-def test_a_second_run_with_another_seed_compiles_nothing_new(tmp_path):
+def test_a_second_run_with_another_seed_compiles_nothing_new(run1, tmp_path):
     """Compile once, run many (brax_safe/__init__): the VAE's weights, the belief and the
     filter's fields are arguments of the compiled programs, not constants in them, so the
     same command with another seed (another exploration, another VAE) finds every program
     of every stage in the persistent compilation cache that the first run filled."""
-    env = child_env(**HOISTED)  # train.py's default on one device; the suite's is off
-    args = [*TINY, *LAGRANGE, "--num_timesteps", str(2 * ITER), "--num_evals", "3"]
-    first = cli([*args, "--seed", "3", "--run_dir", str(tmp_path / "seed3")], env=env)
-    assert first.returncode == 0, first.stderr[-3000:]
-    run = tmp_path / "seed4"
-    out = cli([*args, "--seed", "4", "--run_dir", str(run)], env=env)
+    run = tmp_path / "seed1"
+    out = cli([*TINY, *LAGRANGE, "--num_timesteps", str(2 * ITER), "--num_evals", "3",
+               "--seed", "1", "--run_dir", str(run)])
     assert out.returncode == 0, out.stderr[-3000:]
     stages = json.loads((run / "summary.json").read_text())["timeline"]["compile"]["by_stage"]
     assert {"shield", "train", "final_eval"} <= set(stages)
