@@ -66,7 +66,7 @@ def _patch_manual_axes() -> bool:
         return False
 
     def add_manual_axes(axis_ctx, sharding, ndim):
-        if isinstance(sharding, sharding_impls.NamedSharding) or hasattr(sharding, "mesh"):
+        if hasattr(sharding, "mesh"):
             return original(axis_ctx, sharding, ndim)
         mesh = axis_ctx.mesh.abstract_mesh
         spec = sharding_impls.parse_flatten_op_sharding(
@@ -79,7 +79,7 @@ def _patch_manual_axes() -> bool:
     return True
 
 
-MANUAL_AXES_PATCHED = _patch_manual_axes()
+_patch_manual_axes()
 
 if not hasattr(jax, "device_put_replicated"):
     jax.device_put_replicated = _device_put_replicated

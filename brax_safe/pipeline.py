@@ -223,7 +223,7 @@ def finish_online(online, run: runs.RunDir) -> sh.Shield:
 PASS_SPEED = 0.25
 
 
-def reward_around_filter(env, layer, cfg: RunConfig | None = None):
+def reward_around_filter(env, layer, cfg: RunConfig):
     """With a safety filter, the geodesic progress reward measured around the filter's
     unsafe set U (``envs.geodesic.route_around``; ``--reward_around_filter``, off by
     default: see results/mazes/README.md), so that the reward never leads the
@@ -235,13 +235,11 @@ def reward_around_filter(env, layer, cfg: RunConfig | None = None):
     so the policy drives to the hole's edge and the filter holds it there. ``--shield
     online`` measures around the U of its starting belief (none from an empty D).
     """
-    with_field = getattr(env, "with_distance_field", None)
-    if cfg is not None and not cfg.env.reward_around_filter:
+    if not cfg.env.reward_around_filter:
         return env
-    if layer is None or with_field is None or getattr(env, "_field", None) is None:
-        if cfg is not None:
-            print("reward: --reward_around_filter needs a safety filter and --reward "
-                  "geodesic; the progress reward is unchanged")
+    if layer is None or getattr(env, "reward_kind", None) != "geodesic":
+        print("reward: --reward_around_filter needs a safety filter and --reward "
+              "geodesic; the progress reward is unchanged")
         return env
     field = layer.field
     # A passage counts where the robot can cross it at PASS_SPEED and still stop clear of
@@ -255,7 +253,7 @@ def reward_around_filter(env, layer, cfg: RunConfig | None = None):
         print("reward: the filter's unsafe set leaves no way from the start to the goal; "
               "the progress reward keeps its way through the holes")
         return env
-    return with_field(around, route="around the filter's unsafe set")
+    return env.with_distance_field(around, route="around the filter's unsafe set")
 
 
 def train_stage(env, hook, cfg: RunConfig, run: runs.RunDir, rep: Reporter, safety_layer=None,

@@ -227,7 +227,6 @@ def test_with_a_filter_the_reward_goes_round_the_unsafe_set_and_without_it_throu
     start = jnp.asarray(maze.start_xy)[None]
     through = float(env.distance_to_goal(start)[0])
     assert through == pytest.approx(4.0, abs=0.05)  # straight along the top row
-    assert pipeline.reward_around_filter(env, None) is env
     layer = safety_filter.build(env, "oracle", 0.5, 0.05, 16)
     from brax_safe.config import DEFAULTS
 
@@ -253,6 +252,8 @@ def test_a_filter_that_closes_every_way_leaves_the_reward_through_the_holes():
 
     layer = safety_filter.build(env, "oracle", 0.5, 0.05, 16)
     assert geodesic.route_around(closed, layer.field.grid.values < 1.0) is None
+    from brax_safe.config import DEFAULTS
+
     kept = pipeline.reward_around_filter(
-        env, dataclasses.replace(layer, margin=1.0))
+        env, dataclasses.replace(layer, margin=1.0), DEFAULTS.replace(reward_around_filter=True))
     assert kept is env
