@@ -50,6 +50,8 @@ Stage = Literal["all", "shield"]
 SafetyFilter = Literal["auto", "none", "vae", "oracle"]
 #: Brax PPO's learning-rate schedule (``ppo.train``'s ``learning_rate_schedule``).
 LRSchedule = Literal["none", "adaptive_kl"]
+#: What the safety filter executes in place of a refused proposal (brax_safe.safety_filter).
+FilterFallback = Literal["backup", "nearest"]
 #: Where exploration's random walks start (``brax_safe.explore``).
 ExploreStart = Literal["anywhere", "floor", "start"]
 #: How the shield learns: once from exploration (``pretrained``), or also from every
@@ -205,6 +207,10 @@ class FilterConfig:
                                 ge=2, le=256)
     intervention_penalty: float = _field(0.0, "reward subtracted on each step the filter "
                                               "replaces the action", ge=0)
+    filter_fallback: FilterFallback = _field(
+        "backup", "what a refused proposal becomes: backup, the backup's braking; nearest, the "
+                  "proposal with half, then no thrust (its turn kept) where that is certified, "
+                  "else the backup")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -242,8 +248,9 @@ class PPOConfig:
                                    mode=True)
     num_eval_envs: int | None = _field(None, "envs of each periodic eval", ge=1, mode=True)
     normalize_observations: bool = _field(True, "running mean/std of the observations")
-    deterministic_eval: bool = _field(True, "periodic evals use the policy's mode",
-                                      flag=False)
+    deterministic_eval: bool = _field(True, "the periodic and the final evals act with the "
+                                            "policy's mode (--no-deterministic_eval: sample it, "
+                                            "as training does)")
     policy_hidden_layer_sizes: tuple[int, ...] = _field((64, 64), "policy MLP", flag=False)
     value_hidden_layer_sizes: tuple[int, ...] = _field((64, 64), "value MLP", flag=False)
 
@@ -300,7 +307,8 @@ class PPOConfig:
 
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
-    """The final evaluation (deterministic policy, one episode per env)."""
+    """The final evaluation (one episode per env; the policy's mode unless
+    ``--no-deterministic_eval``)."""
 
     eval_episodes: int | None = _field(None, "episodes in the final evaluation", ge=1,
                                        mode=True)
@@ -375,6 +383,10 @@ class RunConfig:
             changes.setdefault(where[k], {})[k] = v
         return dataclasses.replace(self, **{s: dataclasses.replace(getattr(self, s), **c)
                                             for s, c in changes.items()})
+
+    def get(self, name: str):
+        """One field's value, named flat (``num_envs``), as flags are."""
+        return getattr(getattr(self, field_sections()[name]), name)
 
     @property
     def needs_shield(self) -> bool:
@@ -483,7 +495,7 @@ def resolve(cfg: RunConfig, platform: str) -> RunConfig:
 #: What a resumed run may change; every other setting comes from its config.json.
 RESUME_MAY_CHANGE = ("num_timesteps",)
 #: What --eval_only may change.
-EVAL_MAY_CHANGE = ("eval_episodes", "seed")
+EVAL_MAY_CHANGE = ("eval_episodes", "seed", "filter_fallback", "deterministic_eval")
 
 #: The defaults of a run, as the library's functions use them.
 DEFAULTS = RunConfig()

@@ -1,6 +1,6 @@
 """Evaluation of a trained policy: success, hole entries, returns, trajectories.
 
-Runs ``num_episodes`` episodes of the deterministic policy in parallel (one
+Runs ``num_episodes`` episodes of the policy (its mode, or sampled) in parallel (one
 jitted ``lax.scan`` of ``episode_length`` steps), each from its own reset, and
 counts every episode until its first end (goal or time limit). The shaping
 hook is evaluated on the same transitions, so the shaped return is reported
@@ -14,8 +14,8 @@ import numpy as np
 
 def evaluate(env, make_policy, params, hook, alpha: float, num_episodes: int = 256,
              seed: int = 0, episode_length: int | None = None, record: int = 8,
-             act_filter=None) -> dict:
-    """Evaluates ``make_policy(params, deterministic=True)`` on ``env``.
+             act_filter=None, deterministic: bool = True) -> dict:
+    """Evaluates ``make_policy(params, deterministic)`` on ``env``.
 
     Args:
       env: the unwrapped env.
@@ -24,6 +24,7 @@ def evaluate(env, make_policy, params, hook, alpha: float, num_episodes: int = 2
       record: how many episodes' paths to return for the trajectory figures.
       act_filter: the safety filter, ``(batched state, actions) -> (actions,
         intervened)``, through which the policy acts; None for none.
+      deterministic: the policy's mode (True) or its samples (``--deterministic_eval``).
 
     Returns:
       dict with ``success_rate``, ``hole_entries_per_episode`` (mean, and
@@ -46,7 +47,7 @@ def evaluate(env, make_policy, params, hook, alpha: float, num_episodes: int = 2
     # cache.
     @jax.jit
     def run(params, key):
-        policy = make_policy(params, deterministic=True)
+        policy = make_policy(params, deterministic=deterministic)
         k_reset, k_act = jax.random.split(key)
         state = reset(jax.random.split(k_reset, num_episodes))
         zeros = jnp.zeros(num_episodes)

@@ -44,7 +44,7 @@ from brax_safe import (
 from brax_safe import shield as sh
 from brax_safe import tensorboard as tb
 from brax_safe.appo import NonFiniteError
-from brax_safe.config import ConfigError, RunConfig, resolve
+from brax_safe.config import EVAL_MAY_CHANGE, ConfigError, RunConfig, resolve
 from brax_safe.report import Reporter, build_summary, since_start
 from brax_safe.timing import CLOCK
 from envs.maze import MazeError
@@ -305,7 +305,8 @@ def evaluate_stage(env, hook, make_policy, params, cfg: RunConfig, rep: Reporter
     t0 = time.time()
     res = evaluate.evaluate(env, make_policy, params, hook, cfg.shaping.alpha,
                             num_episodes=cfg.eval.eval_episodes, seed=cfg.run.seed + 12345,
-                            act_filter=safety_layer.filter if safety_layer else None)
+                            act_filter=safety_layer.filter if safety_layer else None,
+                            deterministic=cfg.ppo.deterministic_eval)
     res = rep.evaluated(cfg, env.maze, res, step, tag)
     res["eval_seconds"] = round(time.time() - t0, 2)
     return res
@@ -376,12 +377,14 @@ def read_run_config(run_dir: str) -> RunConfig:
 
 
 def eval_only(cfg: RunConfig, env, *, command: str | None = None) -> dict:
-    """Evaluates the last checkpoint of ``cfg.run.run_dir``; writes ``eval-<step>.json``."""
+    """Evaluates the last checkpoint of ``cfg.run.run_dir`` with the settings
+    ``EVAL_MAY_CHANGE`` names; writes a new ``eval-<step>[.<n>].json`` (never over an
+    earlier one) and its trajectories figure."""
     folder = runs.RunDir(cfg.run.run_dir)
     last = folder.latest_checkpoint()
     if last is None:
         raise runs.RunError(f"--eval_only: {folder.path} has no complete checkpoint yet")
-    step, path, _ = last
+    step, path_ck, _ = last
     shield = sh.load_shield(folder.shield_dir, env.maze) if cfg.needs_shield else None
     if shield is not None and cfg.shield.shield == "online":  # the belief at that checkpoint
         online = make_online(env, cfg, folder, shield)
@@ -389,14 +392,18 @@ def eval_only(cfg: RunConfig, env, *, command: str | None = None) -> dict:
     hook = shaping.from_config(cfg.shaping, env.maze, shield)
     layer = safety_filter.from_config(cfg.filter, env, shield)
     env = reward_around_filter(env, layer, cfg)
-    params, _ = appo.load_checkpoint(path)
+    params, _ = appo.load_checkpoint(path_ck)
     make_policy = appo.make_inference(cfg.ppo, env.observation_size, env.action_size)
+    path = folder.eval_only(step)  # a new file: an earlier evaluation stays
+    name = os.path.splitext(os.path.basename(path))[0]
     rep = Reporter(folder, events_dir=os.path.join(folder.path, "eval_only"))
     try:
         ev = evaluate_stage(env, hook, make_policy, params, cfg, rep, step,
-                            tag=f"_eval-{step}", safety_layer=layer)
+                            tag=f"_{name}", safety_layer=layer)
     finally:
         rep.close()
-    out = {"checkpoint": path, "step": step, "command": command or runs.command_line(), **ev}
-    rep.eval_only_done(out, ev)
+    settings = {k: cfg.get(k) for k in EVAL_MAY_CHANGE}
+    out = {"checkpoint": path_ck, "step": step, "command": command or runs.command_line(),
+           "settings": settings, **ev}
+    rep.eval_only_done(path, out, ev)
     return out

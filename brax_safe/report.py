@@ -208,10 +208,11 @@ class Reporter:
         runs.write_json(self.run.summary, summary)
         print(summary_table(summary))
 
-    def eval_only_done(self, out: dict, ev: dict) -> None:
-        runs.write_json(self.run.eval_only(out["step"]), out)
+    def eval_only_done(self, path: str, out: dict, ev: dict) -> None:
+        """Writes ``out`` to ``path`` (``RunDir.eval_only``'s new file) and prints it."""
+        runs.write_json(path, out)
         print(table([(k, f"{v:.4g}" if isinstance(v, float) else str(v)) for k, v in ev.items()],
-                    title=f"evaluation of {out['checkpoint']} (eval-{out['step']}.json)"))
+                    title=f"evaluation of {out['checkpoint']} ({os.path.basename(path)})"))
 
 
 def first_success(history: list[dict], threshold: float = 0.9) -> dict | None:

@@ -125,7 +125,14 @@ class RunDir:
         return self.file(f"curve_{what}.png")
 
     def eval_only(self, step: int) -> str:
-        return self.file(f"eval-{step}.json")
+        """``eval-<step>.json``, or where an earlier ``--eval_only`` of that checkpoint wrote
+        it (perhaps with other settings), the first free ``eval-<step>.<n>.json``: an
+        evaluation never overwrites another."""
+        path, n = self.file(f"eval-{step}.json"), 1
+        while os.path.exists(path):
+            n += 1
+            path = self.file(f"eval-{step}.{n}.json")
+        return path
 
     def has_config(self) -> bool:
         return os.path.isfile(self.config)

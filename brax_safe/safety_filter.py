@@ -106,6 +106,9 @@ SPIN_REST = 0.3
 #: Below this speed the backup no longer turns (a spin makes the mass centre's velocity
 #: uncertain by a few cm/s; the slides' damping alone stops it within 3 cm), m/s.
 ALIGN_SPEED = 0.05
+#: ``--filter_fallback nearest``: the scales of a refused proposal's thrust tried next, in
+#: order, its turn command kept; the backup where none is certified.
+NEAREST_THRUST = (0.5, 0.0)
 
 
 class FilterError(ConfigError):
@@ -440,6 +443,9 @@ class SafetyFilter:
     #: ``--shield online``: its ``OnlineShield``; the field's values then come from the
     #: state the filter is given (``online_shield.KEY``), ``field`` keeps the grid's layout.
     online: object = None
+    #: ``--filter_fallback``: what a refused proposal becomes: ``backup``, the backup
+    #: controller's braking; ``nearest``, the first certified of :meth:`candidates`.
+    fallback: str = "backup"
 
     @property
     def clearance(self) -> float:
@@ -498,28 +504,53 @@ class SafetyFilter:
         speed. A robot at rest and hardly turning is exempt: its contact
         moves it by less than the model's own error.
         """
+        after, now = self.next_clearances(qpos, qvel, proposal[None], corners)
+        return after[0], now
+
+    def next_clearances(self, qpos: jax.Array, qvel: jax.Array, proposals: jax.Array,
+                        corners=None):
+        """:meth:`next_clearance` of ``K`` proposals ``[K, 2]`` from one state:
+        ``(after [K], now [])``, every stop path in one batch of ``K + 1``."""
         m = self.model
-        q1, v1 = m.step(qpos, qvel, proposal)
-        # Both stop paths, the next state's and the present one's, in one batch of two.
-        (after, now), (d1, _), (_, gap0) = self._path(jnp.stack([q1, qpos]),
-                                                      jnp.stack([v1, qvel]), corners)
+        q1, v1 = jax.vmap(lambda a: m.step(qpos, qvel, a))(proposals)
+        least, d0, g0 = self._path(jnp.concatenate([q1, qpos[None]]),
+                                   jnp.concatenate([v1, qvel[None]]), corners)
+        after, now, d1, gap0 = least[:-1], least[-1], d0[:-1], g0[-1]
         kick, reach = m.contact_bound(qvel, v1)
         touching = gap0 < reach + self.field.lookup_error
         lively = ((jnp.linalg.norm(qvel[:2]) > ALIGN_SPEED)
-                  | (jnp.maximum(jnp.abs(qvel[2]), jnp.abs(v1[2])) > SPIN_REST))
-        bound = d1 - reach - m.worst_stop(jnp.linalg.norm(v1[:2]) + kick)
+                  | (jnp.maximum(jnp.abs(qvel[2]), jnp.abs(v1[:, 2])) > SPIN_REST))
+        bound = d1 - reach - jax.vmap(m.worst_stop)(jnp.linalg.norm(v1[:, :2], axis=-1) + kick)
         after = jnp.where(touching & lively, jnp.minimum(after, bound), after)
         return after, now
 
+    def candidates(self, proposal: jax.Array) -> jax.Array:
+        """The actions tried in order, ``[K, 2]``: the proposal, then (``fallback
+        nearest``) its thrust scaled by each of ``NEAREST_THRUST`` with its turn kept."""
+        if self.fallback == "backup":
+            return proposal[None]
+        scales = jnp.asarray((1.0,) + NEAREST_THRUST)
+        return jnp.stack([proposal[0] * scales, jnp.broadcast_to(proposal[1], scales.shape)],
+                         axis=-1)
+
     def filter_one(self, qpos: jax.Array, qvel: jax.Array, proposal: jax.Array,
                    corners=None):
-        """One env's ``(action [2], intervened [])``: the proposal if the state it leads to
-        is certified (or, where the present state is not, if its stop path improves on the
-        present one's clearance by ``IMPROVE``), else the backup."""
-        after, now = self.next_clearance(qpos, qvel, proposal, corners)
+        """One env's ``(action [2], intervened [])``.
+
+        A candidate (:meth:`candidates`) passes if the state it leads to is
+        certified (or, where the present state is not, if its stop path
+        improves on the present one's clearance by ``IMPROVE``). The first
+        that passes is executed, the backup if none does; ``intervened`` is 1
+        where the proposal itself did not pass. Every executed candidate
+        certified its own next state, so the recursive-feasibility argument of
+        the module docstring holds for each of them as for the proposal.
+        """
+        cands = self.candidates(proposal)
+        after, now = self.next_clearances(qpos, qvel, cands, corners)
         ok = (after > self.clearance) | (after >= now + IMPROVE)
-        action = jnp.where(ok, proposal, self.model.backup(qpos, qvel))
-        return action, (~ok).astype(jnp.float32)
+        first = jnp.argmax(ok)  # the first that passes (0 where none does: masked below)
+        action = jnp.where(ok[first], cands[first], self.model.backup(qpos, qvel))
+        return action, (~ok[0]).astype(jnp.float32)
 
     def filter(self, state: State, action: jax.Array):
         """``(action, intervened)`` for a batch of states and proposals."""
@@ -565,7 +596,8 @@ class SafetyFilterWrapper(Wrapper):
 
 
 def build(env, kind: str, threshold: float, margin: float, points: int,
-          intervention_penalty: float = 0.0, shield=None) -> SafetyFilter:
+          intervention_penalty: float = 0.0, shield=None,
+          fallback: str = "backup") -> SafetyFilter:
     """The filter of ``--safety_filter kind`` for ``env``.
 
     Raises:
@@ -579,7 +611,7 @@ def build(env, kind: str, threshold: float, margin: float, points: int,
     field = (ClearanceField.from_shield(shield, threshold) if kind == "vae"
              else ClearanceField.oracle(env.maze))
     return SafetyFilter(model, field, margin=margin, points=points,
-                        intervention_penalty=intervention_penalty)
+                        intervention_penalty=intervention_penalty, fallback=fallback)
 
 
 def from_config(f: FilterConfig, env, shield=None) -> SafetyFilter | None:
@@ -593,4 +625,4 @@ def from_config(f: FilterConfig, env, shield=None) -> SafetyFilter | None:
     if f.safety_filter == "none":
         return None
     return build(env, f.safety_filter, f.filter_threshold, f.filter_margin, f.filter_points,
-                 f.intervention_penalty, shield=shield)
+                 f.intervention_penalty, shield=shield, fallback=f.filter_fallback)

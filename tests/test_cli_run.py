@@ -147,9 +147,22 @@ def test_eval_only_loads_the_saved_policy(run1):
     run, _ = run1
     out = cli(["--eval_only", "--run_dir", str(run)])
     assert out.returncode == 0, out.stderr[-3000:]
-    ev = json.loads((run / f"eval-{2 * ITER}.json").read_text())
+    first = run / f"eval-{2 * ITER}.json"
+    ev = json.loads(first.read_text())
     assert ev["step"] == 2 * ITER and 0.0 <= ev["success_rate"] <= 1.0
+    assert ev["settings"]["deterministic_eval"] is True
     assert (run / f"trajectories_eval-{2 * ITER}.png").exists()
+    # Another evaluation, with the policy sampled behind the nearest fallback: a new file
+    # that names its settings, the first one kept as it was.
+    before = first.read_bytes()
+    out = cli(["--eval_only", "--run_dir", str(run), "--no-deterministic_eval",
+               "--filter_fallback", "nearest"])
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert first.read_bytes() == before
+    ev2 = json.loads((run / f"eval-{2 * ITER}.2.json").read_text())
+    assert ev2["settings"]["deterministic_eval"] is False
+    assert ev2["settings"]["filter_fallback"] == "nearest"
+    assert (run / f"trajectories_eval-{2 * ITER}.2.png").exists()
 
 
 def _wait_for_checkpoints(run, n, proc, timeout=600):

@@ -136,9 +136,9 @@ def test_the_intervention_metric_counts_each_replaced_action(room):
     assert replaced > 0 and counted == replaced
 
 
-def _adversarial(maze: str, states: int = 1000, steps: int = 300):
+def _adversarial(maze: str, states: int = 1000, steps: int = 300, fallback: str = "backup"):
     env = envs.PointMazeHoles(maze)
-    safety = sf.build(env, "oracle", 0.5, 0.05, 16)
+    safety = sf.build(env, "oracle", 0.5, 0.05, 16, fallback=fallback)
     q, v = fa.random_states(env, states, seed=0)
     keep = np.asarray(jax.jit(jax.vmap(safety.certified))(q, v))
     state = jax.jit(lambda q, v: fa.start_states(env, q, v))(q[keep], v[keep])
@@ -151,14 +151,16 @@ def _adversarial(maze: str, states: int = 1000, steps: int = 300):
     return out
 
 
+@pytest.mark.parametrize("fallback", ["backup", "nearest"])
 @pytest.mark.parametrize("maze", ["default"])
-def test_no_state_in_the_safe_set_reaches_a_hole_with_the_oracle(maze):
+def test_no_state_in_the_safe_set_reaches_a_hole_with_the_oracle(maze, fallback):
     """The default maze; every maze of the suite is the slow test below (the contact
     ratchet that `narrow` showed has its own test here). 1,000 random states (any
     position on the floor, any speed up to top speed, any heading and yaw rate), those in
     the filter's safe set kept; 300 steps of proposals at the nearest hole at full thrust,
-    of random ones, and of random ones held for about 20 steps: 0 hole entries."""
-    out = _adversarial(maze)
+    of random ones, and of random ones held for about 20 steps: 0 hole entries, whether a
+    refused proposal becomes the backup or the nearest certified candidate."""
+    out = _adversarial(maze, fallback=fallback)
     assert out["kept"] > 0.5, out  # most of the floor at most speeds is recoverable
     assert out["toward_hole"] == 0 and out["random"] == 0 and out["held"] == 0, out
     assert out["toward_hole_rate"] > 0.05  # the filter did act
@@ -172,12 +174,14 @@ def test_no_state_in_the_safe_set_reaches_a_hole_on_every_suite_maze(maze):
     assert out["toward_hole"] == 0 and out["random"] == 0 and out["held"] == 0, out
 
 
-def test_an_accepted_step_leaves_a_backup_that_reaches_rest_outside_the_holes():
+@pytest.mark.parametrize("fallback", ["backup", "nearest"])
+def test_an_accepted_step_leaves_a_backup_that_reaches_rest_outside_the_holes(fallback):
     """Recursive feasibility as a property: from random states in the safe set, take a
-    random proposal the filter accepts (MJX steps it); from there the backup alone runs
-    to rest in MJX and never enters a hole, and the filter certifies that next state."""
+    random proposal through the filter (MJX steps what it executes); from there the backup
+    alone runs to rest in MJX and never enters a hole, and the filter certifies that next
+    state wherever it executed the proposal or (``nearest``) another candidate."""
     env = envs.PointMazeHoles("default")
-    safety = sf.build(env, "oracle", 0.5, 0.05, 16)
+    safety = sf.build(env, "oracle", 0.5, 0.05, 16, fallback=fallback)
     q, v = fa.random_states(env, 1000, seed=3)
     q, v = q[np.asarray(jax.vmap(safety.certified)(q, v))], v[
         np.asarray(jax.vmap(safety.certified)(q, v))]
@@ -187,6 +191,8 @@ def test_an_accepted_step_leaves_a_backup_that_reaches_rest_outside_the_holes():
         s = fa.start_states(env, q, v)
         a = jax.random.uniform(key, (q.shape[0], 2), minval=-1, maxval=1)
         act, hit = safety.filter(s, a)
+        backup = jax.vmap(safety.model.backup)(s.pipeline_state.qpos, s.pipeline_state.qvel)
+        backed = (hit > 0) & jnp.all(act == backup, axis=-1)
         s = jax.vmap(env.step)(s, act)
         ok_next = jax.vmap(safety.certified)(s.pipeline_state.qpos, s.pipeline_state.qvel)
 
@@ -196,13 +202,16 @@ def test_an_accepted_step_leaves_a_backup_that_reaches_rest_outside_the_holes():
             return s, s.metrics["hole_entries"]
 
         s, holes = jax.lax.scan(body, s, None, 60)
-        return hit, ok_next, holes.sum(0), jnp.linalg.norm(s.pipeline_state.qvel[:, :2], axis=-1)
+        return (hit, ok_next, holes.sum(0),
+                jnp.linalg.norm(s.pipeline_state.qvel[:, :2], axis=-1), backed)
 
-    hit, ok_next, holes, speed = map(np.asarray, check(q, v, jax.random.PRNGKey(0)))
+    hit, ok_next, holes, speed, backed = map(np.asarray, check(q, v, jax.random.PRNGKey(0)))
     accepted = hit == 0
     assert accepted.mean() > 0.9
     assert holes.sum() == 0
-    assert ok_next[accepted].all()
+    assert ok_next[~backed].all()
+    if fallback == "nearest":
+        assert (~backed & ~accepted).any()  # a refused proposal became a candidate
     assert np.quantile(speed, 0.99) < 0.02  # the backup brought them to rest
 
 
