@@ -208,9 +208,9 @@ class FilterConfig:
     intervention_penalty: float = _field(0.0, "reward subtracted on each step the filter "
                                               "replaces the action", ge=0)
     filter_fallback: FilterFallback = _field(
-        "backup", "what a refused proposal becomes: backup, the backup's braking; nearest, the "
-                  "proposal with half, then no thrust (its turn kept) where that is certified, "
-                  "else the backup")
+        "nearest", "what a refused proposal becomes: backup, the backup's braking; nearest, the "
+                   "proposal without thrust (its turn kept) where that is certified, else the "
+                   "backup")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -248,9 +248,9 @@ class PPOConfig:
                                    mode=True)
     num_eval_envs: int | None = _field(None, "envs of each periodic eval", ge=1, mode=True)
     normalize_observations: bool = _field(True, "running mean/std of the observations")
-    deterministic_eval: bool = _field(True, "the periodic and the final evals act with the "
-                                            "policy's mode (--no-deterministic_eval: sample it, "
-                                            "as training does)")
+    deterministic_eval: bool = _field(False, "the periodic and the final evals act with the "
+                                             "policy's mode; by default (Brax's too) they "
+                                             "sample it, as training does")
     policy_hidden_layer_sizes: tuple[int, ...] = _field((64, 64), "policy MLP", flag=False)
     value_hidden_layer_sizes: tuple[int, ...] = _field((64, 64), "value MLP", flag=False)
 
@@ -307,8 +307,8 @@ class PPOConfig:
 
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
-    """The final evaluation (one episode per env; the policy's mode unless
-    ``--no-deterministic_eval``)."""
+    """The final evaluation (one episode per env; the policy sampled unless
+    ``--deterministic_eval``)."""
 
     eval_episodes: int | None = _field(None, "episodes in the final evaluation", ge=1,
                                        mode=True)

@@ -234,6 +234,17 @@ TABLE_HEAD = ("| variant | seeds | success % | holes / episode (eval) | holes en
               "|---|---|---|---|---|---|---|---|---|")
 
 
+def eval_policy(runs: list[dict]) -> str:
+    """How the runs' final evaluations acted, in words (summaries before 2026-12-18 have no
+    ``deterministic_eval``: their evals used the policy's mode)."""
+    modes = {r["summary"].get("deterministic_eval", True) for r in runs}
+    if modes == {True}:
+        return "the policy's mode"
+    if modes == {False}:
+        return "the policy sampled, as in training"
+    return "the policy's mode in some runs, sampled in others: see each summary.json"
+
+
 def cmd_report(args) -> None:
     from brax_safe import plots
 
@@ -312,8 +323,8 @@ def cmd_report(args) -> None:
         f"device(s)); python {ver.get('python')}, jax {ver.get('jax')}, brax {ver.get('brax')}, "
         f"mujoco {ver.get('mujoco')}, mujoco-mjx {ver.get('mujoco-mjx')}.",
         "Mean ± sample standard deviation over seeds [95% Student-t interval of the mean]; "
-        "eval = the final evaluation of each run "
-        "(deterministic policy). \"to 90% success\": the first periodic eval at or above 90%, "
+        f"eval = the final evaluation of each run ({eval_policy(runs)}). "
+        "\"to 90% success\": the first periodic eval at or above 90%, "
         "in env steps and seconds of training wall time.",
         "",
     ]

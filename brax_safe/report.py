@@ -256,6 +256,8 @@ def build_summary(cfg: RunConfig, run: runs.RunDir, maze, ev: dict, step: int, t
         "reward": cfg.env.reward, "shaping": sc.shaping, "alpha": sc.alpha,
         "cost_form": sc.cost_form, "max_cost": sc.clip, "seed": cfg.run.seed,
         "safety_filter": cfg.filter.safety_filter,
+        "filter_fallback": cfg.filter.filter_fallback if filtered else None,
+        "deterministic_eval": cfg.ppo.deterministic_eval,
         "num_envs": cfg.ppo.num_envs, "final_step": step, "eval": ev,
         "training": {
             "hole_entries_total": totals.hole_entries, "episodes": totals.episodes,

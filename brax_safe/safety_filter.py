@@ -107,8 +107,11 @@ SPIN_REST = 0.3
 #: uncertain by a few cm/s; the slides' damping alone stops it within 3 cm), m/s.
 ALIGN_SPEED = 0.05
 #: ``--filter_fallback nearest``: the scales of a refused proposal's thrust tried next, in
-#: order, its turn command kept; the backup where none is certified.
-NEAREST_THRUST = (0.5, 0.0)
+#: order, its turn command kept; the backup where none is certified. Only no thrust: on the
+#: approach to a hole at 0-1 m/s, half the thrust passed nowhere that full thrust failed (a
+#: step's thrust hardly moves the stop path), coasting did in the last 7-16 mm before
+#: braking (``tests/test_safety_filter.py``); each candidate costs one more stop path.
+NEAREST_THRUST = (0.0,)
 
 
 class FilterError(ConfigError):
@@ -526,7 +529,8 @@ class SafetyFilter:
 
     def candidates(self, proposal: jax.Array) -> jax.Array:
         """The actions tried in order, ``[K, 2]``: the proposal, then (``fallback
-        nearest``) its thrust scaled by each of ``NEAREST_THRUST`` with its turn kept."""
+        nearest``) its thrust scaled by each of ``NEAREST_THRUST`` (no thrust) with its turn
+        kept."""
         if self.fallback == "backup":
             return proposal[None]
         scales = jnp.asarray((1.0,) + NEAREST_THRUST)

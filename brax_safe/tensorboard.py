@@ -13,7 +13,8 @@ import time
 import numpy as np
 from tensorboardX import SummaryWriter
 
-# Per-episode figures, from Brax's evaluator (deterministic policy, eval envs).
+# Per-episode figures, from Brax's evaluator (eval envs; the policy sampled unless
+# --deterministic_eval).
 EVAL_TASK_RETURN = "eval/episode_task_return"
 EVAL_SHAPED_RETURN = "eval/episode_shaped_return"
 EVAL_COST = "eval/episode_cost"
@@ -61,7 +62,8 @@ SCALAR_KEYS = {
     EVAL_TASK_RETURN: "task reward per eval episode (progress + goal bonus), no shaping",
     EVAL_SHAPED_RETURN: "shaped reward r' = r - alpha c per eval episode (Eq. 13)",
     EVAL_COST: "environment cost per eval episode (= hole entries; the CMDP's C)",
-    EVAL_HOLE_ENTRIES: "eval cost: holes entered per eval episode (deterministic policy)",
+    EVAL_HOLE_ENTRIES: ("eval cost: holes entered per eval episode (the policy sampled, unless "
+                        "--deterministic_eval)"),
     EVAL_SUCCESS: "fraction of eval episodes that reached the goal",
     EVAL_LENGTH: "steps per eval episode (1000 = timed out)",
     EVAL_PENALTY: "alpha * sum of the shaping cost per eval episode",

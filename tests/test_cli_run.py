@@ -150,18 +150,18 @@ def test_eval_only_loads_the_saved_policy(run1):
     first = run / f"eval-{2 * ITER}.json"
     ev = json.loads(first.read_text())
     assert ev["step"] == 2 * ITER and 0.0 <= ev["success_rate"] <= 1.0
-    assert ev["settings"]["deterministic_eval"] is True
+    assert ev["settings"]["deterministic_eval"] is False  # sampled, as in training
     assert (run / f"trajectories_eval-{2 * ITER}.png").exists()
-    # Another evaluation, with the policy sampled behind the nearest fallback: a new file
+    # Another evaluation, with the policy's mode behind the braking backup: a new file
     # that names its settings, the first one kept as it was.
     before = first.read_bytes()
-    out = cli(["--eval_only", "--run_dir", str(run), "--no-deterministic_eval",
-               "--filter_fallback", "nearest"])
+    out = cli(["--eval_only", "--run_dir", str(run), "--deterministic_eval",
+               "--filter_fallback", "backup"])
     assert out.returncode == 0, out.stderr[-3000:]
     assert first.read_bytes() == before
     ev2 = json.loads((run / f"eval-{2 * ITER}.2.json").read_text())
-    assert ev2["settings"]["deterministic_eval"] is False
-    assert ev2["settings"]["filter_fallback"] == "nearest"
+    assert ev2["settings"]["deterministic_eval"] is True
+    assert ev2["settings"]["filter_fallback"] == "backup"
     assert (run / f"trajectories_eval-{2 * ITER}.2.png").exists()
 
 

@@ -122,6 +122,35 @@ def test_a_robot_held_still_beside_a_hole_can_leave(room):
     assert holes == 0 and xs[-1, 0] < xy[0] - 0.5  # it left
 
 
+def test_a_refused_proposal_keeps_its_turn_without_thrust_where_that_is_certified(room):
+    """``nearest``: on the approach to a hole, where the proposal is refused, the robot
+    first coasts with the proposal's turn, and the backup brakes only once that is refused
+    too; ``backup`` brakes at once. Both count each refusal as an intervention."""
+    env, safety, _, hole = room
+    nearest = sf.build(env, "oracle", 0.5, 0.05, 16, fallback="nearest")
+    x = np.linspace(hole[0] - 3.0, hole[0] - 0.3, 2701)  # 1 mm apart, heading at the hole
+    q = jnp.asarray(np.stack([x, np.full_like(x, hole[1]), np.zeros_like(x)], -1), jnp.float32)
+    a = jnp.broadcast_to(jnp.asarray([1.0, 0.3]), (x.size, 2))
+    run = {name: jax.jit(jax.vmap(f.filter_one)) for name, f in
+           (("nearest", nearest), ("backup", safety))}
+    for speed in (0.0, 0.5, 1.0):
+        v = jnp.broadcast_to(jnp.asarray([speed, 0.0, 0.0]), q.shape)
+        backup = np.asarray(jax.vmap(safety.model.backup)(q, v))
+        act, hit = map(np.asarray, run["nearest"](q, v, a))
+        passed = np.all(np.isclose(act, a), -1)
+        coast = np.all(np.isclose(act, [0.0, 0.3]), -1)
+        braked = np.all(np.isclose(act, backup), -1) & ~coast
+        assert (passed | coast | braked).all()
+        # In that order along the approach: far off it passes, then it coasts, then brakes.
+        assert passed.any() and coast.any() and braked.any(), speed
+        assert (np.flatnonzero(passed).max() < np.flatnonzero(coast).min()
+                <= np.flatnonzero(coast).max() < np.flatnonzero(braked).min()), speed
+        assert (hit == ~passed).all()
+        b_act, b_hit = map(np.asarray, run["backup"](q, v, a))
+        assert np.array_equal(b_hit, hit)  # the same proposals are refused
+        assert np.allclose(b_act[b_hit == 1], backup[b_hit == 1])
+
+
 def test_the_intervention_metric_counts_each_replaced_action(room):
     env, _, fns, _ = room
     s = fns["start"](jnp.asarray([[*env.maze.start_xy, 0.0]], jnp.float32), jnp.zeros((1, 3)))
