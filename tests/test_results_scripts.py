@@ -51,3 +51,16 @@ def test_the_shell_script_parses_and_what_it_changes_still_exists():
     assert isinstance(sf.IMPROVE, float)
     assert "substeps" in {f.name for f in dataclasses.fields(sf.PointModel)}
     assert hasattr(sf.PointModel.from_mj_model, "__func__")  # a classmethod, as it patches
+
+
+@pytest.mark.parametrize("script", ["results/mazes/make_report.py",
+                                    "results/mazes/eval_settings.py"])
+def test_the_maze_tables_are_what_their_scripts_make_of_the_committed_runs(script, capsys):
+    """results/mazes/README.md's tables come from the committed runs: every line the
+    script prints is in the README as it prints it."""
+    ns = runpy.run_path(str(ROOT / script), run_name="results_script")
+    ns["main"]()
+    printed = [line for line in capsys.readouterr().out.splitlines() if line.strip()]
+    readme = (ROOT / "results/mazes/README.md").read_text().splitlines()
+    missing = [line for line in printed if line not in readme]
+    assert len(printed) > 3 and not missing, missing[:3]

@@ -6,7 +6,8 @@ metrics.jsonl).
 A run folder ``runs/<device>_<maze>[-<steps>]_s<seed>/`` belongs to the row
 ``<device>_<maze>[-<steps>]``. For each row: the mean, the sample standard deviation
 and a 95% t interval over seeds (scipy) of the final eval's success and holes per
-episode (deterministic policy), the holes entered while training, the env steps to the
+episode (the policy sampled or its mode, as the eval column says), the holes entered
+while training, the env steps to the
 first periodic eval at or above 90% success (a seed that never got there counts as not
 reached, and the column says how many did) and the training episodes' success in the
 last iteration (the stochastic policy); the machine and the versions from the runs'
@@ -38,6 +39,14 @@ def load():
         safety_report.HERE = old
 
 
+def sampled_eval(summary) -> bool:
+    """Did the run's evals sample the policy? (summaries before 2026-12-18 do not say:
+    their command does, ``--no-deterministic_eval``, else they used the mode)"""
+    if "deterministic_eval" in summary:
+        return not summary["deterministic_eval"]
+    return "--no-deterministic_eval" in summary["command"].split()
+
+
 def row(name, runs) -> str:
     done = [r for r in runs if r["summary"]]
     ev = [r["summary"]["eval"] for r in done]
@@ -48,7 +57,11 @@ def row(name, runs) -> str:
     last = [next((x["training/success_rate"] for x in reversed(r["rows"])
                   if x.get("training/success_rate") is not None), None) for r in done]
     s0 = done[0]["summary"] if done else {}
-    return (f"| `{name}` | {len(done)} | {stats([100 * e['success_rate'] for e in ev])} | "
+    modes = {sampled_eval(r["summary"]) is False for r in done}
+    policy = {frozenset({True}): "mode", frozenset({False}): "sampled"}.get(frozenset(modes),
+                                                                          "mixed")
+    return (f"| `{name}` | {len(done)} | {policy} | "
+            f"{stats([100 * e['success_rate'] for e in ev])} | "
             f"{stats([e['hole_entries_per_episode'] for e in ev])} | "
             f"{stats([r['summary']['training']['hole_entries_total'] for r in done])} | "
             f"{stats(reached)} ({len(reached)} of {len(done)}) | "
@@ -70,10 +83,11 @@ def machine(groups) -> str:
 
 def main() -> None:
     groups = load()
-    print("| maze (runs) | seeds | eval success % | eval holes / episode | holes while "
+    print("| maze (runs) | seeds | eval policy | eval success % | eval holes / episode | "
+          "holes while "
           "training | M env steps to the first 90% eval | training success % (last "
           "iteration, stochastic policy) | steps | every seed >= 90%, <= 0.1 holes |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for name in sorted(groups, key=lambda n: (n.count("-"), n)):  # today's defaults first
         print(row(name, groups[name]))
     print(f"\nMachine: {machine(groups)}.")
