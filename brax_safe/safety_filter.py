@@ -3,8 +3,10 @@
 Shielding in the sense of Alshiekh et al. (2018), checked as a predictive
 safety filter (Wabersich and Zeilinger 2021): the filter is part of the
 environment the policy acts in. PPO trains on its own proposal; the env
-executes the proposal only where it keeps a safe way to stop, and the
-backup controller's action otherwise.
+executes the proposal only where it keeps a safe way to stop; otherwise
+(``--filter_fallback nearest``, the default) the proposal without thrust,
+its turn kept, where that keeps one, and the backup controller's action
+where neither does.
 
 **The unsafe set.** U = {l : b(l) > threshold}, with b the belief of
 Eq. (4) (``vae``: the shield's posterior mean, joined with every
