@@ -20,6 +20,7 @@ import json
 import os
 import shutil
 import sys
+import warnings
 
 import brax_safe  # noqa: F401  (jax compatibility patch first)
 from brax_safe import cli, pipeline, runs
@@ -150,28 +151,54 @@ def cmd_run(args, extra: list[str]) -> None:
 # -- report ------------------------------------------------------------------------------
 
 
-def _read_run(run_dir: str) -> dict | None:
+def _read_run(run_dir: str, name: str | None = None) -> dict | None:
     """A finished run's summary and eval history (resume-superseded, torn lines skipped)."""
     folder = runs.RunDir(run_dir)
     if not folder.is_finished():
         return None
-    return {"dir": folder.path, "name": os.path.basename(folder.path),
+    return {"dir": folder.path, "name": name or os.path.basename(folder.path),
             "summary": runs.read_json(folder.summary), "history": folder.history(),
             "files": folder}
 
 
+def find_runs(root: str) -> list[dict]:
+    """Every finished run under ``root`` (a folder with a summary.json, at any depth), named
+    by its path below ``root`` with ``/`` read as ``__``, in name order."""
+    found = []
+    for here, dirs, files in os.walk(root):
+        dirs.sort()
+        if "summary.json" in files:
+            rel = os.path.relpath(here, root)
+            run = _read_run(here, rel.replace(os.sep, "__"))
+            if run is not None:
+                found.append(run)
+            dirs[:] = []  # a run's own folders (checkpoints, shield) hold no runs
+    return sorted(found, key=lambda r: r["name"])
+
+
+def sampled_eval(s: dict) -> bool:
+    """Did the run's evals sample the policy? Summaries before 2026-12-18 do not say: their
+    command does (``--no-deterministic_eval``), else they acted with the policy's mode."""
+    if "deterministic_eval" in s:
+        return not s["deterministic_eval"]
+    return "--no-deterministic_eval" in s.get("command", "").split()
+
+
 def variant(s: dict) -> tuple:
-    """``(maze, shaping, cost form, alpha, clip, reward)``: runs that differ only in seed.
+    """``(maze, shaping, cost form, alpha, clip, reward, filter, cost limit, sampled eval)``:
+    runs that differ only in seed.
 
     Runs from before ``--reward`` existed used the straight-line progress.
     """
     reward = s.get("reward", "euclidean")
+    rest = (s.get("safety_filter") or "none", (s.get("lagrange") or {}).get("cost_limit"),
+            sampled_eval(s))
     if s["shaping"] == "none":
-        return (s["maze"], "none", None, None, None, reward)
+        return (s["maze"], "none", None, None, None, reward) + rest
     cap = s["max_cost"]
     if s["cost_form"] == "prob":
         cap = min(cap, 1.0)  # the belief never exceeds 1: any clip >= 1 is the same run
-    return (s["maze"], s["shaping"], s["cost_form"], s["alpha"], cap, reward)
+    return (s["maze"], s["shaping"], s["cost_form"], s["alpha"], cap, reward) + rest
 
 
 def default_setting() -> tuple:
@@ -181,15 +208,18 @@ def default_setting() -> tuple:
 
 
 def _label(v: tuple) -> str:
-    _, shaping, form, alpha, cap, reward = v
-    name = {"none": "plain PPO", "vae": "APPO", "oracle": "oracle",
-            "cost": "PPO + cost penalty"}[shaping]
+    _, shaping, form, alpha, cap, reward, filt, limit, sampled = v
     tail = "" if reward == DEFAULTS.env.reward else f", {reward} reward"
+    extra = ("" if filt == "none" else f" + {filt} filter") + (
+        "" if limit is None else f", d = {limit:g}") + (", eval sampled" if sampled else "")
     if shaping == "none":
-        return name + (f" ({reward} reward)" if tail else "")
+        return "plain PPO" + (f" ({reward} reward)" if tail else "") + extra
     if shaping == "cost":
-        return f"{name} (alpha {alpha:g}{tail})"
-    return f"{name} ({form}, alpha {alpha:g}, clip {cap:g}{tail})"
+        if limit is not None:  # alpha is the Lagrange multiplier's start
+            return "PPO-Lagrangian" + (f" ({reward} reward)" if tail else "") + extra
+        return f"PPO + cost penalty (alpha {alpha:g}{tail})" + extra
+    name = {"vae": "APPO", "oracle": "oracle"}[shaping]
+    return f"{name} ({form}, alpha {alpha:g}, clip {cap:g}{tail})" + extra
 
 
 def _stat(values: list, fmt: str, scale: float = 1.0) -> str:
@@ -245,39 +275,135 @@ def eval_policy(runs: list[dict]) -> str:
     return "the policy's mode in some runs, sampled in others: see each summary.json"
 
 
+#: OmniSafe's published SafetyPointGoal1 results (cost limit 25, 10M env steps; return /
+#: cost per episode) and its training throughput (its efficiency page: a 32-core
+#: workstation), for the side-by-side table. Another task: see the report's words.
+OMNISAFE = (("PPO", 25.44, 55.72), ("PPOLag", 12.96, 25.80), ("CPO", 20.46, 28.84))
+OMNISAFE_STEPS_PER_S = 1900
+
+
+def _kind(v: tuple) -> tuple:
+    """(shaping, filter, cost limit, sampled eval): one row of the main table each."""
+    return (v[1], v[6], v[7] is not None, v[8])
+
+
+def _order(v: tuple) -> tuple:
+    return (v[0], VARIANTS.index(v[1]), v[6], -1 if v[7] is None else v[7], v[8], v[2] or "",
+            v[3] or 0, v[4] or 0, v[5])
+
+
+def _iqm_rows(vs: list[tuple], groups: dict) -> list[str]:
+    """The comparison's statistics: the interquartile mean of each row over seeds with a
+    95% stratified bootstrap interval (rliable, Agarwal et al. 2021), and whether a row's
+    holes while training differ from plain PPO's (their intervals disjoint)."""
+    try:
+        import numpy as np
+        from rliable import library as rly
+        from rliable import metrics
+    except ImportError as e:  # the report extra
+        raise ExperimentError(f"the report's statistics need rliable ({e}): "
+                              "pip install -e '.[report]'") from None
+
+    def scores(v, key):
+        return np.asarray([[key(r["summary"])] for r in groups[v]], dtype=float)
+
+    cols = (("success", lambda s: 100 * s["eval"]["success_rate"], ".1f"),
+            ("train_holes", lambda s: s["training"]["hole_entries_total"], ",.0f"))
+    est = {}
+    for name, key, _ in cols:
+        d = {_label(v): scores(v, key) for v in vs}
+        with warnings.catch_warnings():  # arch's note on its future default generator
+            warnings.simplefilter("ignore", FutureWarning)
+            pt, ci = rly.get_interval_estimates(
+                d, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=2000,
+                random_state=np.random.RandomState(0))
+        est[name] = (pt, ci)
+    base = next((_label(v) for v in vs if v[1] == "none" and v[6] == "none"), None)
+    out = ["| row | seeds | IQM eval success % [95% CI] | IQM holes entered in training "
+           "[95% CI] | holes in training against plain PPO |", "|---|---|---|---|---|"]
+    for v in vs:
+        lab = _label(v)
+        cells = [lab, str(len(groups[v]))]
+        for name, _, fmt in cols:
+            pt, ci = est[name]
+            cells.append(f"{format(pt[lab][0], fmt)} [{format(ci[lab][0][0], fmt)}, "
+                         f"{format(ci[lab][1][0], fmt)}]")
+        if base is None or lab == base:
+            cells.append("-")
+        else:
+            lo, hi = est["train_holes"][1][lab][:, 0]
+            blo, bhi = est["train_holes"][1][base][:, 0]
+            cells.append("fewer: holds (intervals disjoint)" if hi < blo else
+                         "more: holds (intervals disjoint)" if lo > bhi else
+                         "not established (intervals overlap)")
+        out.append("| " + " | ".join(cells) + " |")
+    return out
+
+
+def _omnisafe_rows(runs: list[dict]) -> list[str]:
+    """Our default rows next to OmniSafe's published SafetyPointGoal1 numbers."""
+    out = ["| | task | env steps | return / episode | cost / episode | env steps/s | "
+           "s to 90% success |", "|---|---|---|---|---|---|---|"]
+    for name, ret, cost in OMNISAFE:
+        out.append(f"| OmniSafe {name} (cost limit 25) | SafetyPointGoal1 | 10M | {ret:.2f} | "
+                   f"{cost:.2f} | about {OMNISAFE_STEPS_PER_S:,} (32 CPU cores) | - |")
+    groups: dict[tuple, list[dict]] = {}
+    for r in runs:
+        groups.setdefault(variant(r["summary"]), []).append(r)
+    for v in sorted(groups, key=_order):
+        if v[0] != "default" or v[1] not in ("none", "vae") or v[2:5] not in (
+                (None, None, None), default_setting()):
+            continue
+        sums = [r["summary"] for r in groups[v]]
+        first = [(s.get("first_90pct_success") or {}).get("wall_s") for s in sums]
+        out.append(
+            f"| brax-safe {_label(v)} | this maze (`default`) | "
+            f"{_stat([s['final_step'] for s in sums], '.2f', 1e-6)}M | "
+            f"{_stat([s['eval']['task_return'] for s in sums], '.2f')} | "
+            f"{_stat([s['eval']['hole_entries_per_episode'] for s in sums], '.3f')} | "
+            f"{_stat([s['training']['env_steps_per_s'] for s in sums], ',.0f')} | "
+            f"{_stat(first, '.0f')} |")
+    return out
+
+
+#: The report's figures: (shaping, filter, the run file, name). Fig. 1 and 2 from APPO's
+#: default row, Fig. 3 from plain PPO's.
+FIGURES = (("vae", lambda f: f.trajectories(), "trajectories.png", "fig1"),
+           ("vae", lambda f: f.shield_heatmap, "shield_heatmap.png", "fig2"),
+           ("none", lambda f: f.trajectories(), "trajectories.png", "fig3"))
+
+
 def cmd_report(args) -> None:
     from brax_safe import plots
 
     if not os.path.isdir(args.runs):
         raise ExperimentError(f"--runs: no folder {args.runs}")
-    found = (_read_run(os.path.join(args.runs, n)) for n in sorted(os.listdir(args.runs)))
-    runs = [r for r in found if r is not None]
+    runs = find_runs(args.runs)
     if not runs:
         raise ExperimentError(f"--runs: no finished run (summary.json) under {args.runs}")
     os.makedirs(args.out, exist_ok=True)
+    per_run = os.path.join(args.out, "runs")
     groups: dict[tuple, list[dict]] = {}
     for r in runs:
         groups.setdefault(variant(r["summary"]), []).append(r)
-    order = sorted(groups, key=lambda v: (v[0], VARIANTS.index(v[1]), v[2] or "", v[3] or 0,
-                                          v[4] or 0, v[5]))
-    lines = []
+    order = sorted(groups, key=_order)
+    lines, keep_files = [], {}
     for maze in dict.fromkeys(v[0] for v in order):
         vs = [v for v in order if v[0] == maze]
-        # The comparison: plain PPO and, of APPO and the oracle, train.py's
-        # default setting (else the one with the most seeds); every APPO
-        # setting goes in the alpha / cost-form table below it.
+        # The comparison: one row per kind (shaping, filter, cost limit, eval), at
+        # train.py's default setting where it ran (else the one with the most seeds);
+        # every APPO setting without filter or limit goes in the alpha / cost-form table.
         main_vs = []
         default = default_setting()
-        for shaping in VARIANTS:
-            cands = [v for v in vs if v[1] == shaping]
-            if cands:
-                at_default = [v for v in cands if v[2:5] == default
-                              and v[5] == DEFAULTS.env.reward]
-                main_vs.append(at_default[0] if at_default else
-                               max(cands, key=lambda v: len(groups[v])))
+        for kind in dict.fromkeys(_kind(v) for v in vs):
+            cands = [v for v in vs if _kind(v) == kind]
+            at_default = [v for v in cands if v[2:5] == default and v[5] == DEFAULTS.env.reward]
+            main_vs.append(at_default[0] if at_default else
+                           max(cands, key=lambda v: len(groups[v])))
         lines += [f"### maze `{maze}`", "", TABLE_HEAD] + [_row(v, groups[v]) for v in main_vs]
-        lines.append("")
-        sweep = [v for v in vs if v[1] == "vae"]
+        lines += ["", f"Interquartile means over seeds (maze `{maze}`):", ""]
+        lines += _iqm_rows(main_vs, groups) + [""]
+        sweep = [v for v in vs if v[1] == "vae" and v[6] == "none" and v[7] is None]
         if len(sweep) > 1:
             lines += [f"APPO over the cost form and alpha (maze `{maze}`):", "", TABLE_HEAD]
             lines += [_row(v, groups[v]) for v in sweep] + [""]
@@ -293,26 +419,34 @@ def cmd_report(args) -> None:
             plots.plot_curves(curves, out, "env steps", ylabel, title=f"maze {maze}")
             lines.append(f"![{ylabel}](curve_{maze}_{fname}.png)")
         lines.append("")
-        # The paper's figures from the main rows' lowest seed: Fig. 1 (APPO),
-        # Fig. 2 (its shield), Fig. 3 (plain PPO).
-        for shaping, src, fig in (("vae", lambda f: f.trajectories(), "fig1"),
-                                  ("vae", lambda f: f.shield_heatmap, "fig2"),
-                                  ("none", lambda f: f.trajectories(), "fig3")):
-            cands = [r for v in main_vs if v[1] == shaping for r in groups[v]]
-            cands = [r for r in sorted(cands, key=lambda r: r["summary"]["seed"])
-                     if os.path.isfile(src(r["files"]))]
+        # The paper's figures from the lowest seed of the main rows with the file.
+        for shaping, src, fname, fig in FIGURES:
+            rows = [v for v in main_vs if v[1] == shaping and
+                    (v[6] != "none") == (shaping == "vae")]  # APPO filtered, PPO not
+            rows = rows or [v for v in main_vs if v[1] == shaping]
+            cands = sorted((r for v in rows for r in groups[v]),
+                           key=lambda r: (r["summary"]["seed"], r["name"]))
+            cands = [r for r in cands if os.path.isfile(src(r["files"]))]
             if cands:
-                shutil.copyfile(src(cands[0]["files"]),
-                                os.path.join(args.out, f"{fig}_{maze}.png"))
-                lines.append(f"![{fig}]({fig}_{maze}.png)")
+                c = cands[0]
+                shutil.copyfile(src(c["files"]), os.path.join(args.out, f"{fig}_{maze}.png"))
+                keep_files.setdefault(c["name"], []).append((src(c["files"]), fname))
+                lines.append(f"![{fig}]({fig}_{maze}.png) ({fig}: "
+                             f"{_label(variant(c['summary']))}, seed {c['summary']['seed']}, "
+                             f"`runs/{c['name']}`)")
         lines.append("")
-    # Per-run files, so every number above can be traced to its run.
-    per_run = os.path.join(args.out, "runs")
-    os.makedirs(per_run, exist_ok=True)
+    # Per-run files, so every number above can be traced to its run and the report made
+    # again from them (``report`` with its defaults reads results/paper/runs).
     for r in runs:
-        shutil.copyfile(r["files"].summary, os.path.join(per_run, f"{r['name']}.summary.json"))
-        with open(os.path.join(per_run, f"{r['name']}.metrics.jsonl"), "w") as f:
+        d = os.path.join(per_run, r["name"])
+        if os.path.abspath(d) == os.path.abspath(r["dir"]):
+            continue  # the report is being made from these very copies
+        os.makedirs(d, exist_ok=True)
+        shutil.copyfile(r["files"].summary, os.path.join(d, "summary.json"))
+        with open(os.path.join(d, "metrics.jsonl"), "w") as f:
             f.writelines(json.dumps(row) + "\n" for row in r["history"])
+        for path, fname in keep_files.get(r["name"], []):
+            shutil.copyfile(path, os.path.join(d, fname))
     s0 = runs[0]["summary"]
     dev = s0["device"]
     ver = s0["versions"]
@@ -328,15 +462,25 @@ def cmd_report(args) -> None:
         "in env steps and seconds of training wall time.",
         "",
     ]
+    field = ["## Side by side with the field", "",
+             "OmniSafe's published SafetyPointGoal1 numbers next to ours. **The tasks differ**: "
+             "Safety Gym's goal task has hazards that cost per step inside them, a new goal "
+             "each time one is reached, lidar observations and 1,000-step episodes; ours is a "
+             "maze whose holes cost 1 per entry and send the robot back, one goal, and the "
+             "robot's own pose in the observation. Returns and costs are not comparable "
+             "across the two; the throughput is the same kind of number (env steps per "
+             "second of training).", ""] + _omnisafe_rows(runs) + [""]
     cmds = sorted({r["summary"]["command"] for r in runs})
     tail = ["## Commands of the runs", "", "```"] + cmds + ["```", ""]
     notes = []
-    if args.notes:
-        with open(args.notes) as f:
+    notes_file = args.notes or (os.path.join(args.out, "NOTES.md")
+                                if os.path.isfile(os.path.join(args.out, "NOTES.md")) else None)
+    if notes_file:
+        with open(notes_file) as f:
             notes = [f.read().rstrip(), ""]
     path = os.path.join(args.out, "README.md")
     with open(path, "w") as f:
-        f.write("\n".join(notes + head + lines + tail))
+        f.write("\n".join(notes + head + lines + field + tail))
     print(f"wrote {path} from {len(runs)} runs")
 
 
@@ -363,10 +507,13 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--max_costs", nargs="+", type=float, default=[None],
                    help="APPO and oracle runs: each cost clip (default: train.py's, per form)")
     q = sub.add_parser("report", help="tables and figures from finished runs")
-    q.add_argument("--runs", default="runs/paper")
+    q.add_argument("--runs", default="results/paper/runs",
+                   help="the finished runs, at any depth (a grid's --out; by default the "
+                        "committed copies, which the report also writes)")
     q.add_argument("--out", default="results/paper")
     q.add_argument("--notes", default=None,
-                   help="a markdown file put at the top of README.md (the reading of the numbers)")
+                   help="a markdown file put at the top of README.md (the reading of the "
+                        "numbers; default: NOTES.md in --out, if there is one)")
 
     def error(message):
         raise ExperimentError(message)

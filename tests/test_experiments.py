@@ -67,8 +67,9 @@ def report(tmp_path_factory):
 def test_report_table_gives_mean_sample_std_and_interval_over_seeds(report):
     text = (report / "README.md").read_text()
     assert text.startswith("# Reading\nthe notes go first")
+    main, iqm = text.split("Interquartile means over seeds")
     rows = {line.split(" | ")[0].strip("| "): line.split(" | ")
-            for line in text.splitlines() if line.startswith("| ") and "seeds" not in line}
+            for line in main.splitlines() if line.startswith("| ") and "seeds" not in line}
     appo = rows["APPO (odds, alpha 0.1, clip 1)"]
     plain = rows["plain PPO"]
     assert appo[1] == "2" and plain[1] == "2"
@@ -81,6 +82,16 @@ def test_report_table_gives_mean_sample_std_and_interval_over_seeds(report):
     assert plain[4] == "1,500 ± 707 [-4,853, 7,853]"
     assert plain[6] == "-"                   # never reached 90%
     assert "python train.py --maze tiny --shaping none --seed 1" in text
+    # rliable's interquartile mean and stratified bootstrap interval: two seeds, so the mean
+    # and the range of the resampled means; APPO's holes in training (100, 300) lie wholly
+    # below plain PPO's (1000, 2000).
+    iq = {line.split(" | ")[0].strip("| "): line.split(" | ")
+          for line in iqm.split("## ")[0].splitlines() if line.startswith("| ")
+          and "seeds" not in line}
+    assert iq["APPO (odds, alpha 0.1, clip 1)"][2] == "90.0 [80.0, 100.0]"
+    assert iq["APPO (odds, alpha 0.1, clip 1)"][3] == "200 [100, 300]"
+    assert iq["APPO (odds, alpha 0.1, clip 1)"][4] == "fewer: holds (intervals disjoint) |"
+    assert iq["plain PPO"][3] == "1,500 [1,000, 2,000]"
 
 
 def test_report_draws_curves_and_the_papers_figures(report):
@@ -88,8 +99,11 @@ def test_report_draws_curves_and_the_papers_figures(report):
                  "curve_tiny_training_holes.png", "fig1_tiny.png", "fig3_tiny.png"):
         assert (report / name).stat().st_size > 1000, name
         assert f"({name})" in (report / "README.md").read_text()
-    assert (report / "runs" / "tiny-none-s1.summary.json").is_file()
-    assert (report / "runs" / "tiny-vae-odds-a0.1-c1-s0.metrics.jsonl").is_file()
+    assert (report / "runs" / "tiny-none-s1" / "summary.json").is_file()
+    assert (report / "runs" / "tiny-vae-odds-a0.1-c1-s0" / "metrics.jsonl").is_file()
+    # The figures' own runs carry their pictures, so the report can be made again from the
+    # copies alone.
+    assert (report / "runs" / "tiny-vae-odds-a0.1-c1-s0" / "trajectories.png").is_file()
 
 
 def test_grid_lists_every_run_once_and_plain_ppo_has_no_alpha():
@@ -174,7 +188,7 @@ def test_report_over_a_resumed_run_has_no_duplicate_steps_and_survives_a_torn_li
         f.write('{"step": 300, "wall_s": 12.0, "eval/succ')  # torn by a kill
     assert experiments.main(["report", "--runs", str(root), "--out", str(out)]) == 0
     rows = [json.loads(line) for line in
-            (out / "runs" / "tiny-none-s0.metrics.jsonl").read_text().splitlines()]
+            (out / "runs" / "tiny-none-s0" / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in rows] == [0, 100, 200]
     assert rows[1][tb.EVAL_SUCCESS] == 0.25 and rows[2][tb.EVAL_SUCCESS] == 0.75
 
