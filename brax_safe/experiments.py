@@ -351,7 +351,7 @@ def _omnisafe_rows(runs: list[dict]) -> list[str]:
     for r in runs:
         groups.setdefault(variant(r["summary"]), []).append(r)
     for v in sorted(groups, key=_order):
-        if v[0] != "default" or v[1] not in ("none", "vae") or v[2:5] not in (
+        if v[0] != "default" or v[1] not in ("none", "vae", "cost") or v[2:5] not in (
                 (None, None, None), default_setting()):
             continue
         sums = [r["summary"] for r in groups[v]]

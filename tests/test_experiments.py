@@ -203,3 +203,16 @@ def test_suite_stands_for_every_suite_maze(tmp_path, capsys):
     assert rc == 0
     out = capsys.readouterr().out
     assert all(f"{m}-none-s0: done, skipped" in out for m in SUITE)
+
+
+def test_the_committed_paper_report_is_what_report_makes_of_the_committed_runs(tmp_path):
+    """results/paper/README.md is `python -m brax_safe.experiments report` of the runs
+    committed in results/paper/runs (made again here into another folder)."""
+    root = os.path.join(os.path.dirname(__file__), "..", "results", "paper")
+    rc = experiments.main(["report", "--runs", os.path.join(root, "runs"),
+                           "--out", str(tmp_path), "--notes", os.path.join(root, "NOTES.md")])
+    assert rc == 0
+    with open(os.path.join(root, "README.md")) as f:
+        committed = f.read()
+    assert (tmp_path / "README.md").read_text() == committed
+    assert "Interquartile means over seeds" in committed and "OmniSafe" in committed
