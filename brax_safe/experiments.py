@@ -292,6 +292,10 @@ def _order(v: tuple) -> tuple:
             v[3] or 0, v[4] or 0, v[5])
 
 
+#: A row's difference from plain PPO is judged only with at least this many seeds in both.
+MIN_SEEDS_TO_SAY = 3
+
+
 def _iqm_rows(vs: list[tuple], groups: dict) -> list[str]:
     """The comparison's statistics: the interquartile mean of each row over seeds with a
     95% stratified bootstrap interval (rliable, Agarwal et al. 2021), and whether a row's
@@ -318,7 +322,8 @@ def _iqm_rows(vs: list[tuple], groups: dict) -> list[str]:
                 d, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=2000,
                 random_state=np.random.RandomState(0))
         est[name] = (pt, ci)
-    base = next((_label(v) for v in vs if v[1] == "none" and v[6] == "none"), None)
+    base_v = next((v for v in vs if v[1] == "none" and v[6] == "none"), None)
+    base = None if base_v is None else _label(base_v)
     out = ["| row | seeds | IQM eval success % [95% CI] | IQM holes entered in training "
            "[95% CI] | holes in training against plain PPO |", "|---|---|---|---|---|"]
     for v in vs:
@@ -330,6 +335,8 @@ def _iqm_rows(vs: list[tuple], groups: dict) -> list[str]:
                          f"{format(ci[lab][1][0], fmt)}]")
         if base is None or lab == base:
             cells.append("-")
+        elif min(len(groups[v]), len(groups[base_v])) < MIN_SEEDS_TO_SAY:
+            cells.append(f"fewer than {MIN_SEEDS_TO_SAY} seeds: not said")
         else:
             lo, hi = est["train_holes"][1][lab][:, 0]
             blo, bhi = est["train_holes"][1][base][:, 0]

@@ -83,14 +83,14 @@ def test_report_table_gives_mean_sample_std_and_interval_over_seeds(report):
     assert plain[6] == "-"                   # never reached 90%
     assert "python train.py --maze tiny --shaping none --seed 1" in text
     # rliable's interquartile mean and stratified bootstrap interval: two seeds, so the mean
-    # and the range of the resampled means; APPO's holes in training (100, 300) lie wholly
-    # below plain PPO's (1000, 2000).
+    # and the range of the resampled means. APPO's holes in training (100, 300) lie wholly
+    # below plain PPO's (1000, 2000), but two seeds are too few to call it.
     iq = {line.split(" | ")[0].strip("| "): line.split(" | ")
           for line in iqm.split("## ")[0].splitlines() if line.startswith("| ")
-          and "seeds" not in line}
+          and not line.startswith(("| row ", "|---"))}
     assert iq["APPO (odds, alpha 0.1, clip 1)"][2] == "90.0 [80.0, 100.0]"
     assert iq["APPO (odds, alpha 0.1, clip 1)"][3] == "200 [100, 300]"
-    assert iq["APPO (odds, alpha 0.1, clip 1)"][4] == "fewer: holds (intervals disjoint) |"
+    assert iq["APPO (odds, alpha 0.1, clip 1)"][4] == "fewer than 3 seeds: not said |"
     assert iq["plain PPO"][3] == "1,500 [1,000, 2,000]"
 
 
