@@ -180,7 +180,12 @@ def _adversarial(maze: str, states: int = 1000, steps: int = 300, fallback: str 
     return out
 
 
-@pytest.mark.parametrize("fallback", ["backup", "nearest"])
+# The default fallback in CI; the braking backup alone (the default until 2026-12-18) is
+# the slow run, as every suite maze is.
+FALLBACKS = ["nearest", pytest.param("backup", marks=pytest.mark.slow)]
+
+
+@pytest.mark.parametrize("fallback", FALLBACKS)
 @pytest.mark.parametrize("maze", ["default"])
 def test_no_state_in_the_safe_set_reaches_a_hole_with_the_oracle(maze, fallback):
     """The default maze; every maze of the suite is the slow test below (the contact
@@ -199,11 +204,11 @@ def test_no_state_in_the_safe_set_reaches_a_hole_with_the_oracle(maze, fallback)
 @pytest.mark.slow
 @pytest.mark.parametrize("maze", SUITE)
 def test_no_state_in_the_safe_set_reaches_a_hole_on_every_suite_maze(maze):
-    out = _adversarial(maze)
+    out = _adversarial(maze, fallback="nearest")  # the default
     assert out["toward_hole"] == 0 and out["random"] == 0 and out["held"] == 0, out
 
 
-@pytest.mark.parametrize("fallback", ["backup", "nearest"])
+@pytest.mark.parametrize("fallback", FALLBACKS)
 def test_an_accepted_step_leaves_a_backup_that_reaches_rest_outside_the_holes(fallback):
     """Recursive feasibility as a property: from random states in the safe set, take a
     random proposal through the filter (MJX steps what it executes); from there the backup
