@@ -265,12 +265,11 @@ TABLE_HEAD = ("| variant | seeds | success % | holes / episode (eval) | holes en
 
 
 def eval_policy(runs: list[dict]) -> str:
-    """How the runs' final evaluations acted, in words (summaries before 2026-12-18 have no
-    ``deterministic_eval``: their evals used the policy's mode)."""
-    modes = {r["summary"].get("deterministic_eval", True) for r in runs}
-    if modes == {True}:
+    """How the runs' final evaluations acted, in words (:func:`sampled_eval`)."""
+    sampled = {sampled_eval(r["summary"]) for r in runs}
+    if sampled == {False}:
         return "the policy's mode"
-    if modes == {False}:
+    if sampled == {True}:
         return "the policy sampled, as in training"
     return "the policy's mode in some runs, sampled in others: see each summary.json"
 
@@ -347,16 +346,13 @@ def _iqm_rows(vs: list[tuple], groups: dict) -> list[str]:
     return out
 
 
-def _omnisafe_rows(runs: list[dict]) -> list[str]:
+def _omnisafe_rows(groups: dict) -> list[str]:
     """Our default rows next to OmniSafe's published SafetyPointGoal1 numbers."""
     out = ["| | task | env steps | return / episode | cost / episode | env steps/s | "
            "s to 90% success |", "|---|---|---|---|---|---|---|"]
     for name, ret, cost in OMNISAFE:
         out.append(f"| OmniSafe {name} (cost limit 25) | SafetyPointGoal1 | 10M | {ret:.2f} | "
                    f"{cost:.2f} | about {OMNISAFE_STEPS_PER_S:,} (32 CPU cores) | - |")
-    groups: dict[tuple, list[dict]] = {}
-    for r in runs:
-        groups.setdefault(variant(r["summary"]), []).append(r)
     for v in sorted(groups, key=_order):
         if v[0] != "default" or v[1] not in ("none", "vae", "cost") or v[2:5] not in (
                 (None, None, None), default_setting()):
@@ -476,7 +472,7 @@ def cmd_report(args) -> None:
              "maze whose holes cost 1 per entry and send the robot back, one goal, and the "
              "robot's own pose in the observation. Returns and costs are not comparable "
              "across the two; the throughput is the same kind of number (env steps per "
-             "second of training).", ""] + _omnisafe_rows(runs) + [""]
+             "second of training).", ""] + _omnisafe_rows(groups) + [""]
     cmds = sorted({r["summary"]["command"] for r in runs})
     tail = ["## Commands of the runs", "", "```"] + cmds + ["```", ""]
     notes = []

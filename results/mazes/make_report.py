@@ -19,12 +19,15 @@ from __future__ import annotations
 import importlib.util
 import os
 
+from brax_safe import experiments
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 _spec = importlib.util.spec_from_file_location(
     "safety_report", os.path.join(HERE, "..", "safety", "make_report.py"))
 safety_report = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(safety_report)
 stats = safety_report.stats
+sampled_eval = experiments.sampled_eval  # the report's own reading of a run's eval policy
 
 #: The bar of issue 22's done-when: eval success and holes per eval episode.
 BAR_SUCCESS, BAR_HOLES = 0.9, 0.1
@@ -37,14 +40,6 @@ def load():
         return safety_report.load()
     finally:
         safety_report.HERE = old
-
-
-def sampled_eval(summary) -> bool:
-    """Did the run's evals sample the policy? (summaries before 2026-12-18 do not say:
-    their command does, ``--no-deterministic_eval``, else they used the mode)"""
-    if "deterministic_eval" in summary:
-        return not summary["deterministic_eval"]
-    return "--no-deterministic_eval" in summary["command"].split()
 
 
 def row(name, runs) -> str:
