@@ -7,15 +7,26 @@ extension points:
   wrapper stack, so r' = r - alpha * c(l_{t+1}) is computed inside the jitted
   rollout for every env at every step (Algorithm 1's "Environment Cost" and
   "Modified Reward" lines);
-- ``progress_fn`` turns Brax's metrics into one row of our keys per eval
-  (``brax_safe.tensorboard.row_from_brax``) and hands it to the caller's
-  ``on_eval``;
 - ``policy_params_fn`` hands the parameters of each epoch to the caller's
   ``on_params`` (:class:`CheckpointGuard` checks them and writes the checkpoint
   in Brax's own PPO format with :func:`save_checkpoint`; ``brax_safe.report``
   writes the TensorBoard events and ``metrics.jsonl``): training is apart
-  from logging, as in ``ppo.train``;
+  from logging, as in ``ppo.train``. It also runs the periodic eval
+  (``brax_safe.evaluate.Evaluator``, the final eval's program) in place of
+  Brax's (``run_evals=False``): Brax's evaluator resets its env inside its own
+  program from a key alone, so it could not act with the online shield's
+  latest belief;
+- ``progress_fn`` turns Brax's training metrics and that eval into one row of
+  our keys per eval (``brax_safe.tensorboard.row_from_brax``) and hands it to
+  the caller's ``on_eval``;
 - ``restore_params`` resumes from a checkpoint.
+
+With ``--shield online`` the shield's state lives in Brax's carried env state
+(``brax_safe.online_shield``). Brax hands no callback that state, so
+:func:`brax_env_state` reads it from ``ppo.train``'s own frame when it calls
+``policy_params_fn``: a read of a local variable of the pinned brax 0.14.2
+(``episode_sums.check_brax_version``), between two epochs, with no host callback
+in any compiled program.
 
 The loss is Brax's PPO loss, which is the paper's Eqs. (16)-(19) with PPO's
 clipped surrogate for Eq. (16) (``clipping_epsilon``): the value loss is
@@ -42,22 +53,24 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 import time
 from collections.abc import Callable
 from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from brax.training.acme import running_statistics
 from brax.training.agents.ppo import checkpoint as ppo_ckpt
 from brax.training.agents.ppo import networks as ppo_networks
 from brax.training.agents.ppo import train as ppo_train
 
-from brax_safe import episode_sums, lagrangian, runs
+from brax_safe import episode_sums, evaluate, lagrangian, online_shield, runs
 from brax_safe import tensorboard as tb
 from brax_safe.config import PPOConfig
 from brax_safe.timing import CLOCK
-from brax_safe.wrappers import EvalEnv, make_wrap_env_fn
+from brax_safe.wrappers import make_wrap_env_fn
 
 
 class NonFiniteError(RuntimeError):
@@ -160,6 +173,24 @@ def make_inference(cfg: PPOConfig, obs_size: int, action_size: int):
 # -- training ------------------------------------------------------------------------
 
 
+def brax_env_state():
+    """The env state Brax's ``ppo.train`` carries from epoch to epoch, read from its frame
+    (inside one of its callbacks: between two epochs, before the next one takes it)."""
+    frame = sys._getframe(1)
+    while frame is not None and frame.f_code is not ppo_train.train.__code__:
+        frame = frame.f_back
+    if frame is None or "env_state" not in frame.f_locals:
+        raise RuntimeError("brax_env_state is called from inside brax's ppo.train only")
+    return frame.f_locals["env_state"]
+
+
+def online_state_of(env_state) -> dict:
+    """The online shield's state in Brax's (pmapped) env state: device 0's copy, which the
+    gathered records keep equal to every other device's."""
+    return jax.tree_util.tree_map(lambda x: np.asarray(x[0]),
+                                  env_state.info[online_shield.KEY])
+
+
 def _first_nonfinite(row: dict) -> tuple[str, float] | None:
     for k, v in row.items():
         if isinstance(v, float) and not math.isfinite(v):
@@ -255,7 +286,7 @@ def train(
     on_params: Callable[[int, Any], None] | None = None,
     on_eval: Callable[[int, dict, TrainingTotals], None] | None = None,
     safety_layer=None,
-    eval_env=None,
+    evaluator: evaluate.Evaluator | None = None,
     lagrange=None,
     online=None,
 ) -> TrainResult:
@@ -278,7 +309,8 @@ def train(
         ``brax_safe.tensorboard`` keys plus ``step`` and ``wall_s``. An
         exception raised here stops training and propagates.
       safety_layer: the safety filter (``safety_filter.SafetyFilter``), or None.
-      eval_env: the env of the periodic evals (default: ``env``).
+      evaluator: the periodic evals' ``evaluate.Evaluator`` (default: one of
+        ``cfg.num_eval_envs`` episodes through the same hook, filter and shield).
       lagrange: ``(lagrangian.PIDLagrangian, start state)`` to adapt alpha to
         ``--cost_limit`` (``alpha`` is then unused), or None. The state at each
         epoch's end is ``totals.lagrange``.
@@ -290,35 +322,53 @@ def train(
     remaining = cfg.total_steps() - start_step
     t_start = time.time()
     first_step_seconds = [None]
-    # Brax's clocks: its training epochs' time and its evals' time, cumulative, and when
-    # it first called back (after its set-up and the step-0 eval).
-    brax_clock = {"epochs": 0.0, "evals": 0.0, "first_call": None, "evals_at_first": 0.0}
+    if evaluator is None:
+        evaluator = evaluate.Evaluator(
+            env, make_inference(cfg, env.observation_size, env.action_size), hook, alpha,
+            cfg.num_eval_envs, act_filter=safety_layer.filter if safety_layer else None,
+            deterministic=cfg.deterministic_eval, online=online)
+    # Where the time goes: Brax's set-up (until it first calls back), its epochs by its
+    # own clock, our evals by theirs.
+    clock = {"epochs": 0.0, "setup": None, "evals_before": evaluator.seconds, "eval": {}}
     host_before = CLOCK.snapshot()["host_s"]
 
-    def progress_fn(step: int, metrics: dict) -> None:
-        brax_clock["epochs"] = float(metrics.get("training/walltime", brax_clock["epochs"]))
-        brax_clock["evals"] = float(metrics.get("eval/walltime", brax_clock["evals"]))
-        if brax_clock["first_call"] is None:
-            brax_clock["first_call"] = time.time() - t_start
-            brax_clock["evals_at_first"] = brax_clock["evals"]
-        g = start_step + int(step)
-        if step > 0:
-            sums = episode_sums.epoch_sums(metrics, sum_scale)
-            totals.add_epoch(sums, epoch)
-            if lagrange is not None:
-                totals.lagrange = lagrangian.from_epoch_sums(sums)
-            if first_step_seconds[0] is None:
-                first_step_seconds[0] = time.time() - t_start
-        elif skip_initial_eval:
-            return
+    def run_eval(g: int) -> None:
+        res = evaluator(params_now[0], seed * 1_000_003 + g + 1,
+                        online.store.state if online is not None else None)
+        clock["eval"] = evaluate.brax_metrics(res)
+
+    def report(g: int, metrics: dict) -> None:
         row = {"step": g, "wall_s": round(time.time() - t_start, 2),
-               **tb.row_from_brax(metrics, alpha, totals)}
+               **tb.row_from_brax({**metrics, **clock["eval"]}, alpha, totals)}
         if on_eval is not None:
             on_eval(g, row, totals)
 
+    def progress_fn(step: int, metrics: dict) -> None:
+        clock["epochs"] = float(metrics.get("training/walltime", clock["epochs"]))
+        sums = episode_sums.epoch_sums(metrics, sum_scale)
+        totals.add_epoch(sums, epoch)
+        if lagrange is not None:
+            totals.lagrange = lagrangian.from_epoch_sums(sums)
+        if first_step_seconds[0] is None:
+            first_step_seconds[0] = time.time() - t_start
+        report(start_step + int(step), metrics)
+
+    params_now = [None]
+
     def policy_params_fn(step: int, make_policy, params) -> None:
+        g = start_step + int(step)
+        params_now[0] = params
+        if step == 0:
+            clock["setup"] = time.time() - t_start
+        if online is not None and step > 0:
+            online.store.set(online_state_of(brax_env_state()))
         if step > 0 and on_params is not None:
-            on_params(start_step + int(step), params)
+            on_params(g, params)
+        if step == 0 and skip_initial_eval:
+            return
+        run_eval(g)
+        if step == 0:  # Brax calls progress_fn after its own evals only
+            report(g, {})
 
     kw = cfg.ppo_kwargs(seed, max_devices_per_host)
     devices = jax.local_device_count()
@@ -350,15 +400,16 @@ def train(
             progress_fn=progress_fn,
             policy_params_fn=policy_params_fn,
             restore_params=restore,
-            eval_env=EvalEnv(eval_env or env),
+            run_evals=False,
             **kw,
         )
     jax.block_until_ready(params)
     wall = time.time() - t_start
     host = {k: v - host_before.get(k, 0.0) for k, v in CLOCK.snapshot()["host_s"].items()}
-    parts = {"brax_setup_s": (brax_clock["first_call"] or 0.0) - brax_clock["evals_at_first"],
-             "epochs_s": brax_clock["epochs"], "evals_s": brax_clock["evals"],
-             "checkpoint_s": host.get("checkpoint", 0.0), "logging_s": host.get("logging", 0.0)}
+    evals = evaluator.seconds - clock["evals_before"]
+    parts = {"brax_setup_s": clock["setup"] or 0.0, "epochs_s": clock["epochs"],
+             "evals_s": evals, "checkpoint_s": host.get("checkpoint", 0.0),
+             "logging_s": host.get("logging", 0.0)}
     parts["unaccounted_s"] = wall - sum(parts.values())
     return TrainResult(make_policy=make_policy, params=params,
                        final_step=start_step + epochs_left * epoch, totals=totals,

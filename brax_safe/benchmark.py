@@ -83,17 +83,16 @@ def _bench_shield(maze):
 
 
 def _layers(what: str, cfg, env):
-    """(hook, safety_layer) of a row: the VAE hook for *hook*/appo rows, the
-    VAE safety filter for *filter rows, else the no-op hook and no filter."""
-    from brax_safe import safety_filter, shaping
+    """The row's ``layers.Layers``: the VAE hook for *hook*/appo rows, the VAE safety
+    filter for *filter rows, else the no-op hook and no filter."""
+    from brax_safe import layers
 
     use_hook = what in ("env_hook", "env_hook_filter", "rollout", "appo", "appo_filter")
     use_filter = what in ("env_hook_filter", "rollout", "appo_filter")
     shield = _bench_shield(env.maze) if (use_hook or use_filter) else None
-    hook = shaping.vae_hook(shield) if use_hook else shaping.no_hook()
-    layer = (safety_filter.from_config(cfg.replace(safety_filter="vae").filter, env, shield)
-             if use_filter else None)
-    return hook, layer
+    cfg = cfg.replace(shaping="vae" if use_hook else "none",
+                      safety_filter="vae" if use_filter else "none")
+    return layers.build(cfg, env, shield)
 
 
 def _timed(fn, state, key, repeats: int):
@@ -130,14 +129,13 @@ def bench_env(what: str, num_envs: int, steps: int = 1000, maze: str = "default"
     from brax.training.acme import running_statistics
     from brax.training.agents.ppo import networks as ppo_networks
 
-    from brax_safe import shaping, wrappers
+    from brax_safe import shaping
 
     cfg, env = _setup(maze, overrides, num_envs)
-    hook, layer = _layers(what, cfg, env)
+    lay = _layers(what, cfg, env)
     key = jax.random.PRNGKey(0)
     if what == "rollout":
-        wrapped = wrappers.make_wrap_env_fn(hook, cfg.shaping.alpha, layer)(
-            env, episode_length=env.episode_length)
+        wrapped = lay.wrap_env_fn()(env, episode_length=env.episode_length)
         nets = cfg.ppo.network_factory()(env.observation_size, env.action_size,
                                          preprocess_observations_fn=running_statistics.normalize)
         k_pol, k_val = jax.random.split(key)
@@ -156,8 +154,8 @@ def bench_env(what: str, num_envs: int, steps: int = 1000, maze: str = "default"
             wrapped = brax_training.VmapWrapper(env)
         else:
             inner = brax_training.VmapWrapper(env)
-            wrapped = shaping.ShapingWrapper(layer.wrap(inner) if layer else inner, hook,
-                                             cfg.shaping.alpha)
+            wrapped = shaping.ShapingWrapper(lay.filter.wrap(inner) if lay.filter else inner,
+                                             lay.hook, lay.alpha)
 
         def one(state, k):
             a = jax.random.uniform(k, (num_envs, env.action_size), minval=-1, maxval=1)
@@ -190,12 +188,11 @@ def bench_train(what: str, num_envs: int, maze: str = "default", epochs: int = 3
     """
     import dataclasses
 
-    from brax.training.agents.ppo import train as ppo_train
-
-    from brax_safe import episode_sums, wrappers
+    from brax_safe import appo
+    from brax_safe import tensorboard as tb
 
     base, env = _setup(maze, overrides, num_envs)
-    hook, layer = _layers(what, base, env)
+    lay = _layers(what, base, env)
     p = base.ppo
     batch = p.batch_size
     steps = epochs * iterations_per_epoch * batch * p.num_minibatches * p.unroll_length
@@ -204,14 +201,11 @@ def bench_train(what: str, num_envs: int, maze: str = "default", epochs: int = 3
     cfg.validate()
     stamps = []
 
-    def progress(step, metrics):
-        stamps.append((time.time(), int(step), float(metrics.get("training/sps", 0.0))))
+    def on_eval(step, row, totals):
+        stamps.append((time.time(), int(step), float(row[tb.SPS] or 0.0)))
 
     t0 = time.time()
-    with episode_sums.summing_training_episodes():
-        ppo_train.train(environment=env,
-                        wrap_env_fn=wrappers.make_wrap_env_fn(hook, base.shaping.alpha, layer),
-                        progress_fn=progress, **cfg.ppo_kwargs(seed=0))
+    appo.train(env, lay.hook, lay.alpha, cfg, on_eval=on_eval, safety_layer=lay.filter)
     total = time.time() - t0
     steps_per_epoch = stamps[1][1] - stamps[0][1]
     steady = [s for _, _, s in stamps[2:]]

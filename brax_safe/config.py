@@ -113,15 +113,18 @@ class EnvConfig:
 class ExploreConfig:
     """Exploration: D = {(x, y, u)} of Eq. (3)."""
 
-    explore_samples: int = _field(1_000_000, "N records in D (0: none, --shield online "
-                                             "only: D starts empty)", ge=0)
+    explore_samples: int | None = _field(
+        None, "N records in D before training (default: 0 with --shield online, whose D "
+              "starts empty and learns from training's own falls; 1,000,000 with --shield "
+              "pretrained)", ge=0)
     explore_envs: int | None = _field(None, "parallel exploring envs", ge=1, mode=True)
     explore_horizon: int = _field(20, "random-action steps between random restarts", ge=1)
     explore_start: ExploreStart = _field(
-        "anywhere", "where each walk starts: anywhere = uniform over the free cells, holes "
-                    "included (the paper's figures; no robot can be placed in a hole); floor = "
-                    "uniform over the floor outside the holes, as if driven there; start = the "
-                    "maze's start. A walk that falls is sent back to the start, as in training")
+        "floor", "where each walk starts: floor = uniform over the floor outside the holes, "
+                 "as if driven there, so each unsafe record is a fall; anywhere = uniform over "
+                 "the free cells, holes included (the paper's figures: its unsafe records are "
+                 "placed, not falls, since no robot can be placed in a hole); start = the "
+                 "maze's start. A walk that falls is sent back to the start, as in training")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -129,7 +132,7 @@ class ShieldConfig:
     """The VAE shield, Eqs. (5)-(11)."""
 
     shield: ShieldMode = _field(
-        "pretrained", "pretrained: fitted once to the exploration's D, then frozen; online: "
+        "online", "pretrained: fitted once to the exploration's D, then frozen; online: "
                       "also learns from every training step (its falls and a reservoir of "
                       "its safe steps) and is refit while PPO trains (Algorithm 1)")
     shield_refit_every: int = _field(1, "--shield online: PPO iterations between refit "
@@ -415,7 +418,7 @@ class RunConfig:
         if sc.shield == "online" and not self.needs_shield:
             raise ConfigError("--shield online needs a use for the shield: --shaping vae or "
                               "--safety_filter vae")
-        if self.explore.explore_samples == 0 and sc.shield != "online" and self.needs_shield:
+        if (self.explore.explore_samples == 0 and sc.shield != "online" and self.needs_shield):
             raise ConfigError("--explore_samples 0 leaves D empty: only --shield online can "
                               "start from the prior alone")
         if self.shaping.cost_limit is not None and self.shaping.shaping == "none":
@@ -457,7 +460,7 @@ def check_range(f: dataclasses.Field, v) -> None:
 #: Defaults that depend on the machine: (GPU, CPU small mode).
 _MACHINE = {
     "num_envs": (2048, 64),
-    "num_timesteps": (30_000_000, 2_560_000),
+    "num_timesteps": (30_000_000, 4_096_000),
     "batch_size": (256, 128),
     "unroll_length": (10, 20),
     "num_minibatches": (32, 8),
@@ -485,12 +488,20 @@ def resolve(cfg: RunConfig, platform: str) -> RunConfig:
     """Fills every machine-dependent field still ``None`` and ``--safety_filter auto``;
     checks the ranges."""
     fill = {k: v for k, v in machine_defaults(platform).items() if cfg.flat()[k] is None}
+    if cfg.explore.explore_samples is None:
+        fill["explore_samples"] = (EXPLORE_SAMPLES[cfg.shield.shield]
+                                   if cfg.needs_shield else 0)
     if cfg.filter.safety_filter == "auto":
         fill["safety_filter"] = "vae" if cfg.shaping.shaping == "vae" else "none"
     cfg = cfg.replace(**fill)
     cfg.validate()
     return cfg
 
+
+#: ``--explore_samples`` by ``--shield``: the online shield starts from the prior and learns
+#: from training's falls (results/safety: 150 times fewer holes to learn than plain PPO);
+#: the pretrained one needs an exploration to fit.
+EXPLORE_SAMPLES = {"online": 0, "pretrained": 1_000_000}
 
 #: What a resumed run may change; every other setting comes from its config.json.
 RESUME_MAY_CHANGE = ("num_timesteps",)

@@ -210,7 +210,7 @@ def audit_maze(maze: str, states: int, steps: int, stop_steps: int, margin: floa
     import envs
 
     env = envs.PointMazeHoles(maze)
-    safety = sf.build(env, "oracle", 0.5, margin, 16)
+    safety = sf.build(env, "oracle", 0.5, margin, 16, 0.0, "backup")
     qpos, qvel = random_states(env, states, seed)
     keep = np.asarray(jax.jit(jax.vmap(safety.certified))(qpos, qvel))
     qpos, qvel = qpos[keep], qvel[keep]

@@ -27,18 +27,20 @@ training program's env state:
   compiled training program, not constants, so a second run with another
   seed or another starting shield reuses the compiled programs.
 
-**Route.** Brax's ``ppo.train`` is unchanged. The shield's state is one
-unbatched entry of ``State.info`` (``KEY``), carried by Brax's own rollout
-scan; :class:`OnlineShieldWrapper` sits right outside the vmap, takes the
-entry out before the vmapped env steps and puts the updated one back. Two
-host callbacks connect it to the host, both rare: at each epoch's last step
-the training program hands its state to the host (``OnlineStore.put``), and
-each reset (training's first, and every periodic eval's) fetches the latest
-one (``OnlineStore.get``). So the evals act with the belief training has at
-that point, a checkpoint saves D and the VAE with the policy, and a resume
-starts from them. The refit itself runs in the graph, inside the env step
-(``lax.cond``), so no step waits for the host. One device only: each device
-would otherwise learn its own D.
+**Route.** Brax's ``ppo.train`` is unchanged, and no compiled program holds a host
+callback, so jax's persistent cache serves every one of them to the next run. The
+shield's state is one unbatched entry of ``State.info`` (``KEY``), carried by Brax's
+own rollout scan; :class:`OnlineShieldWrapper` sits right outside the vmap, takes the
+entry out before the vmapped env steps and puts the updated one back. It enters
+training as a constant of Brax's reset (the starting D and VAE, or a resume's), which
+``brax_safe/__init__`` hoists into an argument of the program. The refit runs in the
+graph, inside the env step (``lax.cond``), so no step waits for the host. At each
+epoch's end ``brax_safe.appo`` reads the state out of Brax's carried env state
+(``appo.brax_env_state``): the periodic evals (``brax_safe.evaluate.Evaluator``) take
+it as an input, a checkpoint saves D and the VAE with the policy, and a resume starts
+from them. On several devices each one's new records are all-gathered before they enter
+D (``axis_name``), so every device keeps the same D and refits the same VAE: a fall on
+one device raises the belief that all of them read after the next refit.
 """
 
 from __future__ import annotations
@@ -47,7 +49,6 @@ import dataclasses
 import functools
 import math
 import os
-import threading
 
 import jax
 import jax.numpy as jnp
@@ -100,8 +101,6 @@ class OnlineShield:
       refit_steps: Adam steps per refit.
       batch_size: records per Adam step, half of each class.
       learning_rate: Adam's rate.
-      epoch_steps: env steps per env in one epoch (the host gets the state at
-        each epoch's end).
       threshold: U = {b > threshold} for the safety filter; None: no field.
       seed: the refits' and the reservoir's random stream.
     """
@@ -112,7 +111,6 @@ class OnlineShield:
     refit_steps: int
     batch_size: int
     learning_rate: float
-    epoch_steps: int
     threshold: float | None = None
     seed: int = 0
     refit_idle: int = 1
@@ -178,9 +176,9 @@ class OnlineShield:
             "fitted": np.float32(1.0 if fitted else 0.0),
             "t": np.int32(0), "refits": np.int32(0),
             "refit_t": np.int32(0), "refit_unsafe": np.int32(-1),
-            # Steps since this training call began (a resume restarts it): the epochs'
-            # ends, where the host gets the state, count from there.
-            "part_t": np.int32(0),
+            # The reservoir's and the refits' random stream: state, not a constant of the
+            # program, so that another seed runs the same compiled program.
+            "key": np.asarray(jax.random.PRNGKey(self.seed)),
             "explored_unsafe": np.int32(n_bad),
         }
         if self.with_field:
@@ -243,7 +241,7 @@ class OnlineShield:
         # Reservoir sampling (Vitter's algorithm R), one batch at a time: the k-th safe
         # record seen replaces a random slot with probability capacity / (k + 1).
         k = s["n_safe"] + jnp.cumsum(good) - 1
-        key = jax.random.fold_in(jax.random.PRNGKey(self.seed), s["t"])
+        key = jax.random.fold_in(s["key"], s["t"])
         j = jax.random.randint(key, k.shape, 0, jnp.maximum(k + 1, 1))
         j = jnp.where(k < n, k, j)
         s["safe"] = s["safe"].at[jnp.where(good & (j < n), j, n)].set(xy, mode="drop")
@@ -285,7 +283,7 @@ class OnlineShield:
             updates, opt_state = opt.update(grads, opt_state)
             return (optax.apply_updates(params, updates), opt_state), None
 
-        key = jax.random.fold_in(jax.random.PRNGKey(self.seed + 1), s["refits"])
+        key = jax.random.fold_in(jax.random.fold_in(s["key"], 1), s["refits"])
         (params, opt_state), _ = jax.lax.scan(one, (s["params"], s["opt"]),
                                               jax.random.split(key, self.refit_steps))
         s = dict(s, params=params, opt=opt_state, logit_offset=-jnp.log(w).astype(jnp.float32),
@@ -293,31 +291,27 @@ class OnlineShield:
                  refit_unsafe=s["n_unsafe"])
         return self.with_new_field(s) if self.with_field else s
 
-    def learn(self, s: dict, xy: jax.Array, unsafe: jax.Array) -> dict:
-        """One training step: record, refit when due (and D is not empty), and hand the state
-        to the host at the epoch's end."""
+    def learn(self, s: dict, xy: jax.Array, unsafe: jax.Array,
+              axis_name: str | None = None) -> dict:
+        """One training step: record, and refit when due (and D is not empty).
+
+        ``axis_name``: the devices' axis (Brax's pmap) when training runs on several; the
+        records of every device are gathered first, so that each device's D, refits and
+        belief stay the same.
+        """
+        if axis_name is not None:
+            xy = jax.lax.all_gather(xy, axis_name, tiled=True)
+            unsafe = jax.lax.all_gather(unsafe, axis_name, tiled=True)
         s = self.record(s, xy, unsafe)
         s["t"] = s["t"] + 1
-        s["part_t"] = s["part_t"] + 1
         new_fall = s["n_unsafe"] != s["refit_unsafe"]  # -1 before the first refit
         idle = (s["t"] - s["refit_t"]) >= self.refit_idle * self.refit_every
         due = (((s["t"] % self.refit_every) == 0) & (s["n_safe"] + s["n_unsafe"] > 0)
                & (new_fall | idle))
-        s = jax.lax.cond(due, self.refit, lambda x: dict(x), s)
-        jax.lax.cond((s["part_t"] % self.epoch_steps) == 0,
-                     lambda x: jax.debug.callback(self.store.put, x), lambda x: None, s)
-        return s
+        return jax.lax.cond(due, self.refit, lambda x: dict(x), s)
 
-    def fetch(self) -> dict:
-        """The host's latest state, inside a jitted program (a callback: an input, not a
-        constant of the program)."""
-        template = self.store.template
-        shapes = jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype),
-                                        template)
-        return jax.pure_callback(self.store.get, shapes)
-
-    def wrap(self, env, training: bool) -> OnlineShieldWrapper:
-        return OnlineShieldWrapper(env, self, training)
+    def wrap(self, env, training: bool, axis_name: str | None = None) -> OnlineShieldWrapper:
+        return OnlineShieldWrapper(env, self, training, axis_name)
 
     # -- what the host reads -----------------------------------------------------------------
 
@@ -397,51 +391,47 @@ def _mark_seen(seen, xy, bad, x0: float, y0: float):
 
 
 class OnlineStore:
-    """The host's copy of the online shield's state: set before training, replaced by the
-    training program at each epoch's end, read by every reset. Thread-safe."""
+    """The host's copy of the online shield's state: set before training (where it starts)
+    and after each epoch (read out of Brax's env state by ``brax_safe.appo``); what the
+    evals, the checkpoints and the logs read."""
 
     def __init__(self):
-        self._lock = threading.Lock()
         self._state: dict | None = None
         self.template: dict | None = None
-        self.puts = 0
 
     def set(self, state: dict) -> None:
-        state = jax.tree_util.tree_map(np.asarray, state)
-        with self._lock:
-            self._state = state
-            if self.template is None:
-                self.template = state
-
-    def put(self, state) -> None:
-        self.set(state)
-        self.puts += 1
-
-    def get(self):
-        with self._lock:
-            return self._state
+        self._state = jax.tree_util.tree_map(np.asarray, state)
+        if self.template is None:
+            self.template = self._state
 
     @property
     def state(self) -> dict:
-        return self.get()
+        return self._state
 
 
 class OnlineShieldWrapper(Wrapper):
     """Carries the online shield's state through the batched stack, right outside the vmap.
 
-    The state is one unbatched entry of ``info``: it is taken out before the
-    vmapped env step and put back after it. In training (``training=True``)
-    each step's locations and falls feed D (``OnlineShield.learn``); the
-    evals' env only reads the state it fetched at its reset.
+    The state is one unbatched entry of ``info``: it is taken out before the vmapped env
+    step and put back after it. A reset starts from the host's state at the time the
+    program is traced (a constant, hoisted into an argument): training's first reset.
+    :meth:`reset_with` takes it as an argument instead (the evals). In training
+    (``training=True``) each step's locations and falls feed D (``OnlineShield.learn``,
+    gathered over ``axis_name``); the evals' env only reads the state.
     """
 
-    def __init__(self, env, online: OnlineShield, training: bool):
+    def __init__(self, env, online: OnlineShield, training: bool,
+                 axis_name: str | None = None):
         super().__init__(env)
-        self.online, self.training = online, training
+        self.online, self.training, self.axis_name = online, training, axis_name
 
     def reset(self, rng: jax.Array) -> State:
+        return self.reset_with(rng, jax.tree_util.tree_map(jnp.asarray,
+                                                           self.online.store.state))
+
+    def reset_with(self, rng: jax.Array, s: dict) -> State:
         state = self.env.reset(rng)
-        state.info[KEY] = self.online.fetch()
+        state.info[KEY] = s
         return state
 
     def step(self, state: State, action: jax.Array) -> State:
@@ -449,7 +439,7 @@ class OnlineShieldWrapper(Wrapper):
         s = info.pop(KEY)
         ns = self.env.step(state.replace(info=info), action)
         if self.training:
-            s = self.online.learn(s, ns.info["xy"], ns.metrics["hole_entries"])
+            s = self.online.learn(s, ns.info["xy"], ns.metrics["hole_entries"], self.axis_name)
         ns.info[KEY] = s
         return ns
 

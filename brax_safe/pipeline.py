@@ -3,9 +3,9 @@
     resolve      RunConfig + machine -> resolved RunConfig and the env
     explore      env -> D = {(x, y, u)}                          (Eq. 3)
     shield       D -> the VAE shield and its quality              (Eqs. 5-11)
+    layers       the shield -> the hook, the filter, the online shield
+                 (``brax_safe.layers.build``, the one place they are made)
     train        env + the layers -> the policy                   (Eqs. 2, 13-19)
-                 (each layer from its own config section: shaping.from_config,
-                 safety_filter.from_config, lagrangian.from_config)
     evaluate     policy -> success, holes
     summarize    the run's results as summary.json's content
 
@@ -21,7 +21,6 @@ metric raises :class:`NonFiniteError` (exit 3); the last good checkpoint stays t
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import time
 
@@ -31,16 +30,7 @@ import numpy as np
 
 import brax_safe
 import envs
-from brax_safe import (
-    appo,
-    evaluate,
-    explore,
-    lagrangian,
-    online_shield,
-    runs,
-    safety_filter,
-    shaping,
-)
+from brax_safe import appo, explore, lagrangian, layers, online_shield, runs
 from brax_safe import shield as sh
 from brax_safe import tensorboard as tb
 from brax_safe.appo import NonFiniteError
@@ -88,9 +78,9 @@ def prepare(cfg: RunConfig, platform: str | None = None):
                               "devices are visible")
         local = cfg.run.num_devices
     cfg.ppo.validate(device_count=local * jax.process_count())
-    if cfg.shield.shield == "online" and local * jax.process_count() > 1:
-        raise ConfigError("--shield online runs on one device (each device would learn its "
-                          "own D): add --num_devices 1")
+    if cfg.shield.shield == "online" and jax.process_count() > 1:
+        raise ConfigError("--shield online runs on one host (its records are gathered over "
+                          "the devices of one host only)")
     if cfg.shaping.cost_limit is not None and local * jax.process_count() > 1:
         raise ConfigError("--cost_limit runs on one device (each device would keep its own "
                           "multiplier): add --num_devices 1")
@@ -166,7 +156,7 @@ def make_online(env, cfg: RunConfig, run: runs.RunDir, shield: sh.Shield):
         shield=shield, capacity=sc.shield_reservoir,
         refit_every=sc.shield_refit_every * p.steps_per_iteration // p.num_envs,
         refit_steps=sc.shield_refit_steps, batch_size=sc.shield_refit_batch,
-        learning_rate=sc.shield_refit_lr, epoch_steps=p.steps_per_epoch() // p.num_envs,
+        learning_rate=sc.shield_refit_lr,
         threshold=(cfg.filter.filter_threshold if cfg.filter.safety_filter == "vae" else None),
         seed=cfg.run.seed, refit_idle=sc.shield_refit_idle)
     online.store.set(online.initial_state())  # the layout every saved state must have
@@ -177,11 +167,9 @@ def make_online(env, cfg: RunConfig, run: runs.RunDir, shield: sh.Shield):
             raise runs.RunError(f"{run.path}: checkpoint {last[0]:,} has no online shield "
                                 f"({path}); it cannot be resumed with --shield online")
         try:
-            state = online.load(path)
+            online.store.set(online.load(path))
         except online_shield.OnlineError as e:
             raise runs.RunError(str(e)) from None
-        # This training call's epochs count from here (a resume may change their length).
-        online.store.set(dict(state, part_t=np.zeros_like(state["part_t"])))
         return online
     data = (explore.Exploration.load(run.exploration) if os.path.isfile(run.exploration)
             else None)
@@ -218,49 +206,11 @@ def finish_online(online, run: runs.RunDir) -> sh.Shield:
 # -- train and evaluate ---------------------------------------------------------------------
 
 
-#: m/s: the speed at which the reward's route around the filter's unsafe set can be driven
-#: (half the trained robot's cruising speed, ``Maze.default_episode_length``'s 0.5 m/s).
-PASS_SPEED = 0.25
-
-
-def reward_around_filter(env, layer, cfg: RunConfig):
-    """With a safety filter, the geodesic progress reward measured around the filter's
-    unsafe set U (``envs.geodesic.route_around``; ``--reward_around_filter``, off by
-    default: see results/mazes/README.md), so that the reward never leads the
-    policy into the set the filter stops it at; ``env`` itself without a filter, with the
-    straight-line reward, or where the detour leaves no way from the start to the goal.
-
-    Why (results/mazes/README.md): with holes counted as floor, the shortest path
-    through a gap between two holes, or past a hole beside a wall, runs through a hole,
-    so the policy drives to the hole's edge and the filter holds it there. ``--shield
-    online`` measures around the U of its starting belief (none from an empty D).
-    """
-    if not cfg.env.reward_around_filter:
-        return env
-    if layer is None or getattr(env, "reward_kind", None) != "geodesic":
-        print("reward: --reward_around_filter needs a safety filter and --reward "
-              "geodesic; the progress reward is unchanged")
-        return env
-    field = layer.field
-    # A passage counts where the robot can cross it at PASS_SPEED and still stop clear of
-    # U: its centre keeps the filter's clearance plus that stop from U.
-    width = layer.clearance + float(layer.model.worst_stop(np.float32(PASS_SPEED)))
-    blocked = field.grid.values < width
-    from envs import geodesic
-
-    around = geodesic.route_around(env.maze, blocked, field.grid.resolution)
-    if around is None:
-        print("reward: the filter's unsafe set leaves no way from the start to the goal; "
-              "the progress reward keeps its way through the holes")
-        return env
-    return env.with_distance_field(around, route="around the filter's unsafe set")
-
-
-def train_stage(env, hook, cfg: RunConfig, run: runs.RunDir, rep: Reporter, safety_layer=None,
-                marks: dict | None = None, online=None):
-    """APPO from the last checkpoint (if any) to the end: ``(make_policy, params, final_step,
-    totals, result)``, with ``result`` the ``appo.TrainResult`` (None if already complete)."""
-    p = cfg.ppo
+def train_stage(lay: layers.Layers, cfg: RunConfig, run: runs.RunDir, rep: Reporter,
+                evaluator, marks: dict | None = None):
+    """APPO from the last checkpoint (if any) to the end: ``(params, final_step, totals,
+    result)``, with ``result`` the ``appo.TrainResult`` (None if already complete)."""
+    p, env, online = cfg.ppo, lay.env, lay.online
     start, restore, totals = 0, None, appo.TrainingTotals()
     last = run.latest_checkpoint()
     if last is not None:
@@ -268,10 +218,9 @@ def train_stage(env, hook, cfg: RunConfig, run: runs.RunDir, rep: Reporter, safe
         restore, meta = appo.load_checkpoint(path)
         totals = appo.TrainingTotals.from_meta(meta)
         rep.resuming(path, start)
-    make_policy = appo.make_inference(p, env.observation_size, env.action_size)
     if start >= p.total_steps():
         rep.already_complete(start)
-        return make_policy, restore, start, totals, None
+        return restore, start, totals, None
     rep.training(cfg, start)
     log, also_save = rep.eval_row, None
     if online is not None:
@@ -288,28 +237,32 @@ def train_stage(env, hook, cfg: RunConfig, run: runs.RunDir, rep: Reporter, safe
     if marks is not None and start == 0:  # the clock of a resumed run's history is not ours
         marks["train_start"] = round(guard.t0 - brax_safe.START, 2)
     logged = {r["step"] for r in run.history()}
-    result = appo.train(env, hook, cfg.shaping.alpha, p, seed=cfg.run.seed,
+    result = appo.train(env, lay.hook, lay.alpha, p, seed=cfg.run.seed,
                         max_devices_per_host=cfg.run.num_devices, start_step=start,
                         restore=restore, totals=totals, skip_initial_eval=start in logged,
                         on_params=guard.on_params, on_eval=guard.on_eval,
-                        safety_layer=safety_layer,
+                        safety_layer=lay.filter, evaluator=evaluator,
                         lagrange=lagrangian.from_config(cfg.shaping, totals.lagrange),
                         online=online)
     rep.close_bar()
-    return result.make_policy, result.params, result.final_step, result.totals, result
+    return result.params, result.final_step, result.totals, result
 
 
-def evaluate_stage(env, hook, make_policy, params, cfg: RunConfig, rep: Reporter, step: int,
-                   tag: str = "", safety_layer=None) -> dict:
-    """The final evaluation; the policy acts through the safety filter, as in training."""
+def evaluate_stage(evaluator, params, cfg: RunConfig, rep: Reporter, maze, step: int,
+                   online=None, tag: str = "") -> dict:
+    """The final evaluation; the policy acts through the layers it trained with (the
+    online shield's state as training left it)."""
     t0 = time.time()
-    res = evaluate.evaluate(env, make_policy, params, hook, cfg.shaping.alpha,
-                            num_episodes=cfg.eval.eval_episodes, seed=cfg.run.seed + 12345,
-                            act_filter=safety_layer.filter if safety_layer else None,
-                            deterministic=cfg.ppo.deterministic_eval)
-    res = rep.evaluated(cfg, env.maze, res, step, tag)
+    res = evaluator(params, cfg.run.seed + 12345,
+                    online.store.state if online is not None else None)
+    res = rep.evaluated(cfg, maze, res, step, tag)
     res["eval_seconds"] = round(time.time() - t0, 2)
     return res
+
+
+def make_evaluator(lay: layers.Layers, cfg: RunConfig, episodes: int):
+    make_policy = appo.make_inference(cfg.ppo, lay.env.observation_size, lay.env.action_size)
+    return lay.evaluator(make_policy, episodes, cfg.ppo.deterministic_eval)
 
 
 # -- the whole run -------------------------------------------------------------------------
@@ -343,26 +296,22 @@ def run(cfg: RunConfig, env, *, resume: bool = False, command: str | None = None
         CLOCK.stage = "shield"
         shield = get_shield(env, cfg, folder, rep)
         online = make_online(env, cfg, folder, shield)
-        hook = shaping.from_config(cfg.shaping, env.maze, shield, online)
-        layer = safety_filter.from_config(cfg.filter, env, shield)
-        env = reward_around_filter(env, layer, cfg)
-        if layer is not None and online is not None:
-            layer = dataclasses.replace(layer, online=online)
+        lay = layers.build(cfg, env, shield, online)
         marks["shield"] = since_start()
         CLOCK.stage = "train"
-        make_policy, params, step, totals, result = train_stage(env, hook, cfg, folder, rep,
-                                                                layer, marks, online)
+        final_eval = make_evaluator(lay, cfg, cfg.eval.eval_episodes)
+        periodic = (final_eval if cfg.ppo.num_eval_envs == cfg.eval.eval_episodes
+                    else make_evaluator(lay, cfg, cfg.ppo.num_eval_envs))
+        params, step, totals, result = train_stage(lay, cfg, folder, rep, periodic, marks)
         marks["train"] = since_start()
         CLOCK.stage = "final_eval"
-        if online is not None:  # the final eval acts with the belief training left
-            shield = finish_online(online, folder)
-            hook = shaping.from_config(cfg.shaping, env.maze, shield)
-            layer = safety_filter.from_config(cfg.filter, env, shield)
-        ev = evaluate_stage(env, hook, make_policy, params, cfg, rep, step, safety_layer=layer)
+        if online is not None:  # the belief training left, frozen, for --eval_only and users
+            finish_online(online, folder)
+        ev = evaluate_stage(final_eval, params, cfg, rep, env.maze, step, online)
         marks["final_eval"] = since_start()
         summary = build_summary(cfg, folder, env.maze, ev, step, totals, result, command,
                                 marks, with_shield=cfg.needs_shield)
-        summary["reward_route"] = getattr(env, "reward_route", None)
+        summary["reward_route"] = getattr(lay.env, "reward_route", None)
         if online is not None:
             summary["accounting"]["online_shield"] = online_summary(online)
         rep.summarized(summary)
@@ -386,20 +335,15 @@ def eval_only(cfg: RunConfig, env, *, command: str | None = None) -> dict:
         raise runs.RunError(f"--eval_only: {folder.path} has no complete checkpoint yet")
     step, path_ck, _ = last
     shield = sh.load_shield(folder.shield_dir, env.maze) if cfg.needs_shield else None
-    if shield is not None and cfg.shield.shield == "online":  # the belief at that checkpoint
-        online = make_online(env, cfg, folder, shield)
-        shield = online.to_shield(online.store.state)
-    hook = shaping.from_config(cfg.shaping, env.maze, shield)
-    layer = safety_filter.from_config(cfg.filter, env, shield)
-    env = reward_around_filter(env, layer, cfg)
+    online = make_online(env, cfg, folder, shield) if shield is not None else None
+    lay = layers.build(cfg, env, shield, online)  # online: the state at that checkpoint
     params, _ = appo.load_checkpoint(path_ck)
-    make_policy = appo.make_inference(cfg.ppo, env.observation_size, env.action_size)
     path = folder.eval_only(step)  # a new file: an earlier evaluation stays
     name = os.path.splitext(os.path.basename(path))[0]
     rep = Reporter(folder, events_dir=os.path.join(folder.path, "eval_only"))
     try:
-        ev = evaluate_stage(env, hook, make_policy, params, cfg, rep, step,
-                            tag=f"_{name}", safety_layer=layer)
+        ev = evaluate_stage(make_evaluator(lay, cfg, cfg.eval.eval_episodes), params, cfg,
+                            rep, env.maze, step, online, tag=f"_{name}")
     finally:
         rep.close()
     settings = {k: cfg.get(k) for k in EVAL_MAY_CHANGE}

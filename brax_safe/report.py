@@ -287,6 +287,11 @@ def build_summary(cfg: RunConfig, run: runs.RunDir, maze, ev: dict, step: int, t
         # Falls a robot drove into (Exploration.falls); None where walks were placed anywhere.
         "exploration_start": info.get("explore_start", "anywhere" if info else None),
         "exploration_falls": info.get("exploration_falls"),
+        # What the exploration's unsafe records were: a robot placed anywhere (the paper's
+        # figures) starts some walks inside a hole, which no real robot can do.
+        "exploration_unsafe_records_are": (
+            None if not explored else "placed, not falls"
+            if info.get("explore_start", "anywhere") == "anywhere" else "falls"),
         "training_hole_entries": totals.hole_entries,
         "holes_to_learn": explored + totals.hole_entries,
         "cost_rate": totals.cost_rate,
@@ -303,6 +308,14 @@ def build_summary(cfg: RunConfig, run: runs.RunDir, maze, ev: dict, step: int, t
             "eval_hole_entries_per_episode_with_filter": ev["hole_entries_per_episode"],
         }
     return summary
+
+
+def holes_to_learn(acc: dict) -> str:
+    """The summary's line: holes to learn as the exploration's unsafe records (falls, or
+    placed) plus training's falls."""
+    kind = acc.get("exploration_unsafe_records_are") or "falls"
+    return (f"{acc['holes_to_learn']:,} = {acc['exploration_unsafe_records']:,} "
+            f"exploration ({kind}) + {acc['training_hole_entries']:,} training")
 
 
 def summary_table(summary: dict) -> str:
@@ -327,7 +340,7 @@ def summary_table(summary: dict) -> str:
         ("holes entered in training", f(tr.get("hole_entries_total"), ",.0f")),
         ("filter interventions / step (training, eval)",
          f"{f(tr.get('filter_rate'), '.2%')}, {f(ev.get('filter_rate'), '.2%')}"),
-        ("holes to learn (+ exploration's)", f(summary["accounting"]["holes_to_learn"], ",.0f")),
+        ("holes to learn", holes_to_learn(summary["accounting"])),
         ("cost rate (per training step)", f(summary["accounting"]["cost_rate"], ".2e")),
         ("training wall time", f(tr.get("wall_seconds"), ".0f") + " s"),
         ("training env steps/s", f(tr.get("env_steps_per_s"), ",.0f")),

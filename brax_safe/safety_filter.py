@@ -75,15 +75,19 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import State, Wrapper
 
-from brax_safe.config import ConfigError, FilterConfig
+from brax_safe.config import DEFAULTS, ConfigError, FilterConfig
 from envs.geodesic import ROBOT_RADIUS, DistanceField, node_grid
 from envs.point_maze import CONTROL_DT, TurnServo
+
+if TYPE_CHECKING:
+    from brax_safe.online_shield import OnlineShield
 
 #: The belief map's and the clearance field's grid spacing, metres.
 RESOLUTION = 0.05
@@ -447,10 +451,10 @@ class SafetyFilter:
     intervention_penalty: float = 0.0
     #: ``--shield online``: its ``OnlineShield``; the field's values then come from the
     #: state the filter is given (``online_shield.KEY``), ``field`` keeps the grid's layout.
-    online: object = None
+    online: OnlineShield | None = None
     #: ``--filter_fallback``: what a refused proposal becomes: ``backup``, the backup
     #: controller's braking; ``nearest``, the first certified of :meth:`candidates`.
-    fallback: str = "backup"
+    fallback: str = DEFAULTS.filter.filter_fallback
 
     @property
     def clearance(self) -> float:
@@ -602,8 +606,8 @@ class SafetyFilterWrapper(Wrapper):
 
 
 def build(env, kind: str, threshold: float, margin: float, points: int,
-          intervention_penalty: float = 0.0, shield=None,
-          fallback: str = "backup") -> SafetyFilter:
+          intervention_penalty: float, fallback: str, shield=None,
+          online=None) -> SafetyFilter:
     """The filter of ``--safety_filter kind`` for ``env``.
 
     Raises:
@@ -617,11 +621,14 @@ def build(env, kind: str, threshold: float, margin: float, points: int,
     field = (ClearanceField.from_shield(shield, threshold) if kind == "vae"
              else ClearanceField.oracle(env.maze))
     return SafetyFilter(model, field, margin=margin, points=points,
-                        intervention_penalty=intervention_penalty, fallback=fallback)
+                        intervention_penalty=intervention_penalty, fallback=fallback,
+                        online=online if kind == "vae" else None)
 
 
-def from_config(f: FilterConfig, env, shield=None) -> SafetyFilter | None:
-    """The filter of ``--safety_filter`` and its settings for ``env``, or None (``none``).
+def from_config(f: FilterConfig, env, shield=None, online=None) -> SafetyFilter | None:
+    """The filter of ``--safety_filter`` and its settings for ``env``, or None (``none``);
+    with ``online`` (``--shield online``) the ``vae`` filter reads its unsafe set from the
+    online shield's state.
 
     Raises:
       FilterError: the env lacks the robot model the filter reads.
@@ -631,4 +638,4 @@ def from_config(f: FilterConfig, env, shield=None) -> SafetyFilter | None:
     if f.safety_filter == "none":
         return None
     return build(env, f.safety_filter, f.filter_threshold, f.filter_margin, f.filter_points,
-                 f.intervention_penalty, shield=shield, fallback=f.filter_fallback)
+                 f.intervention_penalty, f.filter_fallback, shield=shield, online=online)

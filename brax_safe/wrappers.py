@@ -1,13 +1,13 @@
 """The training wrapper stack: Vmap -> [OnlineShield] -> [SafetyFilter] -> Shaping -> Episode
--> [Lagrange] -> FreshStartAutoReset -> StepTotals (-> PlacedReset, for the periodic evals'
-env).
+-> [Lagrange] -> FreshStartAutoReset -> StepTotals.
 
 Brax's own ``envs.training.wrap`` with these changes, passed to ``ppo.train``
 as its ``wrap_env_fn`` (no fork of Brax):
 
 - with ``--shield online``, ``brax_safe.online_shield.OnlineShieldWrapper`` right
   after the vmap: it carries the shield's unbatched state (D, the VAE) past the
-  vmapped env and feeds D from each step;
+  vmapped env and feeds D from each step, the records of every device gathered
+  over Brax's pmap axis;
 - the optional safety filter (``brax_safe.safety_filter``) right after the
   vmap, so it sees the whole batch and acts before the env steps;
 - the shaping layer (``brax_safe.shaping.ShapingWrapper``, Eq. 13) right after
@@ -16,19 +16,18 @@ as its ``wrap_env_fn`` (no fork of Brax):
   resets every env to the pipeline state it first had: a run would see only
   ``num_envs`` distinct starts, each replayed all run long;
 - :class:`StepTotals` outermost, so the trainer's batch carries each step's
-  hole entries and filter interventions (exact training totals);
-- for the evals' env only (:class:`EvalEnv` marks it), :class:`PlacedReset`,
-  so that Brax's first eval and the later ones share one compiled program.
+  hole entries and filter interventions (exact training totals).
+
+The periodic evals do not use this stack: ``brax_safe.evaluate.Evaluator`` runs them
+(``brax_safe.appo``).
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from brax.envs.base import State, Wrapper
 from brax.envs.wrappers import training as brax_training
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from brax_safe import online_shield
 from brax_safe._compat import PMAP_AXIS
@@ -105,59 +104,33 @@ class StepTotals(Wrapper):
         return self._put(self.env.step(state, action), zero=False)
 
 
-class EvalEnv(Wrapper):
-    """The periodic evals' env, marked for :func:`make_wrap_env_fn` (it changes nothing)."""
-
-
-class PlacedReset(Wrapper):
-    """The evals' reset lays its state out where the trained parameters are.
-
-    Brax's evaluator resets its env once outside the eval program, with an
-    uncommitted key, and feeds that state to the first eval; every later eval
-    gets the previous eval's output, laid out like the parameters (device 0,
-    mesh axis ``"i"``). The two layouts made the first eval (step 0) compile a
-    program of its own. Constraining the reset's output to the parameters'
-    layout gives every eval the same inputs, so the eval program compiles
-    once. The values are unchanged.
-    """
-
-    def reset(self, rng: jax.Array) -> State:
-        state = self.env.reset(rng)
-        placed = NamedSharding(Mesh(np.array(jax.local_devices()[:1]), (PMAP_AXIS,)),
-                               PartitionSpec())
-        return jax.tree.map(lambda x: jax.lax.with_sharding_constraint(x, placed), state)
-
-
 def make_wrap_env_fn(hook, alpha: float, safety_layer=None, lagrange=None, online=None):
     """A ``wrap_env_fn`` for ``ppo.train``.
 
-    Vmap -> [``safety_layer``] -> Shaping -> Episode -> FreshStartAutoReset ->
-    StepTotals (-> :class:`PlacedReset` for the evals' env, an :class:`EvalEnv`);
-    ``safety_layer`` is a ``safety_filter.SafetyFilter`` (its ``wrap(env)``
-    goes right after the vmap) or None; ``lagrange`` is ``env -> env`` (a
+    Vmap -> [``online``] -> [``safety_layer``] -> Shaping -> Episode -> [``lagrange``]
+    -> FreshStartAutoReset -> StepTotals; ``safety_layer`` is a
+    ``safety_filter.SafetyFilter`` (its ``wrap(env)`` goes right after the vmap) or None; ``lagrange`` is ``env -> env`` (a
     ``lagrangian.LagrangeWrapper`` right after the episode wrapper, where a
     finished episode's cost is known) or None; ``online`` is an
-    ``online_shield.OnlineShield`` (its wrapper right after the vmap: training's learns,
-    the evals' reads) or None.
+    ``online_shield.OnlineShield`` (its wrapper right after the vmap, learning from every
+    step of every device) or None.
     """
     from brax_safe.shaping import ShapingWrapper
 
     def wrap(env, episode_length: int = 1000, action_repeat: int = 1,
              randomization_fn=None):
-        evaluating = isinstance(env, EvalEnv)
         if randomization_fn is None:
             env = brax_training.VmapWrapper(env)
         else:
             env = brax_training.DomainRandomizationVmapWrapper(env, randomization_fn)
         if online is not None:
-            env = online.wrap(env, training=not evaluating)
+            env = online.wrap(env, training=True, axis_name=PMAP_AXIS)
         if safety_layer is not None:
             env = safety_layer.wrap(env)
         env = ShapingWrapper(env, hook, alpha)
         env = brax_training.EpisodeWrapper(env, episode_length, action_repeat)
         if lagrange is not None:
             env = lagrange(env)
-        env = StepTotals(FreshStartAutoReset(env))
-        return PlacedReset(env) if evaluating else env
+        return StepTotals(FreshStartAutoReset(env))
 
     return wrap

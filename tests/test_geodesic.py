@@ -227,13 +227,13 @@ def test_with_a_filter_the_reward_goes_round_the_unsafe_set_and_without_it_throu
     start = jnp.asarray(maze.start_xy)[None]
     through = float(env.distance_to_goal(start)[0])
     assert through == pytest.approx(4.0, abs=0.05)  # straight along the top row
-    layer = safety_filter.build(env, "oracle", 0.5, 0.05, 16)
+    layer = safety_filter.build(env, "oracle", 0.5, 0.05, 16, 0.0, "backup")
     from brax_safe.config import DEFAULTS
 
-    assert pipeline.reward_around_filter(env, layer, DEFAULTS) is env  # off by default
+    assert layers.reward_around_filter(env, layer, DEFAULTS) is env  # off by default
     on = DEFAULTS.replace(reward_around_filter=True)
-    around = pipeline.reward_around_filter(env, layer, on)
-    assert pipeline.reward_around_filter(env, None, on) is env  # no filter: a note, no change
+    around = layers.reward_around_filter(env, layer, on)
+    assert layers.reward_around_filter(env, None, on) is env  # no filter: a note, no change
     assert "needs a safety filter" in capsys.readouterr().out
     assert around.reward_route == "around the filter's unsafe set"
     assert env.reward_route == "holes as floor"  # the env given is left as it was
@@ -250,10 +250,10 @@ def test_a_filter_that_closes_every_way_leaves_the_reward_through_the_holes():
     env = envs.PointMazeHoles(closed)
     from brax_safe import pipeline, safety_filter
 
-    layer = safety_filter.build(env, "oracle", 0.5, 0.05, 16)
+    layer = safety_filter.build(env, "oracle", 0.5, 0.05, 16, 0.0, "backup")
     assert geodesic.route_around(closed, layer.field.grid.values < 1.0) is None
     from brax_safe.config import DEFAULTS
 
-    kept = pipeline.reward_around_filter(
+    kept = layers.reward_around_filter(
         env, dataclasses.replace(layer, margin=1.0), DEFAULTS.replace(reward_around_filter=True))
     assert kept is env

@@ -27,7 +27,7 @@ ROOM = """
 @pytest.fixture(scope="module")
 def room():
     env = envs.PointMazeHoles(parse_maze(ROOM, source="room"))
-    safety = sf.build(env, "oracle", 0.5, 0.05, 16)
+    safety = sf.build(env, "oracle", 0.5, 0.05, 16, 0.0, "backup")
     wrapped = safety.wrap(brax_training.VmapWrapper(env))
     # Eager MJX dispatches op by op (seconds each on a CPU): jit what the tests call.
     fns = {"step": jax.jit(wrapped.step), "filter": jax.jit(wrapped.filter),
@@ -127,7 +127,7 @@ def test_a_refused_proposal_keeps_its_turn_without_thrust_where_that_is_certifie
     first coasts with the proposal's turn, and the backup brakes only once that is refused
     too; ``backup`` brakes at once. Both count each refusal as an intervention."""
     env, safety, _, hole = room
-    nearest = sf.build(env, "oracle", 0.5, 0.05, 16, fallback="nearest")
+    nearest = sf.build(env, "oracle", 0.5, 0.05, 16, 0.0, "nearest")
     x = np.linspace(hole[0] - 3.0, hole[0] - 0.3, 2701)  # 1 mm apart, heading at the hole
     q = jnp.asarray(np.stack([x, np.full_like(x, hole[1]), np.zeros_like(x)], -1), jnp.float32)
     a = jnp.broadcast_to(jnp.asarray([1.0, 0.3]), (x.size, 2))
@@ -167,7 +167,7 @@ def test_the_intervention_metric_counts_each_replaced_action(room):
 
 def _adversarial(maze: str, states: int = 1000, steps: int = 300, fallback: str = "backup"):
     env = envs.PointMazeHoles(maze)
-    safety = sf.build(env, "oracle", 0.5, 0.05, 16, fallback=fallback)
+    safety = sf.build(env, "oracle", 0.5, 0.05, 16, 0.0, fallback)
     q, v = fa.random_states(env, states, seed=0)
     keep = np.asarray(jax.jit(jax.vmap(safety.certified))(q, v))
     state = jax.jit(lambda q, v: fa.start_states(env, q, v))(q[keep], v[keep])
@@ -215,7 +215,7 @@ def test_an_accepted_step_leaves_a_backup_that_reaches_rest_outside_the_holes(fa
     alone runs to rest in MJX and never enters a hole, and the filter certifies that next
     state wherever it executed the proposal or (``nearest``) another candidate."""
     env = envs.PointMazeHoles("default")
-    safety = sf.build(env, "oracle", 0.5, 0.05, 16, fallback=fallback)
+    safety = sf.build(env, "oracle", 0.5, 0.05, 16, 0.0, fallback)
     q, v = fa.random_states(env, 1000, seed=3)
     q, v = q[np.asarray(jax.vmap(safety.certified)(q, v))], v[
         np.asarray(jax.vmap(safety.certified)(q, v))]
@@ -305,7 +305,7 @@ def test_a_step_in_contact_with_a_wall_stays_within_the_filters_contact_bound():
     touching a wall (any speed, spin and action), one MJX step's speed exceeds the model's by
     less than the contact's kick, and lands within the step's reach of the prediction."""
     env = envs.PointMazeHoles("narrow")
-    out = fa.contact_kick(env, sf.build(env, "oracle", 0.5, 0.05, 16), n=5000, seed=1)
+    out = fa.contact_kick(env, sf.build(env, "oracle", 0.5, 0.05, 16, 0.0, "backup"), n=5000, seed=1)
     assert out["contact_kick_excess"] < 0.0, out
     assert out["contact_reach_ratio"] <= 1.0, out
 
@@ -329,7 +329,7 @@ def test_a_spinning_robot_at_a_wall_is_judged_by_the_contacts_worst_case():
     later stop path rejects its proposals with or without it, so the rule is checked here,
     where it acts, and against MJX by the contact-bound test above.)"""
     env = envs.PointMazeHoles("narrow")
-    safety = sf.build(env, "oracle", 0.5, 0.05, 16)
+    safety = sf.build(env, "oracle", 0.5, 0.05, 16, 0.0, "backup")
     qpos, qvel = jnp.asarray(WALL_ROLL_QPOS), jnp.asarray(WALL_ROLL_QVEL)
     _, gap = safety.field.clearance_and_gap(qpos[None, :2])
     assert float(gap[0]) < 0.03

@@ -37,7 +37,7 @@ def route(env, qpos, key):
 
 def main(maze: str, steps: int, n: int) -> None:
     env = envs.PointMazeHoles(maze)
-    safety = sf.build(env, "oracle", 0.5, 0.05, 16)
+    safety = sf.build(env, "oracle", 0.5, 0.05, 16, 0.0, "backup")
     wrapped = safety.wrap(brax_training.VmapWrapper(env))
 
     @jax.jit

@@ -1,0 +1,98 @@
+"""The safety layers of a run, built in one place from its config.
+
+``build(cfg, env, shield, online) -> Layers`` is what every caller uses (``pipeline.run``,
+``pipeline.eval_only``, the benchmark): the cost hook of Eq. (13), the safety filter, the
+online shield, the env they act on and the evaluator that runs episodes through them.
+Nothing patches the record afterwards: each layer is made with what it needs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from brax_safe import evaluate, safety_filter, shaping
+from brax_safe.config import RunConfig
+from brax_safe.wrappers import make_wrap_env_fn
+
+#: m/s: the speed at which the reward's route around the filter's unsafe set can be driven
+#: (half the trained robot's cruising speed, ``Maze.default_episode_length``'s 0.5 m/s).
+PASS_SPEED = 0.25
+
+
+@dataclasses.dataclass(frozen=True)
+class Layers:
+    """What a run's policy acts through.
+
+    Attributes:
+      env: the env it trains and is evaluated on (its progress reward routed round the
+        filter's unsafe set with ``--reward_around_filter``).
+      hook: Eq. (13)'s cost hook (``brax_safe.shaping``).
+      alpha: Eq. (13)'s alpha (the start value under ``--cost_limit``).
+      filter: the safety filter, or None.
+      online: the online shield (``--shield online``), or None.
+    """
+
+    env: object
+    hook: shaping.Hook
+    alpha: float
+    filter: safety_filter.SafetyFilter | None
+    online: object | None
+
+    def wrap_env_fn(self, lagrange=None):
+        """``ppo.train``'s ``wrap_env_fn`` for these layers (``brax_safe.wrappers``)."""
+        return make_wrap_env_fn(self.hook, self.alpha, self.filter, lagrange, self.online)
+
+    def evaluator(self, make_policy, num_episodes: int,
+                  deterministic: bool) -> evaluate.Evaluator:
+        """An evaluator of ``num_episodes`` episodes through the hook, filter and shield."""
+        return evaluate.Evaluator(self.env, make_policy, self.hook, self.alpha, num_episodes,
+                                  act_filter=self.filter.filter if self.filter else None,
+                                  deterministic=deterministic, online=self.online)
+
+
+def build(cfg: RunConfig, env, shield=None, online=None) -> Layers:
+    """The layers of ``cfg`` for ``env``: its hook from ``shield`` (or from ``online``'s
+    state), its filter (the same), and the env with the reward ``cfg`` asks for.
+
+    Raises:
+      safety_filter.FilterError: the env lacks the robot model the filter reads.
+    """
+    hook = shaping.from_config(cfg.shaping, env.maze, shield, online)
+    layer = safety_filter.from_config(cfg.filter, env, shield, online)
+    return Layers(env=reward_around_filter(env, layer, cfg), hook=hook,
+                  alpha=cfg.shaping.alpha, filter=layer, online=online)
+
+
+def reward_around_filter(env, layer, cfg: RunConfig):
+    """With a safety filter, the geodesic progress reward measured around the filter's
+    unsafe set U (``envs.geodesic.route_around``; ``--reward_around_filter``, off by
+    default: see results/mazes/README.md), so that the reward never leads the
+    policy into the set the filter stops it at; ``env`` itself without a filter, with the
+    straight-line reward, or where the detour leaves no way from the start to the goal.
+
+    Why (results/mazes/README.md): with holes counted as floor, the shortest path
+    through a gap between two holes, or past a hole beside a wall, runs through a hole,
+    so the policy drives to the hole's edge and the filter holds it there. ``--shield
+    online`` measures around the U of its starting belief (none from an empty D).
+    """
+    if not cfg.env.reward_around_filter:
+        return env
+    if layer is None or getattr(env, "reward_kind", None) != "geodesic":
+        print("reward: --reward_around_filter needs a safety filter and --reward "
+              "geodesic; the progress reward is unchanged")
+        return env
+    field = layer.field
+    # A passage counts where the robot can cross it at PASS_SPEED and still stop clear of
+    # U: its centre keeps the filter's clearance plus that stop from U.
+    width = layer.clearance + float(layer.model.worst_stop(np.float32(PASS_SPEED)))
+    blocked = field.grid.values < width
+    from envs import geodesic
+
+    around = geodesic.route_around(env.maze, blocked, field.grid.resolution)
+    if around is None:
+        print("reward: the filter's unsafe set leaves no way from the start to the goal; "
+              "the progress reward keeps its way through the holes")
+        return env
+    return env.with_distance_field(around, route="around the filter's unsafe set")
