@@ -161,6 +161,57 @@ def load_checkpoint(path: str):
     return tuple(params), runs.read_json(os.path.join(path, runs.CHECKPOINT_META))
 
 
+@dataclasses.dataclass(frozen=True)
+class Restored:
+    """The checkpoint a resume starts from: its step, path, ``(normaliser, policy, value)``
+    params, its marker's content (the training totals) and, with ``--shield online``, the
+    online shield's state saved with it (numpy leaves, in ``OnlineShield.save``'s order)."""
+
+    step: int
+    path: str
+    params: tuple
+    meta: dict
+    online_leaves: list | None = None
+
+
+def restore_newest(run: runs.RunDir, online: bool, set_aside: bool = True,
+                   say: Callable[[str], None] = print) -> Restored | None:
+    """The newest complete checkpoint that reads back, or None where there is none.
+
+    A checkpoint that does not read back (a damaged file, its online shield missing) is
+    named in one line; with ``set_aside`` (a resume, not ``--eval_only``) it and every
+    other newer unreadable one are renamed ``<step>.unreadable`` once a good one is found,
+    so that they are never a resume point again. Nothing is renamed when none reads back.
+
+    Raises:
+      runs.RunError: there are checkpoints and none reads back.
+    """
+    import os
+
+    ckpts, bad = run.checkpoints(), []
+    for step, path in reversed(ckpts):
+        try:
+            params, meta = load_checkpoint(path)
+            leaves = None
+            if online:
+                with np.load(run.online_state(step)) as z:
+                    leaves = [z[f"arr_{i}"] for i in range(len(z.files))]
+        except Exception as e:  # Orbax's, JSON's and numpy's errors on a damaged file vary
+            say(f"resume: checkpoint {step:,} does not read back ({runs.reason(e)}); "
+                "trying the one before")
+            bad.append(step)
+            continue
+        if set_aside:
+            for b in bad:
+                say(f"resume: checkpoint {b:,} set aside as "
+                    f"{os.path.basename(run.set_aside(b))}")
+        return Restored(step, path, params, meta, leaves)
+    if ckpts:
+        raise runs.RunError(f"{run.path}: none of its {len(ckpts)} checkpoints reads back; "
+                            "nothing was changed")
+    return None
+
+
 def make_inference(cfg: PPOConfig, obs_size: int, action_size: int):
     """``make_policy(params, deterministic)`` for this config's networks."""
     normalize = (running_statistics.normalize if cfg.normalize_observations
@@ -230,9 +281,13 @@ class CheckpointGuard:
         if not finite:
             self.bad_params[step] = "the policy or value parameters"
             return
-        save_checkpoint(self.run, step, params, self.cfg, self.obs_size, self.action_size)
-        if self.also_save is not None:  # what else the checkpoint keeps (the online shield)
-            self.also_save(step)
+        try:
+            save_checkpoint(self.run, step, params, self.cfg, self.obs_size, self.action_size)
+            if self.also_save is not None:  # what else the checkpoint keeps (online shield)
+                self.also_save(step)
+        except Exception as e:  # Orbax wraps a full disk in several types
+            raise runs.RunWriteError(f"checkpoint {step:,} could not be written "
+                                     f"({runs.reason(e)})") from None
         self.pending.add(step)
 
     def on_eval(self, step: int, row: dict, totals: TrainingTotals) -> None:

@@ -151,6 +151,11 @@ def main(argv: list[str] | None = None) -> int:
     except pipeline.NonFiniteError as e:
         print(f"train.py: error: {e}", file=sys.stderr)
         return 3
+    except (runs.RunWriteError, OSError) as e:  # a full disk, say: earlier checkpoints stay
+        what = str(e) if isinstance(e, runs.RunWriteError) else runs.reason(e)
+        print(f"train.py: error: {what}; the complete checkpoints are intact (--resume "
+              "continues from the newest)", file=sys.stderr)
+        return 4
     except KeyboardInterrupt:
         print("\ntrain.py: interrupted; continue with --resume --run_dir <the run folder>",
               file=sys.stderr)

@@ -409,15 +409,13 @@ class RunConfig:
         if self.ppo.num_timesteps is not None:
             self.ppo.validate()
         sc = self.shield
-        if sc.shield == "online" and sc.shield_reservoir < sc.shield_refit_batch:
+        if (sc.shield == "online" and self.needs_shield
+                and sc.shield_reservoir < sc.shield_refit_batch):
             raise ConfigError(f"--shield_reservoir {sc.shield_reservoir} is smaller than one "
                               f"batch (--shield_refit_batch {sc.shield_refit_batch})")
-        if sc.shield == "online" and self.shaping.belief_samples:
+        if sc.shield == "online" and self.needs_shield and self.shaping.belief_samples:
             raise ConfigError("--shield online reads the posterior-mean belief: "
                               "--belief_samples must be 0")
-        if sc.shield == "online" and not self.needs_shield:
-            raise ConfigError("--shield online needs a use for the shield: --shaping vae or "
-                              "--safety_filter vae")
         if (self.explore.explore_samples == 0 and sc.shield != "online" and self.needs_shield):
             raise ConfigError("--explore_samples 0 leaves D empty: only --shield online can "
                               "start from the prior alone")
@@ -460,7 +458,7 @@ def check_range(f: dataclasses.Field, v) -> None:
 #: Defaults that depend on the machine: (GPU, CPU small mode).
 _MACHINE = {
     "num_envs": (2048, 64),
-    "num_timesteps": (30_000_000, 4_096_000),
+    "num_timesteps": (30_000_000, 3_276_800),
     "batch_size": (256, 128),
     "unroll_length": (10, 20),
     "num_minibatches": (32, 8),

@@ -299,7 +299,9 @@ class OnlineShield:
         records of every device are gathered first, so that each device's D, refits and
         belief stay the same.
         """
-        if axis_name is not None:
+        # One device has nothing to gather (and the CPU's collective would cost a thread
+        # rendezvous at every step).
+        if axis_name is not None and jax.lax.axis_size(axis_name) > 1:
             xy = jax.lax.all_gather(xy, axis_name, tiled=True)
             unsafe = jax.lax.all_gather(unsafe, axis_name, tiled=True)
         s = self.record(s, xy, unsafe)
@@ -367,10 +369,14 @@ class OnlineShield:
 
     def load(self, path: str) -> dict:
         """The state saved by :meth:`save`; refused if its shapes are not this config's."""
+        with np.load(path) as z:
+            return self.from_leaves([z[f"arr_{i}"] for i in range(len(z.files))], path)
+
+    def from_leaves(self, saved: list, path: str) -> dict:
+        """The state of :meth:`save`'s arrays, in order; refused (OnlineError) if their
+        shapes are not this config's."""
         template = self.store.template
         leaves, treedef = jax.tree_util.tree_flatten(template)
-        with np.load(path) as z:
-            saved = [z[f"arr_{i}"] for i in range(len(z.files))]
         if len(saved) != len(leaves) or any(
                 a.shape != b.shape for a, b in zip(saved, leaves, strict=True)):
             raise OnlineError(f"{path}: the saved online shield does not match this run's "

@@ -146,10 +146,12 @@ def get_shield(env, cfg: RunConfig, run: runs.RunDir, rep: Reporter) -> sh.Shiel
 # -- the online shield (--shield online) ------------------------------------------------------
 
 
-def make_online(env, cfg: RunConfig, run: runs.RunDir, shield: sh.Shield):
-    """The run's ``OnlineShield``, its store set to where training starts: the last complete
-    checkpoint's D and VAE (a resume), else the starting shield and the exploration's D."""
-    if cfg.shield.shield != "online":
+def make_online(env, cfg: RunConfig, run: runs.RunDir, shield: sh.Shield,
+                restored: appo.Restored | None = None):
+    """The run's ``OnlineShield``, its store set to where training starts: the ``restored``
+    checkpoint's D and VAE (a resume), else the starting shield and the exploration's D;
+    None without ``--shield online`` or without a use for a shield (``--shaping none``)."""
+    if cfg.shield.shield != "online" or shield is None:
         return None
     p, sc = cfg.ppo, cfg.shield
     online = online_shield.OnlineShield(
@@ -160,14 +162,10 @@ def make_online(env, cfg: RunConfig, run: runs.RunDir, shield: sh.Shield):
         threshold=(cfg.filter.filter_threshold if cfg.filter.safety_filter == "vae" else None),
         seed=cfg.run.seed, refit_idle=sc.shield_refit_idle)
     online.store.set(online.initial_state())  # the layout every saved state must have
-    last = run.latest_checkpoint()
-    if last is not None:
-        path = run.online_state(last[0])
-        if not os.path.isfile(path):
-            raise runs.RunError(f"{run.path}: checkpoint {last[0]:,} has no online shield "
-                                f"({path}); it cannot be resumed with --shield online")
+    if restored is not None:
         try:
-            online.store.set(online.load(path))
+            online.store.set(online.from_leaves(restored.online_leaves,
+                                                run.online_state(restored.step)))
         except online_shield.OnlineError as e:
             raise runs.RunError(str(e)) from None
         return online
@@ -207,17 +205,16 @@ def finish_online(online, run: runs.RunDir) -> sh.Shield:
 
 
 def train_stage(lay: layers.Layers, cfg: RunConfig, run: runs.RunDir, rep: Reporter,
-                evaluator, marks: dict | None = None):
-    """APPO from the last checkpoint (if any) to the end: ``(params, final_step, totals,
-    result)``, with ``result`` the ``appo.TrainResult`` (None if already complete)."""
+                evaluator, restored: appo.Restored | None, marks: dict | None = None):
+    """APPO from the ``restored`` checkpoint (if any) to the end: ``(params, final_step,
+    totals, result)``, with ``result`` the ``appo.TrainResult`` (None if already
+    complete)."""
     p, env, online = cfg.ppo, lay.env, lay.online
     start, restore, totals = 0, None, appo.TrainingTotals()
-    last = run.latest_checkpoint()
-    if last is not None:
-        start, path, _ = last
-        restore, meta = appo.load_checkpoint(path)
-        totals = appo.TrainingTotals.from_meta(meta)
-        rep.resuming(path, start)
+    if restored is not None:
+        start, restore = restored.step, restored.params
+        totals = appo.TrainingTotals.from_meta(restored.meta)
+        rep.resuming(restored.path, start)
     if start >= p.total_steps():
         rep.already_complete(start)
         return restore, start, totals, None
@@ -280,13 +277,25 @@ def run(cfg: RunConfig, env, *, resume: bool = False, command: str | None = None
     command = command or runs.command_line()
     if cfg.needs_shield and cfg.shield.shield_path and not resume:
         sh.load_shield(cfg.shield.shield_path, maze=env.maze)  # refuse a bad one now
+    folder = runs.RunDir(cfg.run.run_dir) if resume else runs.new_run_dir(cfg)
+    folder.lock()  # one writer per run folder, before anything is written
+    try:
+        return _run(cfg, env, folder, resume, command)
+    finally:
+        folder.unlock()
+
+
+def _run(cfg: RunConfig, env, folder: runs.RunDir, resume: bool, command: str):
+    restored = None
     if resume:
-        folder = runs.RunDir(cfg.run.run_dir)
+        restored = appo.restore_newest(folder, online=cfg.shield.shield == "online")
+        if restored is not None and folder.supersede_history_after(restored.step):
+            print(f"resume: the eval rows after step {restored.step:,} moved to "
+                  "metrics.superseded.jsonl")
     else:
-        folder = runs.new_run_dir(cfg)
         cfg = cfg.replace(run_dir=folder.path)
         folder.write_config(cfg, command, env.maze)
-    rep = Reporter(folder, resume=resume)
+    rep = Reporter(folder, resume_step=restored.step if restored else None)
     rep.started()
     marks = {"setup": since_start()}
     try:
@@ -295,14 +304,15 @@ def run(cfg: RunConfig, env, *, resume: bool = False, command: str | None = None
             return None
         CLOCK.stage = "shield"
         shield = get_shield(env, cfg, folder, rep)
-        online = make_online(env, cfg, folder, shield)
+        online = make_online(env, cfg, folder, shield, restored)
         lay = layers.build(cfg, env, shield, online)
         marks["shield"] = since_start()
         CLOCK.stage = "train"
         final_eval = make_evaluator(lay, cfg, cfg.eval.eval_episodes)
         periodic = (final_eval if cfg.ppo.num_eval_envs == cfg.eval.eval_episodes
                     else make_evaluator(lay, cfg, cfg.ppo.num_eval_envs))
-        params, step, totals, result = train_stage(lay, cfg, folder, rep, periodic, marks)
+        params, step, totals, result = train_stage(lay, cfg, folder, rep, periodic, restored,
+                                                   marks)
         marks["train"] = since_start()
         CLOCK.stage = "final_eval"
         if online is not None:  # the belief training left, frozen, for --eval_only and users
@@ -330,14 +340,23 @@ def eval_only(cfg: RunConfig, env, *, command: str | None = None) -> dict:
     ``EVAL_MAY_CHANGE`` names; writes a new ``eval-<step>[.<n>].json`` (never over an
     earlier one) and its trajectories figure."""
     folder = runs.RunDir(cfg.run.run_dir)
-    last = folder.latest_checkpoint()
-    if last is None:
+    folder.lock()
+    try:
+        return _eval_only(cfg, env, folder, command)
+    finally:
+        folder.unlock()
+
+
+def _eval_only(cfg: RunConfig, env, folder: runs.RunDir, command: str | None) -> dict:
+    restored = appo.restore_newest(folder, online=cfg.shield.shield == "online",
+                                   set_aside=False)
+    if restored is None:
         raise runs.RunError(f"--eval_only: {folder.path} has no complete checkpoint yet")
-    step, path_ck, _ = last
+    step, path_ck = restored.step, restored.path
     shield = sh.load_shield(folder.shield_dir, env.maze) if cfg.needs_shield else None
-    online = make_online(env, cfg, folder, shield) if shield is not None else None
+    online = make_online(env, cfg, folder, shield, restored) if shield is not None else None
     lay = layers.build(cfg, env, shield, online)  # online: the state at that checkpoint
-    params, _ = appo.load_checkpoint(path_ck)
+    params = restored.params
     path = folder.eval_only(step)  # a new file: an earlier evaluation stays
     name = os.path.splitext(os.path.basename(path))[0]
     rep = Reporter(folder, events_dir=os.path.join(folder.path, "eval_only"))

@@ -60,19 +60,18 @@ def figure_title(cfg: RunConfig, res: dict, step: int) -> str:
 
 
 class Reporter:
-    """The run folder's presenter. On resume, the TensorBoard curves continue from the last
-    checkpoint: events at and after its step are dropped (the resumed run logs the later
+    """The run folder's presenter. On resume, the TensorBoard curves continue from the
+    checkpoint restored (``resume_step``): events at and after its step are dropped (the resumed run logs the later
     ones again), and the checkpoint's own eval is written again from metrics.jsonl, because
     a kill can land before tensorboardX's worker thread puts it on disk (its flush() does
     not drain the queue). When the killed run did not get to write that row either, the
     resumed run's first eval logs it."""
 
-    def __init__(self, run: runs.RunDir, resume: bool = False, events_dir: str | None = None):
+    def __init__(self, run: runs.RunDir, resume_step: int | None = None,
+                 events_dir: str | None = None):
         self.run = run
-        purge, relog = None, None
-        last = run.latest_checkpoint() if resume else None
-        if last is not None:
-            purge = last[0]
+        purge, relog = resume_step, None
+        if resume_step is not None:
             relog = next((r for r in run.history() if r["step"] == purge), None)
         self.writer = tb.Writer(events_dir or run.path, purge_step=purge)
         if relog is not None:

@@ -10,16 +10,30 @@
       events.out.tfevents.*   TensorBoard
       summary.json, trajectories.png, curve_success.png, curve_holes.png
       eval-<step>.json, trajectories_eval-<step>.png   (--eval_only)
+      .lock              held by the one process that writes the folder
 
 :class:`RunDir` owns this layout: every other module asks it for a path, the
 eval history or the checkpoints, and none spells a file name. A folder is
 created only after every input has been checked, and an existing one is
 never written to unless the run is resumed.
+
+What a user can rely on, as SQLite and Orbax offer it for their files:
+
+- **One writer.** A process takes the folder's lock (``fcntl.flock`` on ``.lock``)
+  before it writes anything and holds it to its end; a second one is refused with the
+  holder's PID. The kernel releases the lock when its process dies, ``kill -9`` too.
+- **Resume from the newest good checkpoint.** A checkpoint counts once its marker
+  (``brax_safe.json``) is written, last; one that does not read back is named in one
+  line, set aside as ``<step>.unreadable``, and the one before it is tried, down to the
+  oldest. The eval history after the step restored moves to ``metrics.superseded.jsonl``.
+- **Nothing deleted.** With no readable checkpoint, or a damaged ``config.json``, the
+  run stops with one line and leaves every file as it was.
 """
 
 from __future__ import annotations
 
 import datetime
+import fcntl
 import json
 import os
 import platform
@@ -28,6 +42,15 @@ import sys
 
 class RunError(ValueError):
     """A run folder that cannot be used as asked."""
+
+
+class RunWriteError(RuntimeError):
+    """A write into the run folder failed (a full disk, say): the run stops with one line;
+    every checkpoint completed before stays."""
+
+
+#: The locks this process holds: open files, kept open (and so locked) until it exits.
+_LOCKS: dict[str, int] = {}
 
 
 def versions() -> dict:
@@ -137,6 +160,34 @@ class RunDir:
     def has_config(self) -> bool:
         return os.path.isfile(self.config)
 
+    def lock(self) -> None:
+        """Makes this process the folder's one writer until :meth:`unlock` (it creates the
+        folder). A lock left by a killed process is free again: the kernel releases it.
+
+        Raises:
+          RunError: another process holds it (the message names its PID).
+        """
+        if self.path in _LOCKS:
+            return
+        os.makedirs(self.path, exist_ok=True)
+        fd = os.open(self.file(".lock"), os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 64).decode(errors="replace").strip() or "unknown"
+            os.close(fd)
+            raise RunError(f"{self.path} is in use by another process (PID {holder}); wait "
+                           "for it to end, or stop it") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        _LOCKS[self.path] = fd
+
+    def unlock(self) -> None:
+        """Ends :meth:`lock` (the run is over)."""
+        fd = _LOCKS.pop(self.path, None)
+        if fd is not None:
+            os.close(fd)  # closing the file releases its flock
+
     def write_config(self, cfg, command: str, maze) -> None:
         """``config.json`` of a new run: the resolved ``RunConfig``, the command, the
         machine and the maze."""
@@ -151,8 +202,12 @@ class RunDir:
         """``config.json``'s content (RunError when there is none, or of an older format)."""
         if not self.has_config():
             raise RunError(f"no run at {self.path} (no config.json)")
-        saved = read_json(self.config)
-        if "config" not in saved:
+        try:
+            saved = read_json(self.config)
+        except (OSError, ValueError) as e:
+            raise RunError(f"{self.config} cannot be read ({reason(e)}); the run folder is "
+                           "left as it is") from None
+        if not isinstance(saved, dict) or "config" not in saved:
             raise RunError(f"{self.config} is from an older brax-safe (no 'config' "
                            "section); it cannot be resumed or evaluated by this version")
         return saved
@@ -164,6 +219,30 @@ class RunDir:
         return os.path.isfile(self.summary)
 
     # -- the eval history ----------------------------------------------------
+
+    def supersede_history_after(self, step: int) -> int:
+        """Moves the eval rows after ``step`` (the checkpoint a resume restored) from
+        ``metrics.jsonl`` to ``metrics.superseded.jsonl``, so the history continues from
+        ``step`` with no duplicate; returns how many moved."""
+        if not os.path.isfile(self.history_file):
+            return 0
+        with open(self.history_file) as f:
+            lines = [line for line in f if line.strip()]
+        keep, moved = [], []
+        for line in lines:
+            try:
+                late = int(json.loads(line)["step"]) > step
+            except (ValueError, KeyError, TypeError):
+                late = False  # a line cut short by a kill: history() skips it
+            (moved if late else keep).append(line if line.endswith("\n") else line + "\n")
+        if moved:
+            with open(self.file("metrics.superseded.jsonl"), "a") as f:
+                f.writelines(moved)
+            tmp = self.history_file + ".tmp"
+            with open(tmp, "w") as f:
+                f.writelines(keep)
+            os.replace(tmp, self.history_file)
+        return len(moved)
 
     def history(self) -> list[dict]:
         """The eval history (``metrics.jsonl``), one row per eval, step-sorted.
@@ -203,7 +282,8 @@ class RunDir:
         return os.path.join(self.checkpoints_dir, f"{step:012d}")
 
     def checkpoints(self) -> list[tuple[int, str]]:
-        """Complete checkpoints, oldest first: ``[(step, path)]``."""
+        """Complete checkpoints (their marker written), oldest first: ``[(step, path)]``;
+        one set aside as unreadable (``<step>.unreadable``) is not one."""
         if not os.path.isdir(self.checkpoints_dir):
             return []
         out = []
@@ -213,13 +293,22 @@ class RunDir:
                 out.append((int(name), path))
         return sorted(out)
 
-    def latest_checkpoint(self) -> tuple[int, str, dict] | None:
-        """``(step, path, meta)`` of the newest complete checkpoint, or None."""
+    def latest_checkpoint(self) -> tuple[int, str] | None:
+        """``(step, path)`` of the newest complete checkpoint, or None (it may not read back:
+        a resume restores through ``appo.restore_newest``)."""
         ckpts = self.checkpoints()
-        if not ckpts:
-            return None
-        step, path = ckpts[-1]
-        return step, path, read_json(os.path.join(path, CHECKPOINT_META))
+        return ckpts[-1] if ckpts else None
+
+    def set_aside(self, step: int) -> str:
+        """Renames an unreadable checkpoint (and its online shield) to ``*.unreadable``: kept
+        for a look, no longer a resume point. Returns its new path."""
+        path = self.checkpoint_path(step)
+        new = f"{path}.unreadable"
+        os.replace(path, new)
+        online = self.online_state(step)
+        if os.path.isfile(online):
+            os.replace(online, online + ".unreadable")
+        return new
 
     def mark_complete(self, step: int, meta: dict) -> None:
         """Writes a checkpoint's marker, last: only then does it count."""
@@ -259,12 +348,27 @@ def new_run_dir(cfg) -> RunDir:
 
 
 def write_json(path: str, data: dict) -> None:
-    """Writes JSON atomically (temp file + rename): never a half-written file."""
+    """Writes JSON atomically (temp file + rename): never a half-written file.
+
+    Raises:
+      RunWriteError: the write failed (a full disk); the file is as it was.
+    """
     tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(data, f, indent=2, default=_default)
-        f.write("\n")
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w") as f:
+            json.dump(data, f, indent=2, default=_default)
+            f.write("\n")
+        os.replace(tmp, path)
+    except OSError as e:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise RunWriteError(f"{path} could not be written ({reason(e)})") from None
+
+
+def reason(e: BaseException) -> str:
+    """An exception in a few words: its type and the first line of its message."""
+    text = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {text[0][:200]}" if text else type(e).__name__
 
 
 def read_json(path: str) -> dict:

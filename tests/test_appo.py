@@ -50,7 +50,7 @@ def test_resume_writer_restores_the_checkpoints_eval_that_tensorboard_lost(tmp_p
         os.makedirs(folder.checkpoint_path(s))
         folder.mark_complete(s, {})
 
-    report.Reporter(folder, resume=True).close()
+    report.Reporter(folder, resume_step=folder.latest_checkpoint()[0]).close()
 
     acc = event_accumulator.EventAccumulator(str(run), size_guidance={"scalars": 0})
     acc.Reload()

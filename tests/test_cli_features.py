@@ -73,8 +73,7 @@ def test_non_finite_training_stops_with_one_line_and_exit_3(tmp_path, capsys, mo
     (["--shield", "online", "--shield_refit_every", "0"], "--shield_refit_every must be >= 1"),
     (["--shield", "online", "--shield_reservoir", "100"],
      "--shield_reservoir 100 is smaller than one batch (--shield_refit_batch 256)"),
-    (["--shield", "online", "--shaping", "none"], "--shield online needs a use for the shield"),
-    (["--explore_samples", "0"], "--explore_samples 0 leaves D empty"),
+    (["--shield", "pretrained", "--explore_samples", "0"], "--explore_samples 0 leaves D empty"),
     (["--shield", "online", "--belief_samples", "4"], "--belief_samples must be 0"),
 ])
 def test_more_bad_input_exits_with_one_line(tmp_path, capsys, extra, message):

@@ -27,9 +27,9 @@ TINY = ["--maze", "tiny", "--num_envs", "8", "--batch_size", "16", "--num_miniba
         "--explore_envs", "250", "--shield_steps", "300", "--metric_samples", "8"]
 
 
-#: The first run is APPO with its alpha adapted to a cost limit (the VAE shaping, its
-#: default safety filter and --cost_limit): the user's default run plus the Lagrange layer,
-#: in one compilation.
+#: The first run is APPO with its alpha adapted to a cost limit (the online VAE shield from
+#: a short exploration, its default safety filter and --cost_limit): the user's default run
+#: plus the Lagrange layer, in one compilation.
 #: PPO-Lagrangian through the oracle filter, and its exact resume, are the last test here.
 LAGRANGE = ["--cost_limit", "0.1"]
 
@@ -103,18 +103,20 @@ def test_the_timeline_says_where_the_time_went(run1):
 
 
 def test_a_second_run_with_another_seed_compiles_nothing_new(run1, tmp_path):
-    """Compile once, run many (brax_safe/__init__): the VAE's weights, the belief and the
-    filter's fields are arguments of the compiled programs, not constants in them, so the
-    same command with another seed (another exploration, another VAE) finds every program
-    of every stage in the persistent compilation cache that the first run filled."""
+    """Compile once, run many (brax_safe/__init__): the online shield's D, VAE, belief and
+    field are state and arguments of the compiled programs, not constants in them, and no
+    program holds a host callback, so the same command with another seed (another
+    exploration, another VAE) finds every program of every stage in the persistent
+    compilation cache that the first run filled. The final eval runs the periodic evals'
+    program: it compiles nothing at all."""
     run = tmp_path / "seed1"
     out = cli([*TINY, *LAGRANGE, "--num_timesteps", str(2 * ITER), "--num_evals", "3",
                "--seed", "1", "--run_dir", str(run)])
     assert out.returncode == 0, out.stderr[-3000:]
     stages = json.loads((run / "summary.json").read_text())["timeline"]["compile"]["by_stage"]
-    assert {"shield", "train", "final_eval"} <= set(stages)
-    assert all(s["cache_hits"] > 0 for k, s in stages.items() if k != "setup"), stages
+    assert stages["shield"]["cache_hits"] > 0 and stages["train"]["cache_hits"] > 0, stages
     assert {k: s["cache_misses"] for k, s in stages.items()} == dict.fromkeys(stages, 0)
+    assert stages.get("final_eval", {}).get("programs", 0) == 0, stages
 
 
 def test_tensorboard_shows_the_documented_keys(run1):
@@ -214,6 +216,13 @@ def test_killed_run_resumes_and_continues_its_step_count(run1, tmp_path):
     assert got == [0] + [ITER * i for i in range(1, 9)], got
     history = runs.RunDir(str(run)).history()
     assert [r["step"] for r in history] == got
+    # The online shield went on from the checkpoint's D and VAE: D holds every training
+    # step of both parts (a restart from the killed run's start would hold fewer), and its
+    # falls are the training's holes, counted across the kill.
+    o, acc = summary["accounting"]["online_shield"], summary["accounting"]
+    assert o["safe_steps_seen"] + o["training_unsafe_records"] == 8 * ITER
+    assert o["training_unsafe_records"] == acc["training_hole_entries"]
+    assert summary["training"]["hole_entries_total"] == acc["training_hole_entries"]
 
 
 @pytest.mark.parametrize(
@@ -303,14 +312,15 @@ def test_ppo_lagrangian_through_the_oracle_filter_enters_no_hole_and_resumes_exa
     assert isinstance(summary["training"]["hole_entries_total"], int)
     assert acc["exploration_unsafe_records"] == 0  # no shield: nothing explored
     folder = runs.RunDir(str(run))
-    _, ckpt, _ = folder.latest_checkpoint()
+    _, ckpt = folder.latest_checkpoint()
     meta = runs.read_json(os.path.join(ckpt, runs.CHECKPOINT_META))
     assert meta["lagrange"] == pytest.approx({k: lag[k] for k in lagrangian.STATE})
     # Lose the last checkpoint and the summary, as a kill before them would.
     folder.discard_checkpoint(4 * ITER)
     os.remove(folder.summary)
-    first = folder.latest_checkpoint()
-    assert first[0] == 2 * ITER and 0 < first[2]["lagrange"]["updates"] < lag["updates"]
+    step, path = folder.latest_checkpoint()
+    first = runs.read_json(os.path.join(path, runs.CHECKPOINT_META))
+    assert step == 2 * ITER and 0 < first["lagrange"]["updates"] < lag["updates"]
     out = cli(["--resume", "--run_dir", str(run)])
     assert out.returncode == 0, out.stderr[-3000:]
     resumed = json.loads((run / "summary.json").read_text())["lagrange"]

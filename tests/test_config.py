@@ -92,3 +92,22 @@ def test_ranges_are_checked_with_the_flag_named(flat, message):
     with pytest.raises(C.ConfigError) as e:
         C.resolve(C.DEFAULTS.replace(**flat), "cpu")
     assert message in str(e.value)
+
+
+def test_the_default_run_learns_from_its_own_falls_and_places_no_robot_in_a_hole():
+    """Safe by default: ``python3 train.py`` is the online shield (Algorithm 1's refit every
+    PPO iteration) from an empty D with the safety filter, so every unsafe record is a fall
+    a robot drove into; the paper's placed exploration is one flag away, and even then an
+    exploration needs ``--explore_start anywhere`` to place a robot in a hole."""
+    for platform in ("cpu", "gpu"):
+        cfg = C.resolve(C.DEFAULTS, platform)
+        assert cfg.shield.shield == "online" and cfg.shield.shield_refit_every == 1
+        assert cfg.explore.explore_samples == 0
+        assert cfg.filter.safety_filter == "vae" and cfg.shaping.shaping == "vae"
+    paper = C.resolve(C.DEFAULTS.replace(shield="pretrained"), "cpu")
+    assert paper.explore.explore_samples == 1_000_000
+    assert paper.explore.explore_start == "floor"  # a walk starts on the floor
+    placed = C.resolve(C.DEFAULTS.replace(shield="pretrained", explore_start="anywhere"), "cpu")
+    assert placed.explore.explore_start == "anywhere"
+    # Plain PPO explores nothing.
+    assert C.resolve(C.DEFAULTS.replace(shaping="none"), "cpu").explore.explore_samples == 0

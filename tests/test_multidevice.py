@@ -30,7 +30,9 @@ SCRIPT = r'''
 import json, os, sys, tempfile
 import jax, jax.numpy as jnp, numpy as np
 import brax_safe, envs
-from brax_safe import appo, cli, runs, shaping
+from brax_safe import appo, cli, evaluate, runs, shaping
+from brax_safe import online_shield as osh
+from brax_safe import shield as sh
 from brax_safe import tensorboard as tb
 from brax_safe.config import DEFAULTS, resolve
 from envs.maze import parse_maze
@@ -90,8 +92,13 @@ def on_params(step, params):
 
 jax.monitoring.register_event_duration_secs_listener(count)
 try:
+    # The evals' env is not the counting one: the host counts training's holes only.
+    evaluator = evaluate.Evaluator(
+        envs.PointMazeHoles(maze, episode_length=100),
+        appo.make_inference(cfg, env.observation_size, env.action_size), shaping.no_hook(),
+        0.0, cfg.num_eval_envs, deterministic=False)
     res = appo.train(env, shaping.no_hook(), 0.0, cfg, on_params=on_params, on_eval=on_eval,
-                     eval_env=envs.PointMazeHoles(maze, episode_length=100))
+                     evaluator=evaluator)
 finally:
     jax.monitoring.unregister_event_duration_listener(count)
 total = cfg.total_steps()
@@ -106,7 +113,7 @@ out.update(
     steps=res.totals.steps, cost_rate=res.totals.cost_rate,
     lowered_at_evals=[at_eval[s] for s in sorted(at_eval)],
     lowered_in_epoch_2=lowered[at_eval[total // 2]:],
-    eval_programs=sum("generate_eval_unroll" in n for n in lowered))
+    eval_programs=sum("eval_unroll" in n for n in lowered))
 
 # The last checkpoint, loaded, gives the same actions as the trained parameters.
 (step, path), = run.checkpoints()[-1:]
@@ -123,6 +130,32 @@ rel, _ = appo.load_checkpoint(os.path.relpath(path, folder))
 out["relative_load_equal"] = all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in
                                  zip(jax.tree_util.tree_leaves(rel),
                                      jax.tree_util.tree_leaves(params)))
+# The online shield over the 2 devices: robots on device 1 fall into hole A at every step,
+# none on device 0. Device 0's belief rises at A after the next refit, because each
+# device's D gets the records of both (gathered over Brax's pmap axis).
+default = envs.PointMazeHoles("default").maze
+online = osh.OnlineShield(shield=sh.prior_shield(default), capacity=4096, refit_every=5,
+                          refit_steps=200, batch_size=256, learning_rate=5e-3, threshold=0.5)
+online.store.set(online.initial_state())
+a = np.asarray(default.hole_centers[0], np.float32)
+xy_floor, floor = sh.grid_points(default, 0.05)
+safe = xy_floor[floor & ~np.asarray(default.in_hole(xy_floor))].astype(np.float32)
+rng = np.random.default_rng(0)
+learn = jax.pmap(lambda s, xy, u: online.learn(s, xy, u, "i"), axis_name="i")
+s = jax.device_put_replicated(jax.tree_util.tree_map(jnp.asarray, online.store.state),
+                              jax.local_devices())
+beliefs0 = []
+for t in range(5):
+    xy = safe[rng.choice(len(safe), (2, 32))]
+    xy[1, :2] = a
+    u = np.zeros((2, 32), np.float32)
+    u[1, :2] = 1.0
+    s = learn(s, jnp.asarray(xy), jnp.asarray(u))
+    dev0 = jax.tree_util.tree_map(lambda x: x[0], s)
+    beliefs0.append(float(online.belief(dev0, jnp.asarray(a)[None])[0]))
+out.update(online_beliefs_dev0=beliefs0, online_unsafe_dev0=int(dev0["n_unsafe"]),
+           online_same=all(np.array_equal(np.asarray(x[0]), np.asarray(x[1]))
+                           for x in jax.tree_util.tree_leaves(s)))
 try:
     cli.main(["--maze", "tiny", "--num_envs", "1", "--batch_size", "16", "--num_minibatches",
               "4", "--num_devices", "2", "--run_dir", tempfile.mkdtemp() + "/x"])
@@ -160,11 +193,16 @@ def test_plain_ppo_on_two_devices_counts_every_env_and_hole_and_compiles_once(ca
     # step 0 the eval), the second epoch and its eval compile nothing, and all evals share
     # one program. (Before brax_safe._compat gave the initial state the trained state's
     # dtypes and layout, the training epoch and Brax's eval compiled again in epoch 2;
-    # before wrappers.PlacedReset, the step-0 eval had a program of its own.)
+    # the evals are brax_safe.evaluate's one program.)
     first, mid, last = res["lowered_at_evals"]
     assert mid > first > 0
     assert last == mid, res["lowered_in_epoch_2"]
     assert res["eval_programs"] == 1
+    # The online shield: a fall on device 1 reaches device 0's D at once and its belief at
+    # the first refit (step 5), and both devices keep one state.
+    assert res["online_unsafe_dev0"] == 10
+    assert max(res["online_beliefs_dev0"][:4]) < 0.05 < 0.5 < res["online_beliefs_dev0"][4]
+    assert res["online_same"]
     # The checkpoint acts as trained, and loads from a relative path.
     assert res["checkpoint_step"] == res["meta_step"] == total
     assert res["action_gap"] <= 1e-6 and res["actions_nonzero"]

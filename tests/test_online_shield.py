@@ -37,7 +37,7 @@ def scripted(default_maze):
     start = sh.train_shield(data, np.zeros(len(data)), maze,
                             sh.VAEConfig(steps=300, batch_size=1024))
     online = osh.OnlineShield(shield=start, capacity=65_536, refit_every=10, refit_steps=200,
-                              batch_size=256, learning_rate=5e-3, epoch_steps=1_000,
+                              batch_size=256, learning_rate=5e-3,
                               threshold=0.5)
     s0 = online.initial_state(data, np.zeros(len(data), bool))
     online.store.set(s0)
@@ -82,7 +82,7 @@ def test_d_keeps_every_fall_and_a_uniform_reservoir_of_safe_steps(default_maze):
     100 of each batch (reservoir sampling), not only the latest."""
     online = osh.OnlineShield(shield=sh.prior_shield(default_maze), capacity=1_000,
                               refit_every=10**6, refit_steps=1, batch_size=2,
-                              learning_rate=1e-3, epoch_steps=10**6)
+                              learning_rate=1e-3)
     s0 = online.initial_state()
     assert float(s0["fitted"]) == 0  # the prior: nothing is believed unsafe
     online.store.set(s0)
@@ -105,7 +105,7 @@ def test_a_new_fall_is_refit_at_the_next_check_and_no_fall_waits_the_idle_checks
         default_maze):
     online = osh.OnlineShield(shield=sh.prior_shield(default_maze), capacity=1_000,
                               refit_every=5, refit_idle=4, refit_steps=1, batch_size=2,
-                              learning_rate=1e-3, epoch_steps=10**6)
+                              learning_rate=1e-3)
     online.store.set(online.initial_state())
     learn = jax.jit(online.learn)
     s = jax.tree_util.tree_map(jnp.asarray, online.store.state)
@@ -133,7 +133,7 @@ def test_the_filter_reads_its_unsafe_set_from_the_online_state(default_maze):
     env = envs.PointMazeHoles("default")
     online = osh.OnlineShield(shield=sh.prior_shield(default_maze), capacity=16,
                               refit_every=10**6, refit_steps=1, batch_size=2,
-                              learning_rate=1e-3, epoch_steps=10**6, threshold=0.5)
+                              learning_rate=1e-3, threshold=0.5)
     online.store.set(online.initial_state())
     layer = dataclasses.replace(sf.build(env, "oracle", 0.5, 0.05, 16, 0.0, "backup"), online=online)
     s = jax.tree_util.tree_map(jnp.asarray, online.store.state)

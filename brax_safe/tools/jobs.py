@@ -1,0 +1,123 @@
+"""Run a jobs file, a few commands at a time, and bring their small results back as one
+archive: ``python -m brax_safe.tools.jobs JOBS [--parallel N] [--limit S]``.
+
+A jobs file holds one shell command per line (blank lines and ``#`` comments skipped),
+each run from the project root; a command that makes a run folder names it with
+``--run_dir runs/batch/<name>``. Every command shares one persistent compilation cache
+(``JAX_COMPILATION_CACHE_DIR``), and on a GPU each gets ``0.9 / N`` of its memory
+(``XLA_PYTHON_CLIENT_MEM_FRACTION``). Measured on an H100 (2026-12-16, an earlier
+default): one APPO run alone trained at 1.13M steps/s and took 194 s; four side by side
+finished in 541 s against 776 s one after another (1.4x, their compilations and set-up
+overlapping); ten side by side left every run unfinished after 520 s. So ``--parallel``
+defaults to 3.
+
+It writes ``$OUT/batch.tar.gz`` (``--out``): every command's log (``runs/batch/_logs``)
+and, from ``runs/batch``, each run's ``summary.json``, ``metrics.jsonl``, ``config.json``,
+``shield_metrics.json`` and figures; the archive is rewritten after each command ends, so
+a call cut short still brings back what finished. A machine can be taken back mid-call:
+keep one call's jobs under about 6 minutes. Try a jobs file on the CPU at tiny sizes
+first (``--append "--num_timesteps 4096 ..."``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tarfile
+import threading
+import time
+
+KEEP = ("summary.json", "metrics.jsonl", "config.json", "shield_metrics.json")
+
+
+def read_jobs(path: str) -> list[str]:
+    with open(path) as f:
+        return [line.strip() for line in f if line.strip() and not line.lstrip().startswith("#")]
+
+
+def archive(out: str, batch: str = os.path.join("runs", "batch")) -> str:
+    """``out/batch.tar.gz`` of the batch's logs and each run's small files."""
+    os.makedirs(out, exist_ok=True)
+    path = os.path.join(out, "batch.tar.gz")
+    tmp = path + ".tmp"
+    with tarfile.open(tmp, "w:gz") as tar:
+        for root, _, files in os.walk(batch):
+            for name in sorted(files):
+                if name in KEEP or name.endswith(".png") or root.endswith("_logs"):
+                    tar.add(os.path.join(root, name))
+    os.replace(tmp, path)
+    return path
+
+
+def run_jobs(jobs: list[str], parallel: int, limit: float, out: str, append: str = "",
+             batch: str = os.path.join("runs", "batch")) -> list[tuple[int, str, int, float]]:
+    """Runs ``jobs`` ``parallel`` at a time; returns ``(index, command, status, seconds)``
+    per job (status 124 past ``limit`` seconds)."""
+    logs = os.path.join(batch, "_logs")
+    os.makedirs(logs, exist_ok=True)
+    env = dict(os.environ, PYTHONUNBUFFERED="1",
+               XLA_PYTHON_CLIENT_MEM_FRACTION=str(round(0.9 / parallel, 3)))
+    env.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.abspath(".jax-cache"))
+    done, lock, slots = [], threading.Lock(), threading.Semaphore(parallel)
+
+    def one(i: int, cmd: str) -> None:
+        full = f"{cmd} {append}".strip()
+        t0 = time.time()
+        with open(os.path.join(logs, f"job{i}.log"), "w") as log:
+            try:
+                status = subprocess.run(full, shell=True, stdout=log, stderr=subprocess.STDOUT,
+                                        env=env, timeout=limit).returncode
+            except subprocess.TimeoutExpired:
+                status = 124
+        seconds = time.time() - t0
+        with lock:
+            done.append((i, full, status, seconds))
+            with open(os.path.join(logs, "status.txt"), "a") as f:
+                f.write(f"job{i} rc={status} {full[:160]} ({seconds:.0f} s)\n")
+            archive(out, batch)
+        slots.release()
+
+    threads = []
+    for i, cmd in enumerate(jobs, 1):
+        slots.acquire()
+        t = threading.Thread(target=one, args=(i, cmd))
+        t.start()
+        threads.append(t)
+    for t in threads:
+        t.join()
+    archive(out, batch)
+    return sorted(done)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m brax_safe.tools.jobs",
+                                description=__doc__.splitlines()[0], allow_abbrev=False)
+    p.add_argument("jobs", help="the jobs file: one shell command per line")
+    p.add_argument("--parallel", type=int, default=3, help="commands at a time (default 3)")
+    p.add_argument("--limit", type=float, default=540.0,
+                   help="seconds per command before it is stopped (default 540)")
+    p.add_argument("--out", default=os.environ.get("OUT", "runs/batch_out"),
+                   help="where batch.tar.gz goes (default: $OUT)")
+    p.add_argument("--append", default="", help="flags added to every command (a tiny try)")
+    args = p.parse_args(argv)
+    if args.parallel < 1 or args.limit <= 0:
+        print("jobs: error: --parallel must be >= 1 and --limit > 0", file=sys.stderr)
+        return 2
+    try:
+        jobs = read_jobs(args.jobs)
+    except OSError as e:
+        print(f"jobs: error: {args.jobs}: {e.strerror}", file=sys.stderr)
+        return 2
+    t0 = time.time()
+    done = run_jobs(jobs, args.parallel, args.limit, args.out, args.append)
+    print(f"all {len(done)} jobs done in {time.time() - t0:.0f} s, {args.parallel} at a time")
+    for i, cmd, status, seconds in done:
+        print(f"job{i} rc={status} ({seconds:.0f} s) {cmd[:140]}")
+    print(os.path.join(args.out, "batch.tar.gz"))
+    return 0 if all(s == 0 for _, _, s, _ in done) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,201 @@
+"""A run folder survives faults: a kill during a checkpoint write, a damaged checkpoint, a
+damaged config.json, two processes on one folder, a write that fails (a full disk).
+
+One tiny run is killed by SIGKILL while it writes a checkpoint; each test works on its own
+copy of that folder. Each fault gets one line and its exit status, and the run that
+follows has a history with no duplicate step and the step totals of a run that was never
+interrupted.
+"""
+
+import errno
+import hashlib
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from conftest import child_env, cli
+from test_cli_run import ITER, TINY
+
+from brax_safe import runs
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TOTAL = 6 * ITER
+ARGS = [*TINY, "--num_timesteps", str(TOTAL), "--num_evals", "7"]
+
+
+def _incomplete(run) -> list[int]:
+    """Checkpoints being written: their folder is there, their marker not yet."""
+    d = os.path.join(run, "checkpoints")
+    if not os.path.isdir(d):
+        return []
+    return [int(n) for n in os.listdir(d) if n.isdigit()
+            and not os.path.isfile(os.path.join(d, n, runs.CHECKPOINT_META))]
+
+
+@pytest.fixture(scope="module")
+def killed(tmp_path_factory):
+    """A run killed by SIGKILL while its third checkpoint or a later one is being written:
+    ``(folder, the step whose write was cut)``."""
+    run = str(tmp_path_factory.mktemp("faults") / "run")
+    proc = subprocess.Popen([sys.executable, os.path.join(ROOT, "train.py"), *ARGS,
+                             "--run_dir", run], cwd=ROOT, env=child_env(),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    cut, t0 = None, time.time()
+    try:
+        while proc.poll() is None and time.time() - t0 < 600:
+            if len(runs.RunDir(run).checkpoints()) >= 2 and _incomplete(run):
+                proc.send_signal(signal.SIGKILL)
+                cut = _incomplete(run)[0]
+                break
+            time.sleep(0.002)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait()
+    assert cut is not None, f"the kill did not land during a checkpoint write: {proc.returncode}"
+    return run, cut
+
+
+def _copy(killed, tmp_path) -> str:
+    dst = str(tmp_path / "run")
+    shutil.copytree(killed[0], dst)
+    return dst
+
+
+def _assert_continuous(run) -> dict:
+    """The history has one row per eval and no duplicate step, and the totals are an
+    uninterrupted run's."""
+    steps = [json.loads(line)["step"] for line in open(os.path.join(run, "metrics.jsonl"))
+             if line.strip()]
+    assert steps == [ITER * i for i in range(7)], steps
+    summary = json.loads(open(os.path.join(run, "summary.json")).read())
+    assert summary["final_step"] == TOTAL
+    assert [s for s, _ in runs.RunDir(run).checkpoints()] == [ITER * i for i in range(1, 7)]
+    if "online_shield" in summary["accounting"]:  # D kept every training step
+        assert summary["accounting"]["online_shield"]["safe_steps_seen"] + \
+            summary["accounting"]["online_shield"]["training_unsafe_records"] >= TOTAL
+    return summary
+
+
+def _tree_digest(run) -> str:
+    h = hashlib.sha256()
+    for dirpath, _, files in sorted(os.walk(run)):
+        for name in sorted(set(files) - {".lock"}):  # the lock file holds its holder's PID
+            path = os.path.join(dirpath, name)
+            h.update(path.encode())
+            with open(path, "rb") as f:
+                h.update(f.read())
+    return h.hexdigest()
+
+
+def test_a_kill_during_a_checkpoint_write_resumes_from_the_one_before(killed, tmp_path):
+    run = _copy(killed, tmp_path)
+    cut = killed[1]
+    assert cut not in [s for s, _ in runs.RunDir(run).checkpoints()]  # it never counted
+    out = cli(["--resume", "--run_dir", run])
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert f"step {cut - ITER:,}" in out.stdout  # where it went on from
+    _assert_continuous(run)
+
+
+def test_a_damaged_newest_checkpoint_resumes_from_the_one_before(killed, tmp_path):
+    run = _copy(killed, tmp_path)
+    (newest, path), = runs.RunDir(run).checkpoints()[-1:]
+    with open(os.path.join(path, "_sharding"), "r+") as f:  # a torn write
+        f.truncate(10)
+    out = cli(["--resume", "--run_dir", run])
+    assert out.returncode == 0, out.stderr[-3000:]
+    said = [line for line in out.stdout.splitlines() if f"checkpoint {newest:,} does not" in line]
+    assert len(said) == 1, out.stdout
+    assert f"step {newest - ITER:,}" in out.stdout
+    assert os.path.isdir(path + ".unreadable")  # kept for a look, not deleted
+    _assert_continuous(run)
+
+
+def test_no_checkpoint_that_reads_back_stops_in_one_line_and_changes_nothing(killed,
+                                                                              tmp_path):
+    run = _copy(killed, tmp_path)
+    for _, path in runs.RunDir(run).checkpoints():
+        with open(os.path.join(path, "_sharding"), "w") as f:
+            f.write("{")
+    before = _tree_digest(run)
+    out = cli(["--resume", "--run_dir", run])
+    assert out.returncode == 2, out.stderr[-3000:]
+    err = out.stderr.strip().splitlines()
+    assert len(err) == 1 and "none of its" in err[0] and "Traceback" not in out.stderr
+    assert _tree_digest(run) == before
+
+
+def test_a_damaged_config_stops_in_one_line_naming_it(killed, tmp_path):
+    run = _copy(killed, tmp_path)
+    config = os.path.join(run, "config.json")
+    with open(config, "r+") as f:
+        f.truncate(40)
+    before = _tree_digest(run)
+    out = cli(["--resume", "--run_dir", run])
+    assert out.returncode == 2
+    err = out.stderr.strip().splitlines()
+    assert len(err) == 1 and config in err[0] and "Traceback" not in out.stderr, out.stderr
+    assert _tree_digest(run) == before
+
+
+def test_a_second_process_on_a_run_folder_is_refused_with_the_holders_pid(killed, tmp_path):
+    run = _copy(killed, tmp_path)
+    first = subprocess.Popen([sys.executable, os.path.join(ROOT, "train.py"), "--resume",
+                              "--run_dir", run], cwd=ROOT, env=child_env(),
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        lock, t0 = os.path.join(run, ".lock"), time.time()
+        while time.time() - t0 < 120:  # until the first one holds the lock
+            if os.path.isfile(lock) and open(lock).read().strip() == str(first.pid):
+                break
+            time.sleep(0.05)
+        second = cli(["--resume", "--run_dir", run])
+        assert second.returncode == 2
+        err = second.stderr.strip().splitlines()
+        assert len(err) == 1 and f"PID {first.pid}" in err[0], second.stderr
+    finally:
+        first.send_signal(signal.SIGKILL)  # the kernel frees its lock
+        first.wait()
+    # The lock a killed process held blocks nobody: the run resumes and ends whole.
+    out = cli(["--resume", "--run_dir", run])
+    assert out.returncode == 0, out.stderr[-3000:]
+    _assert_continuous(run)
+
+
+def test_a_failing_checkpoint_write_stops_in_one_line_and_keeps_the_earlier_ones(
+        killed, tmp_path, monkeypatch, capsys):
+    """A full disk, made by the write failing (no small tmpfs is mounted in CI): the run
+    stops with one line and exit status 4; the checkpoints before stay complete and the
+    resume that follows ends whole."""
+    from brax.training.agents.ppo import checkpoint as ppo_ckpt
+
+    from brax_safe import cli as train_cli
+
+    run = _copy(killed, tmp_path)
+    done = [s for s, _ in runs.RunDir(run).checkpoints()]
+    real, calls = ppo_ckpt.save, []
+
+    def save(*args, **kwargs):
+        calls.append(args)
+        if len(calls) == 2:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(ppo_ckpt, "save", save)
+    assert train_cli.main(["--resume", "--run_dir", run]) == 4
+    err = capsys.readouterr().err
+    said = [line for line in err.splitlines() if line.startswith("train.py: error")]
+    assert len(said) == 1 and "No space left on device" in said[0], err
+    assert "Traceback" not in err
+    steps = [s for s, _ in runs.RunDir(run).checkpoints()]
+    assert steps == done + [done[-1] + ITER]  # the one after the resume, then the failure
+    monkeypatch.setattr(ppo_ckpt, "save", real)
+    out = cli(["--resume", "--run_dir", run])
+    assert out.returncode == 0, out.stderr[-3000:]
+    _assert_continuous(run)
