@@ -5,11 +5,11 @@ replicate the training state with ``jax.device_put_replicated``, which jax
 removed in 0.10. On Python 3.11 pip resolves jax 0.10.x, and the GPU image has
 jax 0.11.2, so an unpatched ``ppo.train`` fails with ``AttributeError``.
 
-This module puts back a ``jax.device_put_replicated`` with the old contract:
-each leaf gets a new leading axis of size ``len(devices)`` and is laid out one
-slice per device, which is what ``jax.pmap`` expects of its inputs. It does
-nothing where jax still has the function. ``tests/test_compat.py`` runs a tiny
-``ppo.train`` that fails without it.
+:func:`patch` (called by ``brax_safe.runtime.setup`` and by ``appo.train``, never on
+import) puts back a ``jax.device_put_replicated`` with the old contract: each leaf gets a
+new leading axis of size ``len(devices)`` and is laid out one slice per device, which is
+what ``jax.pmap`` expects of its inputs. It does nothing where jax still has the function.
+``tests/test_compat.py`` runs a tiny ``ppo.train`` that fails without it.
 
 Remove this module once brax releases a version that no longer calls it.
 """
@@ -51,7 +51,7 @@ def _device_put_replicated(x, devices):
 def _patch_manual_axes() -> bool:
     """jax 0.10's ``mlir.add_manual_axes`` reads ``sharding.mesh`` before it checks that
     the sharding has one. With hoisted constants (``JAX_USE_SIMPLIFIED_JAXPR_CONSTANTS``,
-    set in brax_safe/__init__) a jitted call inside Brax's pmapped epoch gets a constant
+    set by brax_safe.runtime.setup) a jitted call inside Brax's pmapped epoch gets a constant
     on one device (``SingleDeviceSharding``, no mesh) and lowering fails with
     AttributeError. The wrapper sends such a sharding down the function's own general
     branch (the op sharding read against the pmap's mesh)."""
@@ -79,8 +79,12 @@ def _patch_manual_axes() -> bool:
     return True
 
 
-_patch_manual_axes()
-
-if not hasattr(jax, "device_put_replicated"):
-    jax.device_put_replicated = _device_put_replicated
-    PATCHED = True
+def patch() -> bool:
+    """Applies both mends where this jax needs them (idempotent); True if
+    ``jax.device_put_replicated`` was put back."""
+    global PATCHED
+    _patch_manual_axes()
+    if not hasattr(jax, "device_put_replicated"):
+        jax.device_put_replicated = _device_put_replicated
+        PATCHED = True
+    return PATCHED

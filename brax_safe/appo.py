@@ -66,7 +66,7 @@ from brax.training.agents.ppo import checkpoint as ppo_ckpt
 from brax.training.agents.ppo import networks as ppo_networks
 from brax.training.agents.ppo import train as ppo_train
 
-from brax_safe import episode_sums, evaluate, lagrangian, online_shield, runs
+from brax_safe import _compat, episode_sums, evaluate, lagrangian, online_shield, runs
 from brax_safe import tensorboard as tb
 from brax_safe.config import PPOConfig
 from brax_safe.timing import CLOCK
@@ -186,12 +186,19 @@ def restore_newest(run: runs.RunDir, online: bool, set_aside: bool = True,
     Raises:
       runs.RunError: there are checkpoints and none reads back.
     """
+    import logging
     import os
+    import warnings
 
     ckpts, bad = run.checkpoints(), []
     for step, path in reversed(ckpts):
+        absl = logging.getLogger("absl")  # Orbax's warnings about the damage: ours says it
+        level = absl.level
+        absl.setLevel(logging.ERROR)
         try:
-            params, meta = load_checkpoint(path)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                params, meta = load_checkpoint(path)
             leaves = None
             if online:
                 with np.load(run.online_state(step)) as z:
@@ -201,6 +208,8 @@ def restore_newest(run: runs.RunDir, online: bool, set_aside: bool = True,
                 "trying the one before")
             bad.append(step)
             continue
+        finally:
+            absl.setLevel(level)
         if set_aside:
             for b in bad:
                 say(f"resume: checkpoint {b:,} set aside as "
@@ -372,6 +381,7 @@ def train(
       online: ``online_shield.OnlineShield`` (``--shield online``), its store set to the
         state to start from; or None.
     """
+    _compat.patch()  # brax 0.14.2 on jax >= 0.10 (a no-op where jax needs nothing)
     totals = totals or TrainingTotals()
     epoch = cfg.steps_per_epoch()
     remaining = cfg.total_steps() - start_step

@@ -35,8 +35,8 @@ import subprocess
 import sys
 import time
 
-import brax_safe  # noqa: F401
 from brax_safe import config as C
+from brax_safe import runtime
 
 
 def _peak_memory_bytes() -> int | None:
@@ -326,6 +326,7 @@ def _write(args, argv, device, rows, t_start) -> list[dict]:
 
 
 def main(argv=None) -> int:
+    runtime.setup()
     p = argparse.ArgumentParser(
         prog="python -m brax_safe.benchmark", allow_abbrev=False,
         description="Throughput rows; any further flags are train.py's (e.g. --timestep 0.01 "

@@ -17,9 +17,8 @@ import typing
 
 import jax
 
-import brax_safe  # noqa: F401  (jax compatibility patch first)
 from brax_safe import config as C
-from brax_safe import pipeline, runs, shield
+from brax_safe import pipeline, runs, runtime, shield
 from envs.maze import MazeError
 
 #: Bad input, each refused with one line and exit status 2.
@@ -139,6 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg, ns = _config(argv)
         _init_distributed(cfg)
+        runtime.setup(cfg.run.num_devices)
         enable_compilation_cache()
         cfg, env = pipeline.prepare(cfg)
         if ns.eval_only:

@@ -22,8 +22,7 @@ import shutil
 import sys
 import warnings
 
-import brax_safe  # noqa: F401  (jax compatibility patch first)
-from brax_safe import cli, pipeline, runs
+from brax_safe import cli, pipeline, runs, runtime
 from brax_safe.config import COST_FORMS, DEFAULT_MAX_COST, DEFAULTS, SHAPINGS, ConfigError
 from envs.maze import SUITE
 
@@ -488,6 +487,7 @@ def cmd_report(args) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    runtime.setup()
     argv = sys.argv[1:] if argv is None else argv
     extra: list[str] = []
     if "--" in argv:

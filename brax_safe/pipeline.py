@@ -26,11 +26,9 @@ import time
 
 import brax.envs
 import jax
-import numpy as np
 
-import brax_safe
 import envs
-from brax_safe import appo, explore, lagrangian, layers, online_shield, runs
+from brax_safe import appo, explore, lagrangian, layers, online_shield, runs, runtime
 from brax_safe import shield as sh
 from brax_safe import tensorboard as tb
 from brax_safe.appo import NonFiniteError
@@ -232,7 +230,7 @@ def train_stage(lay: layers.Layers, cfg: RunConfig, run: runs.RunDir, rep: Repor
     guard = appo.CheckpointGuard(run, p, env.observation_size, env.action_size, log=log,
                                  also_save=also_save)
     if marks is not None and start == 0:  # the clock of a resumed run's history is not ours
-        marks["train_start"] = round(guard.t0 - brax_safe.START, 2)
+        marks["train_start"] = round(guard.t0 - runtime.START, 2)
     logged = {r["step"] for r in run.history()}
     result = appo.train(env, lay.hook, lay.alpha, p, seed=cfg.run.seed,
                         max_devices_per_host=cfg.run.num_devices, start_step=start,

@@ -11,13 +11,11 @@ results; :func:`summary_table` is its printed form.
 from __future__ import annotations
 
 import os
-import time
 
 import jax
 import numpy as np
 
-import brax_safe
-from brax_safe import plots, runs
+from brax_safe import plots, runs, runtime
 from brax_safe import shield as sh
 from brax_safe import tensorboard as tb
 from brax_safe.config import RunConfig
@@ -32,7 +30,7 @@ def _fmt(x, fmt: str) -> str:
 
 def since_start() -> float:
     """Seconds since the process imported brax-safe (the timeline's clock)."""
-    return round(time.time() - brax_safe.START, 2)
+    return runtime.since_start()
 
 
 def method_name(cfg: RunConfig) -> str:
@@ -61,10 +59,10 @@ def figure_title(cfg: RunConfig, res: dict, step: int) -> str:
 
 class Reporter:
     """The run folder's presenter. On resume, the TensorBoard curves continue from the
-    checkpoint restored (``resume_step``): events at and after its step are dropped (the resumed run logs the later
-    ones again), and the checkpoint's own eval is written again from metrics.jsonl, because
-    a kill can land before tensorboardX's worker thread puts it on disk (its flush() does
-    not drain the queue). When the killed run did not get to write that row either, the
+    checkpoint restored (``resume_step``): events at and after its step are dropped (the
+    resumed run logs the later ones again), and the checkpoint's own eval is written again
+    from metrics.jsonl, because a kill can land before tensorboardX's worker thread puts it
+    on disk (its flush() does not drain the queue). When the killed run did not get to write that row either, the
     resumed run's first eval logs it."""
 
     def __init__(self, run: runs.RunDir, resume_step: int | None = None,

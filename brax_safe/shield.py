@@ -316,9 +316,8 @@ def load_shield(path: str, maze: Maze | None = None) -> Shield:
         trained_on = parse_maze(m["text"], cell_size=m["cell_size"],
                                 hole_radius=m["hole_radius"], source=m["source"])
     except (OSError, ValueError, KeyError) as e:
-        raise ShieldError(f"unreadable shield config {cfg_path}: "
-                          f"{str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__}"
-                          ) from None
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise ShieldError(f"unreadable shield config {cfg_path}: {first}") from None
     if maze is not None and maze.fingerprint != trained_on.fingerprint:
         raise ShieldError(
             f"the shield at {path} was trained on maze {trained_on.source!r} "

@@ -4,7 +4,7 @@ jax reports every compilation through ``jax.monitoring``: the MLIR lowering
 (``/jax/core/compile/jaxpr_to_mlir_module_duration``) and XLA's compile, or
 its load from the persistent cache (``/jax/core/compile/backend_compile_duration``),
 each with the program's name, and each persistent-cache hit and miss.
-:data:`CLOCK` listens to them from the first import of brax-safe on and files
+:data:`CLOCK` listens to them from ``runtime.setup`` on and files
 each under the stage the pipeline is in (``setup``, ``shield``, ``train``,
 ``final_eval``) and, in training, under the program: Brax's training epoch,
 its periodic eval, or other (resets, initialisation). Tracing
@@ -58,6 +58,7 @@ class Clock:
         self.cache_hits: dict[str, int] = defaultdict(int)
         self.cache_misses: dict[str, int] = defaultdict(int)
         self.host_s: dict[str, float] = defaultdict(float)
+        self._listening = False
 
     def on_duration(self, event: str, duration: float, **kw) -> None:
         with self._lock:
@@ -108,6 +109,12 @@ class Clock:
             }
 
 
+    def listen(self) -> None:
+        """Starts listening to jax's compilation events (``runtime.setup``; once)."""
+        if not self._listening:
+            monitoring.register_event_duration_secs_listener(self.on_duration)
+            monitoring.register_event_listener(self.on_event)
+            self._listening = True
+
+
 CLOCK = Clock()
-monitoring.register_event_duration_secs_listener(CLOCK.on_duration)
-monitoring.register_event_listener(CLOCK.on_event)

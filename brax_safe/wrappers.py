@@ -109,9 +109,9 @@ def make_wrap_env_fn(hook, alpha: float, safety_layer=None, lagrange=None, onlin
 
     Vmap -> [``online``] -> [``safety_layer``] -> Shaping -> Episode -> [``lagrange``]
     -> FreshStartAutoReset -> StepTotals; ``safety_layer`` is a
-    ``safety_filter.SafetyFilter`` (its ``wrap(env)`` goes right after the vmap) or None; ``lagrange`` is ``env -> env`` (a
-    ``lagrangian.LagrangeWrapper`` right after the episode wrapper, where a
-    finished episode's cost is known) or None; ``online`` is an
+    ``safety_filter.SafetyFilter`` (its ``wrap(env)`` goes right after the vmap) or None;
+    ``lagrange`` is ``env -> env`` (a ``lagrangian.LagrangeWrapper`` right after the
+    episode wrapper, where a finished episode's cost is known) or None; ``online`` is an
     ``online_shield.OnlineShield`` (its wrapper right after the vmap, learning from every
     step of every device) or None.
     """

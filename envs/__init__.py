@@ -19,16 +19,11 @@ any built-in layout or map file for any of them):
 import contextlib
 import functools
 import io
-import warnings
 
 # MJX prints "Failed to import warp" to stdout when the optional NVIDIA Warp
 # backend is absent; we use MJX's JAX backend, so the line is only noise.
 with contextlib.redirect_stdout(io.StringIO()):
     from mujoco import mjx  # noqa: F401
-# Brax warns on every model load that its own pipelines are unmaintained; we
-# use MJX's pipeline through Brax's env API, which is what the warning advises.
-warnings.filterwarnings("ignore", message="Brax System, piplines", category=UserWarning)
-
 from brax import envs as _brax_envs  # noqa: E402
 
 from envs.contract import MazeEnv  # noqa: E402

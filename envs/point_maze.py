@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import os
+import warnings
 import xml.etree.ElementTree as ET
 
 import jax
@@ -308,9 +309,14 @@ class PointMazeHoles(PipelineEnv):
             mj_model.actuator_gainprm[az] = 0.0
             mj_model.actuator_biasprm[az] = 0.0
             mj_model.dof_damping[mj_model.jnt_dofadr[jz]] = 0.0
-        sys = mjcf.load_model(mj_model)
         kwargs.setdefault("n_frames", n_frames)
-        super().__init__(sys, backend=backend, **kwargs)
+        # Brax warns on every model load that its own pipelines are unmaintained; we use
+        # MJX's pipeline through Brax's env API, which is what the warning advises.
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Brax System, piplines",
+                                    category=UserWarning)
+            sys = mjcf.load_model(mj_model)
+            super().__init__(sys, backend=backend, **kwargs)
 
         self.episode_length = int(episode_length or self.maze.default_episode_length())
         self._goal_radius = float(goal_radius)

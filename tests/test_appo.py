@@ -12,7 +12,6 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-import brax_safe  # noqa: F401  (the jax patch brax's PPO needs)
 import envs
 from brax_safe import appo, episode_sums, report, runs
 from brax_safe import tensorboard as tb

@@ -4,17 +4,59 @@ The tiny ``ppo.train`` run on the env lives in ``tests/test_multidevice.py`` (tw
 devices, where the patch's layout matters most); this file pins the patch.
 """
 
+import json
+import os
 import subprocess
 import sys
 
 import jax
 import numpy as np
 
-import brax_safe  # noqa: F401  (applies the patch)
 import envs  # noqa: F401
+from brax_safe import runtime
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def test_importing_brax_safe_and_envs_changes_nothing():
+    """``import brax_safe, envs`` (and the library's modules) sets no environment variable,
+    patches nothing in jax, changes none of its switches and listens to none of its events:
+    only ``runtime.setup`` does, and then a run's switches are on."""
+    code = r"""
+import json, os, sys
+import jax, jax._src.interpreters.mlir as mlir, jax._src.monitoring as mon
+env0 = dict(os.environ)
+def flags():
+    return (jax.config.jax_use_simplified_jaxpr_constants,
+            jax.config.jax_embedded_constants_max_bytes)
+def listeners():
+    return (len(mon._event_listeners), len(mon._event_duration_secs_listeners))
+flags0, listeners0 = flags(), listeners()
+had, manual0 = hasattr(jax, "device_put_replicated"), mlir.add_manual_axes
+import brax_safe, envs
+from brax_safe import appo, cli, pipeline, runs, layers, online_shield, evaluate
+out = {"env": dict(os.environ) == env0, "flags": flags() == flags0,
+       "listeners": listeners() == listeners0,
+       "patched": hasattr(jax, "device_put_replicated") != had or
+                  mlir.add_manual_axes is not manual0}
+from brax_safe import runtime
+runtime.setup(1)
+out["after_setup"] = [hasattr(jax, "device_put_replicated"),
+                      jax.config.jax_use_simplified_jaxpr_constants,
+                      jax.config.jax_embedded_constants_max_bytes == 0]
+print(json.dumps(out))
+"""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=ROOT, env=dict(env, JAX_PLATFORMS="cpu"))
+    assert out.returncode == 0, out.stderr[-2000:]
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["env"] and res["flags"] and res["listeners"] and not res["patched"], res
+    assert res["after_setup"] == [True, True, True]
 
 
 def test_patch_is_in_place_and_replicates_per_device():
+    runtime.setup()
     assert hasattr(jax, "device_put_replicated")
     tree = {"w": np.arange(6.0).reshape(2, 3), "b": np.float32(1.5)}
     out = jax.device_put_replicated(tree, jax.local_devices()[:1])

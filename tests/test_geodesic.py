@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import envs
-from brax_safe import shaping, wrappers
+from brax_safe import layers, shaping, wrappers
 from envs import geodesic
 from envs.maze import LAYOUTS, SUITE, MazeError, load_maze, parse_maze
 
@@ -220,7 +220,7 @@ def test_with_a_filter_the_reward_goes_round_the_unsafe_set_and_without_it_throu
     around the set the filter keeps the robot out of (plus the room to stop): the short
     way past the holes would only lead the policy to where the filter holds it. Without a
     filter, or without the flag, holes count as floor, as the paper's trade-off needs."""
-    from brax_safe import pipeline, safety_filter
+    from brax_safe import safety_filter
 
     env = envs.PointMazeHoles(parse_maze(GAP, source="gap"))
     maze = env.maze
@@ -248,7 +248,7 @@ def test_with_a_filter_the_reward_goes_round_the_unsafe_set_and_without_it_throu
 def test_a_filter_that_closes_every_way_leaves_the_reward_through_the_holes():
     closed = parse_maze(GAP.replace("1 0 0 0 0 0 1", "1 0 0 H 0 0 1"), source="closed")
     env = envs.PointMazeHoles(closed)
-    from brax_safe import pipeline, safety_filter
+    from brax_safe import safety_filter
 
     layer = safety_filter.build(env, "oracle", 0.5, 0.05, 16, 0.0, "backup")
     assert geodesic.route_around(closed, layer.field.grid.values < 1.0) is None

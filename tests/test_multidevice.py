@@ -29,8 +29,8 @@ HOLEY = """
 SCRIPT = r'''
 import json, os, sys, tempfile
 import jax, jax.numpy as jnp, numpy as np
-import brax_safe, envs
-from brax_safe import appo, cli, evaluate, runs, shaping
+import envs
+from brax_safe import appo, cli, evaluate, runs, runtime, shaping
 from brax_safe import online_shield as osh
 from brax_safe import shield as sh
 from brax_safe import tensorboard as tb
@@ -38,6 +38,7 @@ from brax_safe.config import DEFAULTS, resolve
 from envs.maze import parse_maze
 
 HOLEY, ITER = sys.argv[1], int(sys.argv[2])
+runtime.setup()  # what train.py sets first
 assert jax.local_device_count() == 2, jax.devices()
 out = {}
 

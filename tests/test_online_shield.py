@@ -135,7 +135,8 @@ def test_the_filter_reads_its_unsafe_set_from_the_online_state(default_maze):
                               refit_every=10**6, refit_steps=1, batch_size=2,
                               learning_rate=1e-3, threshold=0.5)
     online.store.set(online.initial_state())
-    layer = dataclasses.replace(sf.build(env, "oracle", 0.5, 0.05, 16, 0.0, "backup"), online=online)
+    layer = dataclasses.replace(sf.build(env, "oracle", 0.5, 0.05, 16, 0.0, "backup"),
+                                online=online)
     s = jax.tree_util.tree_map(jnp.asarray, online.store.state)
     qpos = jnp.asarray([[-2.5, 1.5, 0.0]])  # the start, at rest, far from every hole
     qvel = jnp.zeros((1, 3))

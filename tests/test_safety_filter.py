@@ -305,7 +305,8 @@ def test_a_step_in_contact_with_a_wall_stays_within_the_filters_contact_bound():
     touching a wall (any speed, spin and action), one MJX step's speed exceeds the model's by
     less than the contact's kick, and lands within the step's reach of the prediction."""
     env = envs.PointMazeHoles("narrow")
-    out = fa.contact_kick(env, sf.build(env, "oracle", 0.5, 0.05, 16, 0.0, "backup"), n=5000, seed=1)
+    out = fa.contact_kick(env, sf.build(env, "oracle", 0.5, 0.05, 16, 0.0, "backup"), n=5000,
+                          seed=1)
     assert out["contact_kick_excess"] < 0.0, out
     assert out["contact_reach_ratio"] <= 1.0, out
 
