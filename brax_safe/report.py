@@ -62,8 +62,8 @@ class Reporter:
     checkpoint restored (``resume_step``): events at and after its step are dropped (the
     resumed run logs the later ones again), and the checkpoint's own eval is written again
     from metrics.jsonl, because a kill can land before tensorboardX's worker thread puts it
-    on disk (its flush() does not drain the queue). When the killed run did not get to write that row either, the
-    resumed run's first eval logs it."""
+    on disk (its flush() does not drain the queue). When the killed run did not get to
+    write that row either, the resumed run's first eval logs it."""
 
     def __init__(self, run: runs.RunDir, resume_step: int | None = None,
                  events_dir: str | None = None):
