@@ -47,13 +47,44 @@ def _flag_type(tp):
     return base, None
 
 
+def prog_name(argv0: str | None = None) -> str:
+    """What the user typed: ``train.py``, ``brax-safe-train`` or ``python -m brax_safe``."""
+    path = argv0 if argv0 is not None else sys.argv[0]
+    base = os.path.basename(path)
+    if base == "__main__.py":  # python -m: ours, or another module's that calls main()
+        return ("python -m brax_safe"
+                if os.path.basename(os.path.dirname(path)) == "brax_safe" else "train.py")
+    return base or "train.py"
+
+
+#: /proc's list of NVIDIA GPUs (the driver's), where there is one.
+NVIDIA_GPUS = "/proc/driver/nvidia/gpus"
+
+
+def cpu_only_note(gpus: str | None = None, backend: str | None = None) -> str | None:
+    """One line when an NVIDIA GPU is visible but jax has no GPU backend (``pip install
+    -e .`` installs jax without CUDA), else None; an explicit ``JAX_PLATFORMS=cpu`` is the
+    user's choice and gets none."""
+    if os.environ.get("JAX_PLATFORMS", "").strip().lower() == "cpu":
+        return None
+    try:
+        seen = len(os.listdir(gpus or NVIDIA_GPUS))
+    except OSError:
+        return None
+    if not seen or (backend or jax.default_backend()) != "cpu":
+        return None
+    return (f"note: {seen} NVIDIA GPU(s) visible, but jax has no GPU backend: running in "
+            "CPU mode. For the GPU: pip install -e \".[cuda]\" (CUDA 12; \".[cuda13]\" for "
+            "CUDA 13)")
+
+
 def parser() -> argparse.ArgumentParser:
     """``train.py``'s parser, generated from ``brax_safe.config``. Every default is None:
     a flag that is not given leaves the config's field alone."""
-    p = _Parser(prog="train.py", description=(
+    p = _Parser(prog=prog_name(), description=(
         "APPO (Augmented PPO with a VAE safety shield) for a point robot in a maze with "
         "holes, on Brax + MJX. With no GPU the defaults are a small CPU mode (the default "
-        "maze, 64 envs, 2.56M steps); flags marked [mode: GPU / CPU] default per machine."),
+        "maze, 64 envs, 3.28M steps); flags marked [mode: GPU / CPU] default per machine."),
         argument_default=None,
         # Whole flags only: an abbreviation (--num_env) would silently mean a flag, and a
         # new flag could make an old abbreviation ambiguous.
@@ -101,7 +132,7 @@ def _config(argv: list[str]) -> tuple[C.RunConfig, argparse.Namespace]:
     may = C.EVAL_MAY_CHANGE if ns.eval_only else C.RESUME_MAY_CHANGE
     ignored = sorted(set(given) - set(may) - {"run_dir"})
     if ignored:
-        print(f"train.py: note: a {'saved' if ns.eval_only else 'resumed'} run keeps its "
+        print(f"{prog_name()}: note: a {'saved' if ns.eval_only else 'resumed'} run keeps its "
               f"config.json; ignoring {', '.join('--' + n for n in ignored)}", file=sys.stderr)
     return cfg.replace(run_dir=os.path.abspath(ns.run_dir),
                        **{k: v for k, v in given.items() if k in may}), ns
@@ -139,6 +170,9 @@ def main(argv: list[str] | None = None) -> int:
         cfg, ns = _config(argv)
         _init_distributed(cfg)
         runtime.setup(cfg.run.num_devices)
+        note = cpu_only_note()
+        if note:
+            print(f"{prog_name()}: {note}", file=sys.stderr)
         enable_compilation_cache()
         cfg, env = pipeline.prepare(cfg)
         if ns.eval_only:
@@ -146,18 +180,18 @@ def main(argv: list[str] | None = None) -> int:
         else:
             pipeline.run(cfg, env, resume=ns.resume)
     except USAGE_ERRORS as e:
-        print(f"train.py: error: {e}", file=sys.stderr)
+        print(f"{prog_name()}: error: {e}", file=sys.stderr)
         return 2
     except pipeline.NonFiniteError as e:
-        print(f"train.py: error: {e}", file=sys.stderr)
+        print(f"{prog_name()}: error: {e}", file=sys.stderr)
         return 3
     except (runs.RunWriteError, OSError) as e:  # a full disk, say: earlier checkpoints stay
         what = str(e) if isinstance(e, runs.RunWriteError) else runs.reason(e)
-        print(f"train.py: error: {what}; the complete checkpoints are intact (--resume "
+        print(f"{prog_name()}: error: {what}; the complete checkpoints are intact (--resume "
               "continues from the newest)", file=sys.stderr)
         return 4
     except KeyboardInterrupt:
-        print("\ntrain.py: interrupted; continue with --resume --run_dir <the run folder>",
+        print(f"\n{prog_name()}: interrupted; continue with --resume --run_dir <the run folder>",
               file=sys.stderr)
         return 130
     return 0

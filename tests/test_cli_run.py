@@ -327,3 +327,63 @@ def test_ppo_lagrangian_through_the_oracle_filter_enters_no_hole_and_resumes_exa
     # It went on counting from the checkpoint's state: the same updates in all as the
     # uninterrupted run (a restart from --alpha would have counted only the second half).
     assert resumed["updates"] == lag["updates"]
+
+
+def test_tensorboard_serves_the_runs_scalars(run1):
+    """``tensorboard --logdir runs`` as the README says: the server starts and its HTTP API
+    gives back the eval curve that metrics.jsonl holds."""
+    import socket
+    import urllib.request
+
+    run, _ = run1
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    tb_bin = os.path.join(os.path.dirname(sys.executable), "tensorboard")
+    server = subprocess.Popen([tb_bin, "--logdir", str(run.parent), "--port", str(port),
+                               "--host", "127.0.0.1", "--load_fast", "false"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    want = [r["step"] for r in runs.RunDir(str(run)).history()]
+    url = (f"http://127.0.0.1:{port}/data/plugin/scalars/scalars?run={run.name}"
+           f"&tag={tb.EVAL_SUCCESS.replace('/', '%2F')}")
+    got, t0 = None, time.time()
+    try:
+        while time.time() - t0 < 90:
+            try:
+                with urllib.request.urlopen(url, timeout=5) as r:
+                    got = [int(step) for _, step, _ in json.loads(r.read())]
+                if got == want:
+                    break
+            except OSError:
+                pass
+            time.sleep(1)
+    finally:
+        server.terminate()
+        server.wait()
+    assert got == want, (got, want)
+
+
+def test_load_policy_acts_as_the_run_evaluated_and_its_filter_keeps_out_of_holes(run1):
+    """``brax_safe.load_policy``: the run's newest checkpoint, sampled as the final eval
+    samples it, through the run's safety filter: no hole, and a success rate within
+    sampling noise of the run's own final eval."""
+    import jax
+    import numpy as np
+
+    import brax_safe
+
+    run, _ = run1
+    policy, env = brax_safe.load_policy(str(run), deterministic=False)
+    n = 16
+    reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+    state = reset(jax.random.split(jax.random.PRNGKey(3), n))
+    holes, success = np.zeros(n), np.zeros(n)
+    for t in range(env.episode_length):
+        state = step(state, policy(state, jax.random.PRNGKey(t)))
+        holes += np.asarray(state.metrics["hole_entries"])
+        success = np.maximum(success, np.asarray(state.metrics["success"]))
+    assert holes.sum() == 0
+    final = json.loads((run / "summary.json").read_text())["eval"]
+    p = final["success_rate"]
+    noise = 3 * np.sqrt(max(p * (1 - p), 0.05) * (1 / n + 1 / final["num_episodes"]))
+    assert abs(success.mean() - p) <= noise, (success.mean(), p)

@@ -2,9 +2,10 @@
 damaged config.json, two processes on one folder, a write that fails (a full disk).
 
 One tiny run is killed by SIGKILL while it writes a checkpoint; each test works on its own
-copy of that folder. Each fault gets one line and its exit status, and the run that
-follows has a history with no duplicate step and the step totals of a run that was never
-interrupted.
+copy of that folder. Each fault gets one line and its exit status; the resume after the
+kill and a damaged checkpoint runs to the end, with a history of no duplicate step and the
+step totals of a run that was never interrupted (the others stop at the fault, to keep the
+suite's time).
 """
 
 import errno
@@ -93,18 +94,14 @@ def _tree_digest(run) -> str:
     return h.hexdigest()
 
 
-def test_a_kill_during_a_checkpoint_write_resumes_from_the_one_before(killed, tmp_path):
+def test_a_kill_mid_write_and_a_damaged_checkpoint_resume_from_the_newest_good_one(
+        killed, tmp_path):
+    """The kill left its checkpoint without a marker (it never counted); the newest
+    complete one is then damaged too (a torn file). The resume says so in one line, sets
+    the damaged one aside, goes on from the one before and ends whole."""
     run = _copy(killed, tmp_path)
     cut = killed[1]
     assert cut not in [s for s, _ in runs.RunDir(run).checkpoints()]  # it never counted
-    out = cli(["--resume", "--run_dir", run])
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert f"step {cut - ITER:,}" in out.stdout  # where it went on from
-    _assert_continuous(run)
-
-
-def test_a_damaged_newest_checkpoint_resumes_from_the_one_before(killed, tmp_path):
-    run = _copy(killed, tmp_path)
     (newest, path), = runs.RunDir(run).checkpoints()[-1:]
     with open(os.path.join(path, "_sharding"), "r+") as f:  # a torn write
         f.truncate(10)
@@ -112,7 +109,7 @@ def test_a_damaged_newest_checkpoint_resumes_from_the_one_before(killed, tmp_pat
     assert out.returncode == 0, out.stderr[-3000:]
     said = [line for line in out.stdout.splitlines() if f"checkpoint {newest:,} does not" in line]
     assert len(said) == 1, out.stdout
-    assert f"step {newest - ITER:,}" in out.stdout
+    assert f"step {newest - ITER:,}" in out.stdout  # where it went on from
     assert os.path.isdir(path + ".unreadable")  # kept for a look, not deleted
     _assert_continuous(run)
 
@@ -160,19 +157,19 @@ def test_a_second_process_on_a_run_folder_is_refused_with_the_holders_pid(killed
         err = second.stderr.strip().splitlines()
         assert len(err) == 1 and f"PID {first.pid}" in err[0], second.stderr
     finally:
-        first.send_signal(signal.SIGKILL)  # the kernel frees its lock
+        first.send_signal(signal.SIGKILL)
         first.wait()
-    # The lock a killed process held blocks nobody: the run resumes and ends whole.
-    out = cli(["--resume", "--run_dir", run])
-    assert out.returncode == 0, out.stderr[-3000:]
-    _assert_continuous(run)
+    # The lock a killed process held blocks nobody: the kernel released it.
+    folder = runs.RunDir(run)
+    folder.lock()
+    folder.unlock()
 
 
 def test_a_failing_checkpoint_write_stops_in_one_line_and_keeps_the_earlier_ones(
         killed, tmp_path, monkeypatch, capsys):
     """A full disk, made by the write failing (no small tmpfs is mounted in CI): the run
-    stops with one line and exit status 4; the checkpoints before stay complete and the
-    resume that follows ends whole."""
+    stops with one line and exit status 4; the checkpoints before stay complete, and the
+    newest of them is where a resume would go on."""
     from brax.training.agents.ppo import checkpoint as ppo_ckpt
 
     from brax_safe import cli as train_cli
@@ -195,7 +192,6 @@ def test_a_failing_checkpoint_write_stops_in_one_line_and_keeps_the_earlier_ones
     assert "Traceback" not in err
     steps = [s for s, _ in runs.RunDir(run).checkpoints()]
     assert steps == done + [done[-1] + ITER]  # the one after the resume, then the failure
-    monkeypatch.setattr(ppo_ckpt, "save", real)
-    out = cli(["--resume", "--run_dir", run])
-    assert out.returncode == 0, out.stderr[-3000:]
-    _assert_continuous(run)
+    from brax_safe import appo
+
+    assert appo.restore_newest(runs.RunDir(run), online=True, say=print).step == steps[-1]
