@@ -56,7 +56,9 @@ import numpy as np
 import optax
 from brax.envs.base import State, Wrapper
 
+from brax_safe import explore, runs
 from brax_safe import shield as sh
+from brax_safe import tensorboard as tb
 from envs.geodesic import ROBOT_RADIUS, node_grid
 
 #: The state entry in ``State.info``.
@@ -348,6 +350,21 @@ class OnlineShield:
                 else None,
                 "belief_on_floor": float(b[floor & ~hole].mean())}
 
+    def row(self, s: dict) -> dict:
+        """The TensorBoard values at an eval: D's size, its unsafe records, the refits, and
+        the belief's quality against the ground truth (a diagnostic)."""
+        c, q = self.counts(s), self.quality(s)
+        return {tb.SHIELD_AUROC: q["auroc"], tb.SHIELD_BELIEF_IN_HOLES: q["belief_in_holes"],
+                tb.SHIELD_RECORDS: c["records"], tb.SHIELD_UNSAFE_RECORDS: c["unsafe_records"],
+                tb.SHIELD_REFITS: c["refits"]}
+
+    def summary(self, s: dict) -> dict:
+        """``summary.json``'s ``accounting.online_shield``."""
+        return {**self.counts(s), **self.quality(s),
+                "refit_every_env_steps_per_env": self.refit_every,
+                "refit_idle": self.refit_idle, "refit_steps": self.refit_steps,
+                "reservoir": self.capacity}
+
     @functools.cached_property
     def _truth(self):
         """The diagnostic's floor grid and its ground truth, built once."""
@@ -382,6 +399,39 @@ class OnlineShield:
             raise OnlineError(f"{path}: the saved online shield does not match this run's "
                               "settings (--shield_reservoir or the VAE's size changed)")
         return jax.tree_util.tree_unflatten(treedef, saved)
+
+
+def make_online(env, cfg, run: runs.RunDir, shield: sh.Shield, restored=None):
+    """The run's ``OnlineShield`` (``cfg`` a ``RunConfig``), its store set to where training
+    starts: the ``restored`` checkpoint's (``appo.Restored``) D and VAE (a resume), else
+    the starting shield and the exploration's D; None without ``--shield online`` or
+    without a use for a shield (``--shaping none``).
+
+    Raises:
+      runs.RunError: the saved state does not fit this config.
+    """
+    if cfg.shield.shield != "online" or shield is None:
+        return None
+    p, sc = cfg.ppo, cfg.shield
+    online = OnlineShield(
+        shield=shield, capacity=sc.shield_reservoir,
+        refit_every=sc.shield_refit_every * p.steps_per_iteration // p.num_envs,
+        refit_steps=sc.shield_refit_steps, batch_size=sc.shield_refit_batch,
+        learning_rate=sc.shield_refit_lr,
+        threshold=(cfg.filter.filter_threshold if cfg.filter.safety_filter == "vae" else None),
+        seed=cfg.run.seed, refit_idle=sc.shield_refit_idle)
+    online.store.set(online.initial_state())  # the layout every saved state must have
+    if restored is not None:
+        try:
+            online.store.set(online.from_leaves(restored.online_leaves,
+                                                run.online_state(restored.step)))
+        except OnlineError as e:
+            raise runs.RunError(str(e)) from None
+        return online
+    data = (explore.Exploration.load(run.exploration) if os.path.isfile(run.exploration)
+            else None)
+    online.store.set(online.initial_state(*(() if data is None else (data.xy, data.unsafe))))
+    return online
 
 
 def _mark_seen(seen, xy, bad, x0: float, y0: float):

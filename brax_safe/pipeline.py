@@ -28,11 +28,11 @@ import brax.envs
 import jax
 
 import envs
-from brax_safe import appo, explore, lagrangian, layers, online_shield, runs, runtime
+from brax_safe import appo, explore, lagrangian, layers, runs, runtime
 from brax_safe import shield as sh
-from brax_safe import tensorboard as tb
 from brax_safe.appo import NonFiniteError
 from brax_safe.config import EVAL_MAY_CHANGE, ConfigError, RunConfig, resolve
+from brax_safe.online_shield import make_online
 from brax_safe.report import Reporter, build_summary, since_start
 from brax_safe.timing import CLOCK
 from envs.maze import MazeError
@@ -141,64 +141,6 @@ def get_shield(env, cfg: RunConfig, run: runs.RunDir, rep: Reporter) -> sh.Shiel
     return shield_stage(env, cfg, run, rep)
 
 
-# -- the online shield (--shield online) ------------------------------------------------------
-
-
-def make_online(env, cfg: RunConfig, run: runs.RunDir, shield: sh.Shield,
-                restored: appo.Restored | None = None):
-    """The run's ``OnlineShield``, its store set to where training starts: the ``restored``
-    checkpoint's D and VAE (a resume), else the starting shield and the exploration's D;
-    None without ``--shield online`` or without a use for a shield (``--shaping none``)."""
-    if cfg.shield.shield != "online" or shield is None:
-        return None
-    p, sc = cfg.ppo, cfg.shield
-    online = online_shield.OnlineShield(
-        shield=shield, capacity=sc.shield_reservoir,
-        refit_every=sc.shield_refit_every * p.steps_per_iteration // p.num_envs,
-        refit_steps=sc.shield_refit_steps, batch_size=sc.shield_refit_batch,
-        learning_rate=sc.shield_refit_lr,
-        threshold=(cfg.filter.filter_threshold if cfg.filter.safety_filter == "vae" else None),
-        seed=cfg.run.seed, refit_idle=sc.shield_refit_idle)
-    online.store.set(online.initial_state())  # the layout every saved state must have
-    if restored is not None:
-        try:
-            online.store.set(online.from_leaves(restored.online_leaves,
-                                                run.online_state(restored.step)))
-        except online_shield.OnlineError as e:
-            raise runs.RunError(str(e)) from None
-        return online
-    data = (explore.Exploration.load(run.exploration) if os.path.isfile(run.exploration)
-            else None)
-    online.store.set(online.initial_state(*(() if data is None else (data.xy, data.unsafe))))
-    return online
-
-
-def online_row(online) -> dict:
-    """The online shield's TensorBoard values at an eval: D's size, its unsafe records,
-    the refits, and the belief's quality against the ground truth (a diagnostic)."""
-    s = online.store.state
-    c, q = online.counts(s), online.quality(s)
-    return {tb.SHIELD_AUROC: q["auroc"], tb.SHIELD_BELIEF_IN_HOLES: q["belief_in_holes"],
-            tb.SHIELD_RECORDS: c["records"], tb.SHIELD_UNSAFE_RECORDS: c["unsafe_records"],
-            tb.SHIELD_REFITS: c["refits"]}
-
-
-def online_summary(online) -> dict:
-    """``summary.json``'s ``accounting.online_shield``."""
-    s = online.store.state
-    return {**online.counts(s), **online.quality(s), "refit_every_env_steps_per_env":
-            online.refit_every, "refit_idle": online.refit_idle, "refit_steps": online.refit_steps,
-            "reservoir": online.capacity}
-
-
-def finish_online(online, run: runs.RunDir) -> sh.Shield:
-    """The online shield as training left it, frozen and saved (``shield_online/``): the
-    final evaluation's and ``--eval_only``'s."""
-    final = online.to_shield(online.store.state)
-    final.save(run.online_shield_dir)
-    return final
-
-
 # -- train and evaluate ---------------------------------------------------------------------
 
 
@@ -222,7 +164,7 @@ def train_stage(lay: layers.Layers, cfg: RunConfig, run: runs.RunDir, rep: Repor
         os.makedirs(run.online_dir, exist_ok=True)
 
         def log(step, row):
-            rep.eval_row(step, {**row, **online_row(online)})
+            rep.eval_row(step, {**row, **online.row(online.store.state)})
 
         def also_save(step):
             online.save(run.online_state(step), online.store.state)
@@ -314,14 +256,14 @@ def _run(cfg: RunConfig, env, folder: runs.RunDir, resume: bool, command: str):
         marks["train"] = since_start()
         CLOCK.stage = "final_eval"
         if online is not None:  # the belief training left, frozen, for --eval_only and users
-            finish_online(online, folder)
+            online.to_shield(online.store.state).save(folder.online_shield_dir)
         ev = evaluate_stage(final_eval, params, cfg, rep, env.maze, step, online)
         marks["final_eval"] = since_start()
         summary = build_summary(cfg, folder, env.maze, ev, step, totals, result, command,
                                 marks, with_shield=cfg.needs_shield)
         summary["reward_route"] = getattr(lay.env, "reward_route", None)
         if online is not None:
-            summary["accounting"]["online_shield"] = online_summary(online)
+            summary["accounting"]["online_shield"] = online.summary(online.store.state)
         rep.summarized(summary)
         return summary
     finally:

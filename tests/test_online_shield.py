@@ -9,8 +9,8 @@ import pytest
 from test_cli_run import ITER, TINY, cli
 
 import envs
+from brax_safe import appo, pipeline, runs
 from brax_safe import online_shield as osh
-from brax_safe import pipeline, runs
 from brax_safe import shield as sh
 from brax_safe import tensorboard as tb
 from brax_safe.config import RunConfig
@@ -193,7 +193,8 @@ def test_a_resume_starts_from_the_checkpoints_d_and_vae(online_run):
     cfg = RunConfig.from_json(folder.read_config()["config"])
     cfg, env = pipeline.prepare(cfg, "cpu")
     start = sh.load_shield(folder.shield_dir, env.maze)
-    online = pipeline.make_online(env, cfg, folder, start)
+    restored = appo.restore_newest(folder, online=True, set_aside=False)
+    online = pipeline.make_online(env, cfg, folder, start, restored)
     s = online.store.state
     rows = (online_run / "metrics.jsonl").read_text().splitlines()
     last = json.loads(rows[-1])
