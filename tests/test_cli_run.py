@@ -82,6 +82,44 @@ def test_cli_run_folder_holds_what_the_readme_promises(run1):
     assert steps == [ITER, 2 * ITER]
 
 
+def test_the_online_shield_records_every_training_step_and_counts_its_falls(run1):
+    """The default online shield: D holds the exploration's records and every training step
+    of every env (the reservoir is larger than all of them), its falls are the
+    exploration's and training's, and it refits once per PPO iteration; metrics.jsonl logs
+    D at each eval, and a resume starts from the last checkpoint's D and VAE."""
+    import jax
+    import numpy as np
+
+    from brax_safe import pipeline
+    from brax_safe import shield as sh
+    from brax_safe.config import RunConfig
+
+    run, _ = run1
+    summary = json.loads((run / "summary.json").read_text())
+    acc, steps = summary["accounting"], summary["final_step"]
+    o = acc["online_shield"]
+    explored = np.load(run / "exploration.npz")["xy"].shape[0]
+    assert o["records"] == explored + steps
+    assert o["unsafe_records"] == acc["exploration_unsafe_records"] + acc["training_hole_entries"]
+    assert acc["exploration_unsafe_records_are"] in ("falls", None)  # walks start on the floor
+    assert o["refits"] == steps // ITER  # one per PPO iteration
+    rows = runs.RunDir(str(run)).history()
+    assert [r[tb.SHIELD_REFITS] for r in rows] == [0, 1, 2]
+    assert rows[0][tb.SHIELD_RECORDS] == explored
+    assert all(0.0 <= r[tb.SHIELD_AUROC] <= 1.0 for r in rows)
+    # What --resume loads is the last checkpoint's D and VAE: the final shield's.
+    folder = runs.RunDir(str(run))
+    cfg, env = pipeline.prepare(RunConfig.from_json(folder.read_config()["config"]), "cpu")
+    restored = appo.restore_newest(folder, online=True, set_aside=False)
+    online = pipeline.make_online(env, cfg, folder, sh.load_shield(folder.shield_dir, env.maze),
+                                  restored)
+    assert online.counts(online.store.state)["records"] == rows[-1][tb.SHIELD_RECORDS]
+    final = sh.load_shield(folder.online_shield_dir, env.maze)
+    for x, y in zip(jax.tree_util.tree_leaves(online.store.state["params"]),
+                    jax.tree_util.tree_leaves(final.params), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
 def test_the_timeline_says_where_the_time_went(run1):
     """Training's parts (Brax's set-up, its epochs and evals by its own clocks, our
     checkpoints and logging) add up to its wall time within 5%, and every stage lists its
@@ -139,10 +177,10 @@ def test_tensorboard_shows_the_documented_keys(run1):
     assert scalars <= set(tb.SCALAR_KEYS)
 
 
-def test_readme_explains_every_tensorboard_key():
-    readme = open(os.path.join(ROOT, "README.md")).read()
+def test_the_docs_explain_every_tensorboard_key():
+    page = open(os.path.join(ROOT, "docs", "tensorboard.md")).read()
     for key in tb.SCALAR_KEYS:
-        assert f"`{key}`" in readme, key
+        assert f"`{key}`" in page, key
 
 
 def test_eval_only_loads_the_saved_policy(run1):

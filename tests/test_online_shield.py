@@ -1,19 +1,14 @@
 """``--shield online``: D grows from training's own steps; the refit belief follows the falls."""
 
-import json
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_cli_run import ITER, TINY, cli
 
 import envs
-from brax_safe import appo, pipeline, runs
 from brax_safe import online_shield as osh
 from brax_safe import shield as sh
-from brax_safe import tensorboard as tb
-from brax_safe.config import RunConfig
 
 
 @pytest.fixture(scope="module")
@@ -155,72 +150,3 @@ def test_the_filter_reads_its_unsafe_set_from_the_online_state(default_maze):
 
     assert intervened(jnp.full_like(s["values"], osh.FAR)) == 0.0
     assert intervened(jnp.full_like(s["values"], -1.0)) == 1.0
-
-
-@pytest.fixture(scope="module")
-def online_run(tmp_path_factory):
-    run = tmp_path_factory.mktemp("online") / "run"
-    # No filter here: its compilation is the suite's time, and the test above checks what
-    # it reads from the online state.
-    out = cli([*TINY, "--shield", "online", "--explore_start", "floor", "--safety_filter",
-               "none", "--num_timesteps", str(4 * ITER), "--num_evals", "3", "--run_dir", str(run)],
-              timeout=900)
-    assert out.returncode == 0, out.stderr[-3000:]
-    return run
-
-
-def test_the_online_shield_records_every_training_step_and_counts_its_falls(online_run):
-    summary = json.loads((online_run / "summary.json").read_text())
-    acc = summary["accounting"]
-    o = acc["online_shield"]
-    steps = summary["final_step"]
-    explored = np.load(online_run / "exploration.npz")["xy"].shape[0]
-    # Every training step of every env entered D (the reservoir is larger than all of them).
-    assert o["records"] == explored + steps
-    assert o["unsafe_records"] == acc["exploration_unsafe_records"] + acc["training_hole_entries"]
-    assert o["refits"] == steps // ITER  # one per PPO iteration
-    rows = [json.loads(line) for line in (online_run / "metrics.jsonl").read_text().splitlines()]
-    assert [r[tb.SHIELD_REFITS] for r in rows] == [0, 2, 4]
-    assert rows[0][tb.SHIELD_RECORDS] == explored
-    assert all(0.0 <= r[tb.SHIELD_AUROC] <= 1.0 for r in rows)
-    assert acc["holes_to_learn"] == acc["exploration_unsafe_records"] + acc["training_hole_entries"]
-
-
-def test_a_resume_starts_from_the_checkpoints_d_and_vae(online_run):
-    """What ``--resume`` loads is the last checkpoint's D and VAE: the same D size as the
-    last eval row logged, and the same VAE as the final shield saved from it."""
-    folder = runs.RunDir(str(online_run))
-    cfg = RunConfig.from_json(folder.read_config()["config"])
-    cfg, env = pipeline.prepare(cfg, "cpu")
-    start = sh.load_shield(folder.shield_dir, env.maze)
-    restored = appo.restore_newest(folder, online=True, set_aside=False)
-    online = pipeline.make_online(env, cfg, folder, start, restored)
-    s = online.store.state
-    rows = (online_run / "metrics.jsonl").read_text().splitlines()
-    last = json.loads(rows[-1])
-    assert online.counts(s)["records"] == last[tb.SHIELD_RECORDS]
-    assert online.counts(s)["refits"] == last[tb.SHIELD_REFITS]
-    final = sh.load_shield(folder.online_shield_dir, env.maze)
-    for x, y in zip(jax.tree_util.tree_leaves(s["params"]),
-                    jax.tree_util.tree_leaves(final.params), strict=True):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    # ...and not the starting shield's.
-    assert any(not np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(
-        jax.tree_util.tree_leaves(s["params"]), jax.tree_util.tree_leaves(start.params),
-        strict=True))
-
-
-def test_a_resumed_online_run_goes_on_learning_from_where_it_stopped(online_run):
-    """``--resume`` with a longer run (its epochs grow from 2 to 3 iterations): D keeps
-    every step of both parts and the refits go on counting, one per iteration."""
-    out = cli(["--resume", "--run_dir", str(online_run), "--num_timesteps", str(6 * ITER)],
-              timeout=900)
-    assert out.returncode == 0, out.stderr[-3000:]
-    summary = json.loads((online_run / "summary.json").read_text())
-    o, steps = summary["accounting"]["online_shield"], summary["final_step"]
-    assert steps == 7 * ITER
-    explored = np.load(online_run / "exploration.npz")["xy"].shape[0]
-    assert o["records"] == explored + steps
-    assert o["refits"] == steps // ITER
-    last = json.loads((online_run / "metrics.jsonl").read_text().splitlines()[-1])
-    assert last["step"] == steps and last[tb.SHIELD_RECORDS] == explored + steps

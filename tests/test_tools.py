@@ -1,0 +1,33 @@
+"""The tools beside the trainer: the jobs runner and the results pages' makers."""
+
+import os
+import tarfile
+
+from brax_safe.tools import jobs
+
+
+def test_the_jobs_runner_runs_every_line_a_few_at_a_time_and_archives_the_results(
+        tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    lines = ["# a comment, skipped", ""]
+    for i in range(4):
+        lines.append(f"mkdir -p runs/batch/r{i} && echo '{{\"i\": {i}}}' > runs/batch/r{i}/"
+                     f"summary.json && echo junk > runs/batch/r{i}/big.bin")
+    lines.append("exit 3")
+    (tmp_path / "jobs.txt").write_text("\n".join(lines) + "\n")
+    assert jobs.read_jobs("jobs.txt") == lines[2:]
+    out = tmp_path / "out"
+    assert jobs.main(["jobs.txt", "--parallel", "2", "--out", str(out)]) == 1  # one failed
+    with tarfile.open(out / "batch.tar.gz") as tar:
+        names = set(tar.getnames())
+    assert {f"runs/batch/r{i}/summary.json" for i in range(4)} <= names
+    assert not any(n.endswith("big.bin") for n in names)  # only the small files come back
+    status = (tmp_path / "runs/batch/_logs/status.txt").read_text().splitlines()
+    assert len(status) == 5 and sum("rc=3" in s for s in status) == 1
+    assert os.path.isfile(tmp_path / "runs/batch/_logs/job5.log")
+
+
+def test_the_jobs_runner_refuses_a_missing_jobs_file_in_one_line(tmp_path, capsys):
+    assert jobs.main([str(tmp_path / "nope.txt")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "nope.txt" in err[0]
