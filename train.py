@@ -3,7 +3,7 @@
 
 import sys
 
-from brax_safe.cli import main
+from brax_safe.__main__ import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -28,11 +28,17 @@ speed targets are reported, not asserted.
 
 from __future__ import annotations
 
+import sys
+
+if __name__ == "__main__":  # a run's entry point: jax's switches before jax (brax_safe.runtime)
+    from brax_safe import runtime as _runtime
+
+    _runtime.before_jax(sys.argv[1:])
+
 import argparse
 import json
 import os
 import subprocess
-import sys
 import time
 
 from brax_safe import config as C

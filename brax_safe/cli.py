@@ -169,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg, ns = _config(argv)
         _init_distributed(cfg)
-        runtime.setup(cfg.run.num_devices)
+        runtime.setup()
         note = cpu_only_note()
         if note:
             print(f"{prog_name()}: {note}", file=sys.stderr)

@@ -15,11 +15,17 @@ same).
 
 from __future__ import annotations
 
+import sys
+
+if __name__ == "__main__":  # a run's entry point: jax's switches before jax (brax_safe.runtime)
+    from brax_safe import runtime as _runtime
+
+    _runtime.before_jax(sys.argv[1:])
+
 import argparse
 import json
 import os
 import shutil
-import sys
 import warnings
 
 from brax_safe import cli, pipeline, runs, runtime

@@ -482,8 +482,11 @@ class OnlineShieldWrapper(Wrapper):
         self.online, self.training, self.axis_name = online, training, axis_name
 
     def reset(self, rng: jax.Array) -> State:
-        return self.reset_with(rng, jax.tree_util.tree_map(jnp.asarray,
-                                                           self.online.store.state))
+        # Each leaf enters with a leading axis of 1, taken off inside the program: jax
+        # hoists only constants of one dimension or more into arguments, and the scalar
+        # leaves (D's counts, the logit offset) differ from seed to seed.
+        return self.reset_with(rng, jax.tree_util.tree_map(
+            lambda x: jnp.asarray(np.asarray(x)[None])[0], self.online.store.state))
 
     def reset_with(self, rng: jax.Array, s: dict) -> State:
         state = self.env.reset(rng)

@@ -1,18 +1,22 @@
-"""What a run sets in jax before it starts: ``runtime.setup(num_devices)``, called by
-``brax_safe.cli.main`` (and the tools that train). Importing ``brax_safe`` or ``envs``
-changes nothing in jax or the environment; this does, once per process:
+"""What a run sets in jax before it starts. Importing ``brax_safe`` or ``envs`` changes
+nothing in jax or the environment; the entry points do, once per process:
 
-- **Compile once, run many.** Arrays a program closes over (the VAE's weights, the belief
-  and distance fields, the online shield's starting state) become arguments of the
-  compiled program instead of constants inside it, so a second run with another seed
-  finds every program in the persistent compilation cache: jax's own switches
-  ``jax_use_simplified_jaxpr_constants`` and ``jax_embedded_constants_max_bytes`` (0:
-  arrays of any size are hoisted; jax embeds those up to 32 bytes by default), unless
-  the user set them. One device only: on several, jax 0.10 refuses a hoisted constant
+- **Compile once, run many** (:func:`before_jax`, which ``train.py``, ``python -m
+  brax_safe`` and ``brax-safe-train`` call before anything imports jax). Arrays a program
+  closes over (the VAE's weights, the belief and distance fields, the online shield's
+  starting state) become arguments of the compiled program instead of constants inside
+  it, so a second run with another seed finds every program in the persistent
+  compilation cache: jax's own switches ``JAX_USE_SIMPLIFIED_JAXPR_CONSTANTS`` and
+  ``JAX_EMBEDDED_CONSTANTS_MAX_BYTES`` (0: arrays of any size are hoisted; jax embeds
+  those up to 32 bytes by default), unless the user set them. jax reads them when it is
+  imported (``jax._src.array`` and ``mlir.LoweringParameters`` take them at import), so
+  they are environment variables, set for this process only: a process a run starts
+  makes its own choice. One device only: on several, jax 0.10 refuses a hoisted constant
   that lives on one of them ("incompatible devices"; ``tests/test_multidevice.py``), so
   there jax's default stays.
-- **brax 0.14.2 on jax >= 0.10** (``brax_safe._compat.patch``): ``jax.device_put_replicated``
-  put back, and jax 0.10's pmap lowering mended for the hoisted constants.
+- **brax 0.14.2 on jax >= 0.10** (:func:`setup`, ``brax_safe._compat.patch``):
+  ``jax.device_put_replicated`` put back, and jax 0.10's pmap lowering mended for the
+  hoisted constants.
 - **Where the time goes** (``brax_safe.timing.CLOCK.listen``): jax's compilation events
   from here on, by stage.
 """
@@ -22,35 +26,61 @@ from __future__ import annotations
 import os
 import time
 
-#: When the run started (``setup``'s first call, else this module's import): the origin
-#: of summary.json's timeline.
+#: When the run started (:func:`before_jax`, else this module's import): the origin of
+#: summary.json's timeline.
 START = time.time()
 _DONE = False
-HOIST = {"jax_use_simplified_jaxpr_constants": ("JAX_USE_SIMPLIFIED_JAXPR_CONSTANTS", True),
-         "jax_embedded_constants_max_bytes": ("JAX_EMBEDDED_CONSTANTS_MAX_BYTES", 0)}
+HOIST = {"JAX_USE_SIMPLIFIED_JAXPR_CONSTANTS": "True", "JAX_EMBEDDED_CONSTANTS_MAX_BYTES": "0"}
 
 
-def setup(num_devices: int | None = None) -> None:
-    """Sets the run's jax switches (see the module docstring); a second call does nothing.
+def visible_devices(argv: list[str]) -> int:
+    """How many devices jax will see, guessed before it starts: 1 with ``--num_devices 1``,
+    else the GPUs that CUDA_VISIBLE_DEVICES or the NVIDIA driver lists, else XLA's forced
+    host devices."""
+    import re
 
-    Args:
-      num_devices: the devices the run may use (``--num_devices``; None: all local ones).
-    """
-    global _DONE, START
-    if _DONE:
-        return
-    import jax
+    args = " ".join(argv)
+    if re.search(r"--num_devices[ =]1(\s|$)", args):
+        return 1
+    cpu = os.environ.get("JAX_PLATFORMS", "") == "cpu"
+    visible = os.environ.get("CUDA_VISIBLE_DEVICES")
+    if visible is not None and not cpu:
+        return len([d for d in visible.split(",") if d.strip()])
+    gpus = "/proc/driver/nvidia/gpus"
+    if os.path.isdir(gpus) and not cpu:
+        return len(os.listdir(gpus))
+    m = re.search(r"xla_force_host_platform_device_count=(\d+)", os.environ.get("XLA_FLAGS", ""))
+    return int(m.group(1)) if m else 1
 
-    from brax_safe import _compat, timing
+
+def before_jax(argv: list[str]) -> None:
+    """An entry point's first call, before jax is imported: the hoisting switches where one
+    device will run, for this process only (jax reads them as it is imported, then they
+    are taken out again). Does nothing where jax is already imported."""
+    global START
+    import sys
 
     START = time.time()
+    if "jax" in sys.modules or visible_devices(argv) > 1:
+        return
+    added = {k: v for k, v in HOIST.items() if k not in os.environ}
+    os.environ.update(added)
+    import jax  # noqa: F401  (reads the switches now)
+
+    for k in added:
+        del os.environ[k]
+
+
+def setup() -> None:
+    """A run's set-up once jax is there: the compat mends and the compile clock; a second
+    call does nothing."""
+    global _DONE
+    if _DONE:
+        return
+    from brax_safe import _compat, timing
+
     _compat.patch()
     timing.CLOCK.listen()
-    devices = jax.local_device_count() if num_devices is None else num_devices
-    if devices <= 1:
-        for name, (env_var, value) in HOIST.items():
-            if env_var not in os.environ:  # the user's own choice wins
-                jax.config.update(name, value)
     _DONE = True
 
 

@@ -121,9 +121,9 @@ def test_the_online_shield_records_every_training_step_and_counts_its_falls(run1
 
 
 def test_the_timeline_says_where_the_time_went(run1):
-    """Training's parts (Brax's set-up, its epochs and evals by its own clocks, our
-    checkpoints and logging) add up to its wall time within 5%, and every stage lists its
-    compilations."""
+    """Training's parts (Brax's set-up, its epochs by its own clock, our evals, checkpoints
+    and logging) add up to its wall time within 5%, and every stage that compiled lists its
+    compilations (the final eval compiles nothing: it runs the periodic evals' program)."""
     run, _ = run1
     summary = json.loads((run / "summary.json").read_text())
     parts, wall = summary["timeline"]["train_parts"], summary["training"]["wall_seconds"]
@@ -131,7 +131,8 @@ def test_the_timeline_says_where_the_time_went(run1):
     assert measured == pytest.approx(wall, rel=0.05), parts
     assert min(parts.values()) >= 0 and parts["checkpoint_s"] > 0
     compile_ = summary["timeline"]["compile"]
-    assert {"setup", "shield", "train", "final_eval"} <= set(compile_["by_stage"])
+    assert {"setup", "shield", "train"} <= set(compile_["by_stage"])
+    assert compile_["by_stage"].get("final_eval", {}).get("programs", 0) == 0
     train = compile_["by_stage"]["train"]
     assert train["programs"] > 0 and 0 < train["compile_s"] < wall
     # The epoch's and the eval's programs are compiled inside Brax's epoch and eval time.

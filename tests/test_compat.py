@@ -40,10 +40,8 @@ out = {"env": dict(os.environ) == env0, "flags": flags() == flags0,
        "patched": hasattr(jax, "device_put_replicated") != had or
                   mlir.add_manual_axes is not manual0}
 from brax_safe import runtime
-runtime.setup(1)
-out["after_setup"] = [hasattr(jax, "device_put_replicated"),
-                      jax.config.jax_use_simplified_jaxpr_constants,
-                      jax.config.jax_embedded_constants_max_bytes == 0]
+runtime.setup()
+out["after_setup"] = hasattr(jax, "device_put_replicated")
 print(json.dumps(out))
 """
     env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
@@ -52,7 +50,25 @@ print(json.dumps(out))
     assert out.returncode == 0, out.stderr[-2000:]
     res = json.loads(out.stdout.strip().splitlines()[-1])
     assert res["env"] and res["flags"] and res["listeners"] and not res["patched"], res
-    assert res["after_setup"] == [True, True, True]
+    assert res["after_setup"]
+    # train.py's entry sets the hoisting switches before jax is imported, for its own
+    # process only: jax hoists a closed-over array into an argument, and nothing is left
+    # in the environment a child process would inherit.
+    code = r"""
+import json, os, sys
+from brax_safe import runtime
+runtime.before_jax([])
+import jax, jax.numpy as jnp, numpy as np
+c = np.array([1.5, 2.5], np.float32)
+text = jax.jit(lambda x: x * jnp.asarray(c)).lower(jnp.ones(2)).as_text()
+print(json.dumps({"hoisted": "jax.const = true" in text,
+                  "env": [k for k in runtime.HOIST if k in os.environ]}))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=ROOT, env=dict(env, JAX_PLATFORMS="cpu"))
+    assert out.returncode == 0, out.stderr[-2000:]
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res == {"hoisted": True, "env": []}, res
 
 
 def test_patch_is_in_place_and_replicates_per_device():

@@ -20,7 +20,7 @@ def test_python_m_brax_safe_is_train_py_and_names_itself():
     assert cli.prog_name("/usr/bin/brax-safe-train") == "brax-safe-train"
     assert cli.prog_name(os.path.join(ROOT, "train.py")) == "train.py"
     scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
-    assert scripts["brax-safe-train"] == "brax_safe.cli:main"
+    assert scripts["brax-safe-train"] == "brax_safe.__main__:main"
 
 
 def test_a_visible_gpu_with_cpu_only_jax_gets_one_line_and_the_run_goes_on(
