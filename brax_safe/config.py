@@ -396,6 +396,12 @@ class RunConfig:
         """The VAE shaping and the VAE safety filter both need the shield."""
         return self.shaping.shaping == "vae" or self.filter.safety_filter == "vae"
 
+    @property
+    def online_shield(self) -> bool:
+        """``--shield online`` with a use for the shield (plain PPO and the env's cost have
+        none, and save no online state)."""
+        return self.shield.shield == "online" and self.needs_shield
+
     def flat(self) -> dict:
         """Every field by its (flag) name."""
         return {f.name: getattr(getattr(self, s), f.name)

@@ -228,7 +228,7 @@ def run(cfg: RunConfig, env, *, resume: bool = False, command: str | None = None
 def _run(cfg: RunConfig, env, folder: runs.RunDir, resume: bool, command: str):
     restored = None
     if resume:
-        restored = appo.restore_newest(folder, online=cfg.shield.shield == "online")
+        restored = appo.restore_newest(folder, online=cfg.online_shield)
         if restored is not None and folder.supersede_history_after(restored.step):
             print(f"resume: the eval rows after step {restored.step:,} moved to "
                   "metrics.superseded.jsonl")
@@ -288,7 +288,7 @@ def eval_only(cfg: RunConfig, env, *, command: str | None = None) -> dict:
 
 
 def _eval_only(cfg: RunConfig, env, folder: runs.RunDir, command: str | None) -> dict:
-    restored = appo.restore_newest(folder, online=cfg.shield.shield == "online",
+    restored = appo.restore_newest(folder, online=cfg.online_shield,
                                    set_aside=False)
     if restored is None:
         raise runs.RunError(f"--eval_only: {folder.path} has no complete checkpoint yet")

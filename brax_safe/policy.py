@@ -38,8 +38,7 @@ def load_policy(run_dir: str, filter: bool = True, deterministic: bool = True):
     """
     cfg, env = pipeline.prepare(pipeline.read_run_config(run_dir))
     folder = runs.RunDir(run_dir)
-    online_run = cfg.shield.shield == "online" and cfg.needs_shield
-    restored = appo.restore_newest(folder, online=online_run, set_aside=False)
+    restored = appo.restore_newest(folder, online=cfg.online_shield, set_aside=False)
     if restored is None:
         raise runs.RunError(f"{folder.path} has no complete checkpoint yet")
     shield = sh.load_shield(folder.shield_dir, env.maze) if cfg.needs_shield else None
