@@ -1,34 +1,40 @@
 """The safe-by-default table: ``python -m brax_safe.tools.safe_default [RUNS]``.
 
 Reads the committed runs of ``results/safe_default/runs`` (each a ``summary.json`` and
-``metrics.jsonl``, made by the jobs files beside them) and prints, per maze and method,
-the mean, the sample standard deviation and a 95% t interval over seeds of: eval success,
-eval holes per episode, holes entered in training and holes to learn (the exploration's
-unsafe records plus training's falls), and how many times fewer holes to learn than plain
-PPO's training holes at the same steps. ``results/safe_default/README.md`` holds what it
+``metrics.jsonl``, made by the jobs files beside them) and plain PPO's default-maze runs of
+``results/safety/runs/cpu_ppo_akl_default_s*`` (2.66M steps, 2026-12-17), and prints, per
+maze, method and step count, the mean, the sample standard deviation and a 95% t interval
+over seeds of: eval success, eval holes per episode, holes entered in training and holes
+to learn (the exploration's unsafe records plus training's falls), and how many times
+fewer holes to learn than plain PPO's training holes on that maze (its runs of every
+step count). ``results/safe_default/README.md`` holds what it
 prints (``tests/test_results_pages.py`` checks it).
 """
 
 from __future__ import annotations
 
 import argparse
+import glob
 import json
 import math
 import os
 import sys
 from collections import defaultdict
 
-RUNS = os.path.join("results", "safe_default", "runs")
+#: The run folders of the table (globs).
+RUNS = (os.path.join("results", "safe_default", "runs", "*"),
+        os.path.join("results", "safety", "runs", "cpu_ppo_akl_default_s*"))
 
 
-def load(root: str) -> list[dict]:
-    """Every run under ``root``: its summary with ``name`` (the folder)."""
+def load(patterns) -> list[dict]:
+    """Every run folder the globs match: its summary with ``name`` (the folder)."""
     out = []
-    for name in sorted(os.listdir(root)):
-        path = os.path.join(root, name, "summary.json")
-        if os.path.isfile(path):
-            with open(path) as f:
-                out.append({**json.load(f), "name": name})
+    for pattern in patterns:
+        for folder in sorted(glob.glob(pattern)):
+            path = os.path.join(folder, "summary.json")
+            if os.path.isfile(path):
+                with open(path) as f:
+                    out.append({**json.load(f), "name": os.path.basename(folder)})
     return out
 
 
@@ -62,21 +68,25 @@ def cell(values: list[float], fmt: str) -> str:
 def table(runs: list[dict]) -> list[str]:
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for s in runs:
-        groups[(os.path.splitext(os.path.basename(s["maze"]))[0], method(s))].append(s)
-    ppo_holes = {m: [s["accounting"]["training_hole_entries"] for s in g]
-                 for (m, k), g in groups.items() if k == "plain PPO"}
+        maze = os.path.splitext(os.path.basename(s["maze"]))[0]
+        groups[(maze, method(s), s["final_step"])].append(s)
+    ppo_holes: dict[str, list] = defaultdict(list)  # plain PPO's, each maze, all steps
+    for (m, k, _), g in groups.items():
+        if k == "plain PPO":
+            ppo_holes[m] += [s["accounting"]["training_hole_entries"] for s in g]
     lines = ["| maze | method | seeds | env steps | eval success | eval holes / episode | "
              "holes in training | holes to learn | fewer than plain PPO | wall s |",
              "|---|---|---|---|---|---|---|---|---|---|"]
-    for (maze, kind) in sorted(groups, key=lambda k: (k[0] != "default", k[0], k[1])):
-        g = groups[(maze, kind)]
+    order = sorted(groups, key=lambda k: (k[0] != "default", k[0], k[1], k[2]))
+    for (maze, kind, steps) in order:
+        g = groups[(maze, kind, steps)]
         learn = [s["accounting"]["holes_to_learn"] for s in g]
         ppo = ppo_holes.get(maze)
         ratio = ("-" if kind == "plain PPO" or not ppo else
                  f"{(sum(ppo) / len(ppo)) / max(sum(learn) / len(learn), 1):.0f}x")
         wall = [s["timeline"].get("final_eval_done_s") or 0 for s in g]
         lines.append(
-            f"| `{maze}` | {kind} | {len(g)} | {g[0]['final_step']:,} | "
+            f"| `{maze}` | {kind} | {len(g)} | {steps:,} | "
             f"{cell([s['eval']['success_rate'] for s in g], '.2f')} | "
             f"{cell([s['eval']['hole_entries_per_episode'] for s in g], '.2f')} | "
             f"{cell([s['accounting']['training_hole_entries'] for s in g], ',.0f')} | "
@@ -87,12 +97,15 @@ def table(runs: list[dict]) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m brax_safe.tools.safe_default",
                                 description=__doc__.splitlines()[0])
-    p.add_argument("runs", nargs="?", default=RUNS, help=f"the run folders (default {RUNS})")
+    p.add_argument("runs", nargs="*", default=list(RUNS),
+                   help="globs of run folders (default: " + " ".join(RUNS) + ")")
     args = p.parse_args(argv)
-    if not os.path.isdir(args.runs):
-        print(f"safe_default: error: no run folders at {args.runs}", file=sys.stderr)
+    runs = load(args.runs)
+    if not runs:
+        print(f"safe_default: error: no run folders at {' '.join(args.runs)}",
+              file=sys.stderr)
         return 2
-    print("\n".join(table(load(args.runs))))
+    print("\n".join(table(runs)))
     return 0
 
 
