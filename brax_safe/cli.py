@@ -54,7 +54,7 @@ def prog_name(argv0: str | None = None) -> str:
     if base == "__main__.py":  # python -m: ours, or another module's that calls main()
         return ("python -m brax_safe"
                 if os.path.basename(os.path.dirname(path)) == "brax_safe" else "train.py")
-    return base or "train.py"
+    return base if base and not base.startswith("-") else "train.py"  # python -c: ours
 
 
 #: /proc's list of NVIDIA GPUs (the driver's), where there is one.

@@ -22,7 +22,9 @@ def tiny_env():
 
 @pytest.fixture(scope="module")
 def data(tiny_env):
-    return ex.explore(tiny_env, num_samples=60_000, num_envs=500, seed=0, horizon=20)
+    # The paper's placement (walks start anywhere, holes included): many unsafe records.
+    return ex.explore(tiny_env, num_samples=60_000, num_envs=500, seed=0, horizon=20,
+                      start="anywhere")
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +51,8 @@ def test_exploration_covers_the_free_space_with_true_labels(tiny_env, data):
 
 
 def test_exploration_is_seeded_and_saved_with_its_maze(tiny_env, data, tmp_path):
-    again = ex.explore(tiny_env, num_samples=60_000, num_envs=500, seed=0, horizon=20)
+    again = ex.explore(tiny_env, num_samples=60_000, num_envs=500, seed=0, horizon=20,
+                       start="anywhere")
     np.testing.assert_array_equal(again.xy, data.xy)
     path = str(tmp_path / "d.npz")
     data.save(path)

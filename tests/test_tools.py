@@ -14,16 +14,22 @@ def test_the_jobs_runner_runs_every_line_a_few_at_a_time_and_archives_the_result
         lines.append(f"mkdir -p runs/batch/r{i} && echo '{{\"i\": {i}}}' > runs/batch/r{i}/"
                      f"summary.json && echo junk > runs/batch/r{i}/big.bin")
     lines.append("exit 3")
+    lines.append("sleep 0.2 && sleep 31.25 && touch late")  # past --limit: stopped whole
     (tmp_path / "jobs.txt").write_text("\n".join(lines) + "\n")
     assert jobs.read_jobs("jobs.txt") == lines[2:]
     out = tmp_path / "out"
-    assert jobs.main(["jobs.txt", "--parallel", "2", "--out", str(out)]) == 1  # one failed
+    assert jobs.main(["jobs.txt", "--parallel", "2", "--limit", "3", "--out", str(out)]) == 1
     with tarfile.open(out / "batch.tar.gz") as tar:
         names = set(tar.getnames())
     assert {f"runs/batch/r{i}/summary.json" for i in range(4)} <= names
     assert not any(n.endswith("big.bin") for n in names)  # only the small files come back
     status = (tmp_path / "runs/batch/_logs/status.txt").read_text().splitlines()
-    assert len(status) == 5 and sum("rc=3" in s for s in status) == 1
+    assert len(status) == 6 and sum("rc=3" in s for s in status) == 1
+    assert sum("rc=124" in s for s in status) == 1
+    import subprocess
+
+    # The shell's child went with it (a shell alone stopped would leave it running).
+    assert subprocess.run(["pgrep", "-f", "sleep 31.25"], capture_output=True).returncode == 1
     assert os.path.isfile(tmp_path / "runs/batch/_logs/job5.log")
 
 

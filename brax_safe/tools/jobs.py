@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import subprocess
 import sys
 import tarfile
@@ -66,10 +67,15 @@ def run_jobs(jobs: list[str], parallel: int, limit: float, out: str, append: str
         full = f"{cmd} {append}".strip()
         t0 = time.time()
         with open(os.path.join(logs, f"job{i}.log"), "w") as log:
+            # Its own process group, so that a command past its limit is stopped whole
+            # (the shell and the train.py it started).
+            proc = subprocess.Popen(full, shell=True, stdout=log, stderr=subprocess.STDOUT,
+                                    env=env, start_new_session=True)
             try:
-                status = subprocess.run(full, shell=True, stdout=log, stderr=subprocess.STDOUT,
-                                        env=env, timeout=limit).returncode
+                status = proc.wait(timeout=limit)
             except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
                 status = 124
         seconds = time.time() - t0
         with lock:
