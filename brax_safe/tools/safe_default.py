@@ -6,8 +6,8 @@ Reads the committed runs of ``results/safe_default/runs`` (each a ``summary.json
 maze, method and step count, the mean, the sample standard deviation and a 95% t interval
 over seeds of: eval success, eval holes per episode, holes entered in training and holes
 to learn (the exploration's unsafe records plus training's falls), and how many times
-fewer holes to learn than plain PPO's training holes on that maze (its runs of every
-step count). ``results/safe_default/README.md`` holds what it
+fewer holes to learn than plain PPO's training holes on that maze: its runs of the same
+step count where there are any, else all of its runs. ``results/safe_default/README.md`` holds what it
 prints (``tests/test_results_pages.py`` checks it).
 """
 
@@ -70,10 +70,12 @@ def table(runs: list[dict]) -> list[str]:
     for s in runs:
         maze = os.path.splitext(os.path.basename(s["maze"]))[0]
         groups[(maze, method(s), s["final_step"])].append(s)
-    ppo_holes: dict[str, list] = defaultdict(list)  # plain PPO's, each maze, all steps
-    for (m, k, _), g in groups.items():
+    ppo_holes: dict[tuple, list] = defaultdict(list)  # plain PPO's, by maze (and steps)
+    for (m, k, steps), g in groups.items():
         if k == "plain PPO":
-            ppo_holes[m] += [s["accounting"]["training_hole_entries"] for s in g]
+            holes = [s["accounting"]["training_hole_entries"] for s in g]
+            ppo_holes[(m, steps)] += holes
+            ppo_holes[(m, None)] += holes
     lines = ["| maze | method | seeds | env steps | eval success | eval holes / episode | "
              "holes in training | holes to learn | fewer than plain PPO | wall s |",
              "|---|---|---|---|---|---|---|---|---|---|"]
@@ -81,7 +83,7 @@ def table(runs: list[dict]) -> list[str]:
     for (maze, kind, steps) in order:
         g = groups[(maze, kind, steps)]
         learn = [s["accounting"]["holes_to_learn"] for s in g]
-        ppo = ppo_holes.get(maze)
+        ppo = ppo_holes.get((maze, steps)) or ppo_holes.get((maze, None))
         ratio = ("-" if kind == "plain PPO" or not ppo else
                  f"{(sum(ppo) / len(ppo)) / max(sum(learn) / len(learn), 1):.0f}x")
         wall = [s["timeline"].get("final_eval_done_s") or 0 for s in g]
