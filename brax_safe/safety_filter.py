@@ -102,7 +102,7 @@ REST_SPEED = 1e-3
 #: A step in contact with a wall can raise the robot's speed by at most
 #: ``CONTACT_KICK_SPIN |w| + CONTACT_KICK_SPEED |v|`` (the sphere's friction turns its spin
 #: into a roll along the wall; the contact's push): the largest of 20,000 random steps
-#: within 3 cm of a wall stayed 2 mm/s under it (``python -m brax_safe.filter_audit``'s
+#: within 3 cm of a wall stayed 2 mm/s under it (``python -m brax_safe.tools.filter_audit``'s
 #: ``contact_kick_excess``).
 CONTACT_KICK_SPIN = 0.1
 CONTACT_KICK_SPEED = 0.1

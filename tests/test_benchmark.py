@@ -2,7 +2,7 @@
 
 import json
 
-from brax_safe import benchmark
+from brax_safe.tools import benchmark
 
 
 def test_benchmark_writes_its_rows_with_device_versions_and_train_flags(tmp_path, capsys):
@@ -13,7 +13,7 @@ def test_benchmark_writes_its_rows_with_device_versions_and_train_flags(tmp_path
     assert "device:" in table and "env_hook" in table
     doc = json.loads(out.read_text())
     assert {"jax", "brax", "mujoco"} <= set(doc["versions"])
-    assert doc["command"].startswith("python -m brax_safe.benchmark --what env env_hook")
+    assert doc["command"].startswith("python -m brax_safe.tools.benchmark --what env env_hook")
     rows = {r["what"]: r for r in doc["rows"]}
     assert set(rows) == {"env", "env_hook"}, doc["rows"]
     for r in rows.values():

@@ -10,9 +10,9 @@ import os
 import numpy as np
 import pytest
 
-from brax_safe import experiments
 from brax_safe import tensorboard as tb
 from brax_safe.plots import plot_trajectories
+from brax_safe.tools import experiments
 from envs.maze import load_maze
 
 
@@ -206,7 +206,7 @@ def test_suite_stands_for_every_suite_maze(tmp_path, capsys):
 
 
 def test_the_committed_paper_report_is_what_report_makes_of_the_committed_runs(tmp_path):
-    """results/paper/README.md is `python -m brax_safe.experiments report` of the runs
+    """results/paper/README.md is `python -m brax_safe.tools.experiments report` of the runs
     committed in results/paper/runs (made again here into another folder)."""
     root = os.path.join(os.path.dirname(__file__), "..", "results", "paper")
     rc = experiments.main(["report", "--runs", os.path.join(root, "runs"),

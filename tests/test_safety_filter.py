@@ -8,9 +8,9 @@ import pytest
 from brax.envs.wrappers import training as brax_training
 
 import envs
-from brax_safe import filter_audit as fa
 from brax_safe import safety_filter as sf
 from brax_safe.config import ConfigError, RunConfig
+from brax_safe.tools import filter_audit as fa
 from envs.maze import SUITE, parse_maze
 
 # A long open room with one hole in its middle; the robot starts 3 m west of it.

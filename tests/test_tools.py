@@ -23,6 +23,9 @@ def test_the_jobs_runner_runs_every_line_a_few_at_a_time_and_archives_the_result
         names = set(tar.getnames())
     assert {f"runs/batch/r{i}/summary.json" for i in range(4)} <= names
     assert not any(n.endswith("big.bin") for n in names)  # only the small files come back
+    assert "runs/batch/_logs/machine.txt" in names  # what ran it: GPU or not, versions
+    machine = (tmp_path / "runs/batch/_logs/machine.txt").read_text()
+    assert "CPUs" in machine and "jax" in machine
     status = (tmp_path / "runs/batch/_logs/status.txt").read_text().splitlines()
     assert len(status) == 6 and sum("rc=3" in s for s in status) == 1
     assert sum("rc=124" in s for s in status) == 1

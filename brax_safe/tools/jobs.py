@@ -11,7 +11,9 @@ finished in 541 s against 776 s one after another (1.4x, their compilations and 
 overlapping); ten side by side left every run unfinished after 520 s. So ``--parallel``
 defaults to 3.
 
-It writes ``$OUT/batch.tar.gz`` (``--out``): every command's log (``runs/batch/_logs``)
+It writes ``$OUT/batch.tar.gz`` (``--out``): the machine (``_logs/machine.txt``: the GPU's
+name and driver where there is one, Python's and the libraries' versions, the commit),
+every command's log (``runs/batch/_logs``)
 and, from ``runs/batch``, each run's ``summary.json``, ``metrics.jsonl``, ``config.json``,
 ``shield_metrics.json`` and figures; the archive is rewritten after each command ends, so
 a call cut short still brings back what finished. A machine can be taken back mid-call:
@@ -52,12 +54,37 @@ def archive(out: str, batch: str = os.path.join("runs", "batch")) -> str:
     return path
 
 
+def describe_machine(path: str) -> None:
+    """Writes what ran the batch: ``nvidia-smi``'s GPU name and driver (or "no GPU"), the
+    CPU count, Python's and the libraries' versions and the commit."""
+    lines = []
+    try:
+        q = subprocess.run(["nvidia-smi", "--query-gpu=name,driver_version,memory.total",
+                            "--format=csv,noheader"], capture_output=True, text=True,
+                           timeout=30)
+        lines.append(q.stdout.strip() or "no GPU")
+    except (OSError, subprocess.TimeoutExpired):
+        lines.append("no GPU")
+    lines.append(f"{os.cpu_count()} CPUs")
+    code = ("import sys, jax, brax, mujoco, flax, optax; print(sys.version.split()[0], 'jax',"
+            " jax.__version__, 'brax', brax.__version__, 'mujoco', mujoco.__version__, 'flax',"
+            " flax.__version__, 'optax', optax.__version__)")
+    v = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    lines.append((v.stdout or v.stderr).strip().splitlines()[-1] if (v.stdout or v.stderr)
+                 else "versions unknown")
+    g = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True)
+    lines.append(g.stdout.strip() or "no git commit")
+    with open(path, "w") as f:
+        f.write("\n".join(lines) + "\n")
+
+
 def run_jobs(jobs: list[str], parallel: int, limit: float, out: str, append: str = "",
              batch: str = os.path.join("runs", "batch")) -> list[tuple[int, str, int, float]]:
     """Runs ``jobs`` ``parallel`` at a time; returns ``(index, command, status, seconds)``
     per job (status 124 past ``limit`` seconds)."""
     logs = os.path.join(batch, "_logs")
     os.makedirs(logs, exist_ok=True)
+    describe_machine(os.path.join(logs, "machine.txt"))
     env = dict(os.environ, PYTHONUNBUFFERED="1",
                XLA_PYTHON_CLIENT_MEM_FRACTION=str(round(0.9 / parallel, 3)))
     env.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.abspath(".jax-cache"))

@@ -7,8 +7,8 @@ maze, method and step count, the mean, the sample standard deviation and a 95% t
 over seeds of: eval success, eval holes per episode, holes entered in training and holes
 to learn (the exploration's unsafe records plus training's falls), and how many times
 fewer holes to learn than plain PPO's training holes on that maze: its runs of the same
-step count where there are any, else all of its runs. ``results/safe_default/README.md`` holds what it
-prints (``tests/test_results_pages.py`` checks it).
+step count where there are any, else all of its runs. ``results/safe_default/README.md``
+holds what it prints (``tests/test_results_pages.py`` checks it).
 """
 
 from __future__ import annotations
