@@ -456,7 +456,7 @@ def train(
         def lagrange_layer(inner):
             return lagrangian.LagrangeWrapper(
                 inner, pid, start, iteration_steps=cfg.steps_per_iteration // cfg.num_envs,
-                epoch_steps=epoch // cfg.num_envs)
+                epoch_steps=epoch // cfg.num_envs, axis_name=_compat.PMAP_AXIS)
 
     with episode_sums.summing_training_episodes():
         make_policy, params, _ = ppo_train.train(

@@ -157,7 +157,8 @@ def start_points(maze: Maze, key: jax.Array, n: int, start: str) -> jax.Array:
     raise ValueError(f"start must be one of {STARTS}, not {start!r}")
 
 
-def make_explorer(env, num_envs: int, horizon: int, start: str = "anywhere"):
+def make_explorer(env, num_envs: int, horizon: int,
+                  start: str = DEFAULTS.explore.explore_start):
     """A jitted function ``key -> (xy [horizon, num_envs, 2], u [horizon, num_envs])``.
 
     One call runs one segment: fresh starts (``start``), then ``horizon``

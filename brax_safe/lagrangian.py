@@ -32,8 +32,11 @@ from it. The periodic evals' env starts from the run's starting state each
 time (Brax resets it): they report success and holes, which alpha does not
 change, and their shaped return uses the starting alpha.
 
-One device only: with several, each device's envs would keep their own
-multiplier.
+**Several devices.** Under Brax's pmap each device steps its own envs. The finished
+episodes' cost and count are summed over the devices (``psum`` over ``axis_name``) at
+every step, so every device updates the one multiplier from every device's episodes and
+all keep the same PID state; only device 0's env 0 reports it into the batch, so that the
+epoch's sum is still its value.
 """
 
 from __future__ import annotations
@@ -44,19 +47,22 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import State, Wrapper
 
+from brax_safe.config import DEFAULTS
+
 #: The PID state, in this order in the checkpoint and the batch.
 STATE = ("alpha", "integral", "cost_ema", "error", "updates")
 
 
 @dataclasses.dataclass(frozen=True)
 class PIDLagrangian:
-    """The multiplier's update rule (the module docstring's equations)."""
+    """The multiplier's update rule (the module docstring's equations); the gains'
+    defaults are ``brax_safe.config``'s (``--lagrangian_*``)."""
 
     cost_limit: float
-    kp: float = 0.1
-    ki: float = 0.01
-    kd: float = 0.01
-    ema: float = 0.9
+    kp: float = DEFAULTS.shaping.lagrangian_kp
+    ki: float = DEFAULTS.shaping.lagrangian_ki
+    kd: float = DEFAULTS.shaping.lagrangian_kd
+    ema: float = DEFAULTS.shaping.lagrangian_ema
 
     def init(self, alpha: float) -> dict[str, float]:
         """The state of a new run: alpha and the integral at ``alpha``."""
@@ -85,13 +91,16 @@ class LagrangeWrapper(Wrapper):
         checkpoint's).
       iteration_steps: env steps per env between updates (one PPO iteration).
       epoch_steps: env steps per env in one epoch (between two checkpoints).
+      axis_name: the devices' pmap axis (Brax's), over which the episodes' cost is
+        summed; None on one device.
     """
 
     def __init__(self, env, pid: PIDLagrangian, start: dict, iteration_steps: int,
-                 epoch_steps: int):
+                 epoch_steps: int, axis_name: str | None = None):
         super().__init__(env)
         self.pid, self.start = pid, {k: float(start[k]) for k in STATE}
         self.iteration_steps, self.epoch_steps = int(iteration_steps), int(epoch_steps)
+        self.axis_name = axis_name
 
     def reset(self, rng: jax.Array) -> State:
         n = rng.shape[0]
@@ -112,8 +121,13 @@ class LagrangeWrapper(Wrapper):
         ns = self.env.step(state, action)
         done = ns.done
         cost = ns.info["episode_metrics"]["hole_entries"]
-        cost_sum = lag["cost_sum"] + jnp.sum(cost * done)
-        episodes = lag["episodes"] + jnp.sum(done)
+        new_cost, new_episodes, reporter = jnp.sum(cost * done), jnp.sum(done), 1.0
+        if self.axis_name is not None and jax.lax.axis_size(self.axis_name) > 1:
+            new_cost = jax.lax.psum(new_cost, self.axis_name)
+            new_episodes = jax.lax.psum(new_episodes, self.axis_name)
+            reporter = (jax.lax.axis_index(self.axis_name) == 0).astype(jnp.float32)
+        cost_sum = lag["cost_sum"] + new_cost
+        episodes = lag["episodes"] + new_episodes
         t = lag["t"] + 1
         boundary = (t % self.iteration_steps) == 0
         s = {k: lag[k] for k in STATE}
@@ -124,7 +138,7 @@ class LagrangeWrapper(Wrapper):
                    episodes=jnp.where(boundary, 0.0, episodes))
         ns.info["lagrange"] = lag
         ns.info["shaping_alpha"] = lag["alpha"]
-        last = lag["env0"] * ((t % self.epoch_steps) == 0)
+        last = lag["env0"] * reporter * ((t % self.epoch_steps) == 0)
         em = dict(ns.info["episode_metrics"])
         for k in STATE:
             em[f"step_lagrange_{k}"] = last * s[k]

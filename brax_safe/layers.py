@@ -1,6 +1,7 @@
 """The safety layers of a run, built in one place from its config.
 
-``build(cfg, env, shield, online) -> Layers`` is what every caller uses (``pipeline.run``,
+``build_env(cfg)`` makes the env itself; ``build(cfg, env, shield, online) -> Layers`` is
+what every caller uses (``pipeline.run``,
 ``pipeline.eval_only``, the benchmark): the cost hook of Eq. (13), the safety filter, the
 online shield, the env they act on and the evaluator that runs episodes through them.
 Nothing patches the record afterwards: each layer is made with what it needs.
@@ -10,11 +11,14 @@ from __future__ import annotations
 
 import dataclasses
 
+import brax.envs
 import numpy as np
 
-from brax_safe import evaluate, safety_filter, shaping
-from brax_safe.config import RunConfig
+import envs
+from brax_safe import appo, evaluate, safety_filter, shaping
+from brax_safe.config import ConfigError, RunConfig
 from brax_safe.wrappers import make_wrap_env_fn
+from envs.maze import MazeError
 
 #: m/s: the speed at which the reward's route around the filter's unsafe set can be driven
 #: (half the trained robot's cruising speed, ``Maze.default_episode_length``'s 0.5 m/s).
@@ -50,6 +54,35 @@ class Layers:
         return evaluate.Evaluator(self.env, make_policy, self.hook, self.alpha, num_episodes,
                                   act_filter=self.filter.filter if self.filter else None,
                                   deterministic=deterministic, online=self.online)
+
+    def evaluator_for(self, cfg: RunConfig, num_episodes: int) -> evaluate.Evaluator:
+        """:meth:`evaluator` with ``cfg``'s policy network and eval policy."""
+        make_policy = appo.make_inference(cfg.ppo, self.env.observation_size,
+                                          self.env.action_size)
+        return self.evaluator(make_policy, num_episodes, cfg.ppo.deterministic_eval)
+
+
+def build_env(cfg: RunConfig):
+    """The env of ``cfg`` through Brax's registry, so every registered variant trains.
+
+    Raises:
+      ConfigError: an unknown env name or settings the env refuses.
+      MazeError: a bad maze.
+    """
+    name = cfg.env.env
+    if name not in envs.ENV_NAMES:
+        raise ConfigError(f"--env: unknown env {name!r}; use one of {', '.join(envs.ENV_NAMES)}")
+    kw = {"hole_radius": cfg.env.hole_radius, "reward": cfg.env.reward, "timestep":
+          cfg.env.timestep, "turn_servo": cfg.env.turn_servo,
+          "episode_length": cfg.ppo.episode_length}
+    if cfg.env.maze is not None:
+        kw["maze"] = cfg.env.maze
+    try:
+        return brax.envs.get_environment(name, **kw)
+    except MazeError:
+        raise
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
 
 
 def build(cfg: RunConfig, env, shield=None, online=None) -> Layers:

@@ -59,12 +59,13 @@ from brax.envs.base import State, Wrapper
 from brax_safe import explore, runs
 from brax_safe import shield as sh
 from brax_safe import tensorboard as tb
+from envs import geodesic
 from envs.geodesic import ROBOT_RADIUS, node_grid
 
 #: The state entry in ``State.info``.
 KEY = "online_shield"
-#: The unsafe set's threshold on the belief and the field's grid (the safety filter's).
-RESOLUTION = 0.05
+#: The field's grid: the project's one (the safety filter's, ``envs.geodesic.RESOLUTION``).
+RESOLUTION = geodesic.RESOLUTION
 #: The clearance where U is empty, m (as ``safety_filter.ClearanceField``).
 FAR = 1e3
 
@@ -376,6 +377,19 @@ class OnlineShield:
         return jax.jit(self.belief)
 
     # -- checkpoints ---------------------------------------------------------------------------
+
+    def checkpoint_hooks(self, run: runs.RunDir, eval_row):
+        """``(log, also_save)`` of ``appo.CheckpointGuard``: each eval row gains the
+        shield's :meth:`row`, and each checkpoint its state (``run.online_state(step)``)."""
+        os.makedirs(run.online_dir, exist_ok=True)
+
+        def log(step, row):
+            eval_row(step, {**row, **self.row(self.store.state)})
+
+        def also_save(step):
+            self.save(run.online_state(step), self.store.state)
+
+        return log, also_save
 
     def save(self, path: str, s: dict) -> None:
         """Writes the state to ``path`` (.npz) through a temporary file."""

@@ -9,14 +9,11 @@
     evaluate     policy -> success, holes
     summarize    the run's results as summary.json's content
 
-Each stage returns data; ``brax_safe.report.Reporter`` shows and writes it.
-:func:`run` runs them into a run folder (``brax_safe.runs.RunDir``); each
-stage is skipped when its output is already there, which is what makes a
-resume work after a kill. :func:`eval_only` evaluates a saved run.
-
-Bad input raises ``ConfigError`` (or the maze's, shield's or run folder's error) before
-anything is written: the CLI prints one line, exit 2. A non-finite loss, parameter or eval
-metric raises :class:`NonFiniteError` (exit 3); the last good checkpoint stays the resume point.
+Each stage returns data; ``brax_safe.report.Reporter`` shows and writes it. :func:`run`
+runs them into a run folder (``brax_safe.runs.RunDir``), skipping a stage whose output is
+there (a resume); :func:`eval_only` evaluates a saved run. Bad input raises ``ConfigError``
+(or the maze's, shield's or run folder's error) before anything is written (the CLI: one
+line, exit 2); a non-finite loss, parameter or eval metric :class:`NonFiniteError` (exit 3).
 """
 
 from __future__ import annotations
@@ -24,43 +21,18 @@ from __future__ import annotations
 import os
 import time
 
-import brax.envs
 import jax
 
-import envs
 from brax_safe import appo, explore, lagrangian, layers, runs, runtime
 from brax_safe import shield as sh
 from brax_safe.appo import NonFiniteError
 from brax_safe.config import EVAL_MAY_CHANGE, ConfigError, RunConfig, resolve
+from brax_safe.layers import build_env
 from brax_safe.online_shield import make_online
 from brax_safe.report import Reporter, build_summary, since_start
 from brax_safe.timing import CLOCK
-from envs.maze import MazeError
 
-__all__ = ["NonFiniteError", "build_env", "prepare", "run", "eval_only", "read_run_config"]
-
-
-def build_env(cfg: RunConfig):
-    """The env of ``cfg`` through Brax's registry, so every registered variant trains.
-
-    Raises:
-      ConfigError: an unknown env name or settings the env refuses.
-      MazeError: a bad maze.
-    """
-    name = cfg.env.env
-    if name not in envs.ENV_NAMES:
-        raise ConfigError(f"--env: unknown env {name!r}; use one of {', '.join(envs.ENV_NAMES)}")
-    kw = {"hole_radius": cfg.env.hole_radius, "reward": cfg.env.reward, "timestep":
-          cfg.env.timestep, "turn_servo": cfg.env.turn_servo,
-          "episode_length": cfg.ppo.episode_length}
-    if cfg.env.maze is not None:
-        kw["maze"] = cfg.env.maze
-    try:
-        return brax.envs.get_environment(name, **kw)
-    except MazeError:
-        raise
-    except ValueError as e:
-        raise ConfigError(str(e)) from None
+__all__ = ["NonFiniteError", "prepare", "run", "eval_only", "read_run_config"]
 
 
 def prepare(cfg: RunConfig, platform: str | None = None):
@@ -79,9 +51,6 @@ def prepare(cfg: RunConfig, platform: str | None = None):
     if cfg.shield.shield == "online" and jax.process_count() > 1:
         raise ConfigError("--shield online runs on one host (its records are gathered over "
                           "the devices of one host only)")
-    if cfg.shaping.cost_limit is not None and local * jax.process_count() > 1:
-        raise ConfigError("--cost_limit runs on one device (each device would keep its own "
-                          "multiplier): add --num_devices 1")
     return cfg, env
 
 
@@ -159,16 +128,8 @@ def train_stage(lay: layers.Layers, cfg: RunConfig, run: runs.RunDir, rep: Repor
         rep.already_complete(start)
         return restore, start, totals, None
     rep.training(cfg, start)
-    log, also_save = rep.eval_row, None
-    if online is not None:
-        os.makedirs(run.online_dir, exist_ok=True)
-
-        def log(step, row):
-            rep.eval_row(step, {**row, **online.row(online.store.state)})
-
-        def also_save(step):
-            online.save(run.online_state(step), online.store.state)
-
+    log, also_save = (rep.eval_row, None) if online is None else online.checkpoint_hooks(
+        run, rep.eval_row)
     guard = appo.CheckpointGuard(run, p, env.observation_size, env.action_size, log=log,
                                  also_save=also_save)
     if marks is not None and start == 0:  # the clock of a resumed run's history is not ours
@@ -197,32 +158,19 @@ def evaluate_stage(evaluator, params, cfg: RunConfig, rep: Reporter, maze, step:
     return res
 
 
-def make_evaluator(lay: layers.Layers, cfg: RunConfig, episodes: int):
-    make_policy = appo.make_inference(cfg.ppo, lay.env.observation_size, lay.env.action_size)
-    return lay.evaluator(make_policy, episodes, cfg.ppo.deterministic_eval)
-
-
 # -- the whole run -------------------------------------------------------------------------
 
 
 def run(cfg: RunConfig, env, *, resume: bool = False, command: str | None = None) -> dict | None:
-    """Runs ``cfg`` (resolved by :func:`prepare`) into its run folder.
-
-    A new run writes ``config.json`` before any stage; a resumed one continues where its
-    folder stands.
-
-    Returns:
-      ``summary.json``'s content (None for ``--stage shield``).
-    """
+    """Runs ``cfg`` (resolved by :func:`prepare`) into its run folder: a new run writes
+    ``config.json`` before any stage, a resumed one goes on where its folder stands.
+    Returns ``summary.json``'s content (None for ``--stage shield``)."""
     command = command or runs.command_line()
     if cfg.needs_shield and cfg.shield.shield_path and not resume:
         sh.load_shield(cfg.shield.shield_path, maze=env.maze)  # refuse a bad one now
     folder = runs.RunDir(cfg.run.run_dir) if resume else runs.new_run_dir(cfg)
-    folder.lock()  # one writer per run folder, before anything is written
-    try:
+    with folder.locked():  # one writer per run folder, before anything is written
         return _run(cfg, env, folder, resume, command)
-    finally:
-        folder.unlock()
 
 
 def _run(cfg: RunConfig, env, folder: runs.RunDir, resume: bool, command: str):
@@ -248,9 +196,9 @@ def _run(cfg: RunConfig, env, folder: runs.RunDir, resume: bool, command: str):
         lay = layers.build(cfg, env, shield, online)
         marks["shield"] = since_start()
         CLOCK.stage = "train"
-        final_eval = make_evaluator(lay, cfg, cfg.eval.eval_episodes)
+        final_eval = lay.evaluator_for(cfg, cfg.eval.eval_episodes)
         periodic = (final_eval if cfg.ppo.num_eval_envs == cfg.eval.eval_episodes
-                    else make_evaluator(lay, cfg, cfg.ppo.num_eval_envs))
+                    else lay.evaluator_for(cfg, cfg.ppo.num_eval_envs))
         params, step, totals, result = train_stage(lay, cfg, folder, rep, periodic, restored,
                                                    marks)
         marks["train"] = since_start()
@@ -280,33 +228,28 @@ def eval_only(cfg: RunConfig, env, *, command: str | None = None) -> dict:
     ``EVAL_MAY_CHANGE`` names; writes a new ``eval-<step>[.<n>].json`` (never over an
     earlier one) and its trajectories figure."""
     folder = runs.RunDir(cfg.run.run_dir)
-    folder.lock()
-    try:
+    with folder.locked():
         return _eval_only(cfg, env, folder, command)
-    finally:
-        folder.unlock()
 
 
 def _eval_only(cfg: RunConfig, env, folder: runs.RunDir, command: str | None) -> dict:
-    restored = appo.restore_newest(folder, online=cfg.online_shield,
-                                   set_aside=False)
+    restored = appo.restore_newest(folder, online=cfg.online_shield, set_aside=False)
     if restored is None:
         raise runs.RunError(f"--eval_only: {folder.path} has no complete checkpoint yet")
-    step, path_ck = restored.step, restored.path
+    step = restored.step
     shield = sh.load_shield(folder.shield_dir, env.maze) if cfg.needs_shield else None
     online = make_online(env, cfg, folder, shield, restored) if shield is not None else None
     lay = layers.build(cfg, env, shield, online)  # online: the state at that checkpoint
-    params = restored.params
     path = folder.eval_only(step)  # a new file: an earlier evaluation stays
     name = os.path.splitext(os.path.basename(path))[0]
     rep = Reporter(folder, events_dir=os.path.join(folder.path, "eval_only"))
     try:
-        ev = evaluate_stage(make_evaluator(lay, cfg, cfg.eval.eval_episodes), params, cfg,
-                            rep, env.maze, step, online, tag=f"_{name}")
+        ev = evaluate_stage(lay.evaluator_for(cfg, cfg.eval.eval_episodes), restored.params,
+                            cfg, rep, env.maze, step, online, tag=f"_{name}")
     finally:
         rep.close()
-    settings = {k: cfg.get(k) for k in EVAL_MAY_CHANGE}
-    out = {"checkpoint": path_ck, "step": step, "command": command or runs.command_line(),
-           "settings": settings, **ev}
+    out = {"checkpoint": restored.path, "step": step,
+           "command": command or runs.command_line(),
+           "settings": {k: cfg.get(k) for k in EVAL_MAY_CHANGE}, **ev}
     rep.eval_only_done(path, out, ev)
     return out

@@ -20,23 +20,26 @@ from brax_safe import appo, layers, pipeline, runs
 from brax_safe import shield as sh
 
 
-def load_policy(run_dir: str, filter: bool = True, deterministic: bool = True):
+def load_policy(run_dir: str, filter: bool = True, deterministic: bool | None = None):
     """``(policy, env)`` of the run's newest checkpoint that reads back.
 
     Args:
       run_dir: a run folder (``runs/<run>``).
       filter: act through the run's safety filter (when it has one).
-      deterministic: the policy's mode; False samples it (as training and the evals do).
+      deterministic: True acts with the policy's mode, False samples it; by default, as the
+        run's evals did (its ``--deterministic_eval``: sampled unless it was set).
 
     Returns:
       ``policy(state, key=None) -> action``, jitted, for one env state or a batch of them
-      (``jax.vmap(env.reset)``); ``key`` is needed when ``deterministic`` is False. And the
-      env the run trained on (its maze and settings).
+      (``jax.vmap(env.reset)``); a sampled policy needs a fresh ``key`` at every call. And
+      the env the run trained on (its maze and settings).
 
     Raises:
       runs.RunError: no run there, or none of its checkpoints reads back.
     """
     cfg, env = pipeline.prepare(pipeline.read_run_config(run_dir))
+    if deterministic is None:
+        deterministic = cfg.ppo.deterministic_eval
     folder = runs.RunDir(run_dir)
     restored = appo.restore_newest(folder, online=cfg.online_shield, set_aside=False)
     if restored is None:
@@ -52,8 +55,7 @@ def load_policy(run_dir: str, filter: bool = True, deterministic: bool = True):
                if safety is not None and safety.online is not None else None)
 
     @jax.jit
-    def policy(state, key=None):
-        key = jax.random.PRNGKey(0) if key is None else key
+    def act_filtered(state, key):
         action, _ = act(state.obs, key)
         if safety is None:
             return action
@@ -62,5 +64,12 @@ def load_policy(run_dir: str, filter: bool = True, deterministic: bool = True):
             return safety.filter_one(qpos, qvel, action, corners)[0]
         return jax.vmap(lambda q, v, a: safety.filter_one(q, v, a, corners)[0])(
             qpos, qvel, action)
+
+    def policy(state, key=None):
+        if key is None and not deterministic:
+            raise ValueError("load_policy: this policy samples its actions (the run's "
+                             "evals did): pass a fresh key at every call, or load it with "
+                             "deterministic=True")
+        return act_filtered(state, jax.random.PRNGKey(0) if key is None else key)
 
     return policy, lay.env

@@ -32,6 +32,7 @@ What a user can rely on, as SQLite and Orbax offer it for their files:
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import fcntl
 import json
@@ -181,6 +182,15 @@ class RunDir:
         os.ftruncate(fd, 0)
         os.write(fd, f"{os.getpid()}\n".encode())
         _LOCKS[self.path] = fd
+
+    @contextlib.contextmanager
+    def locked(self):
+        """:meth:`lock` for a ``with`` block, then :meth:`unlock`."""
+        self.lock()
+        try:
+            yield self
+        finally:
+            self.unlock()
 
     def unlock(self) -> None:
         """Ends :meth:`lock` (the run is over)."""

@@ -83,14 +83,15 @@ import numpy as np
 from brax.envs.base import State, Wrapper
 
 from brax_safe.config import DEFAULTS, ConfigError, FilterConfig
+from envs import geodesic
 from envs.geodesic import ROBOT_RADIUS, DistanceField, node_grid
 from envs.point_maze import CONTROL_DT, TurnServo
 
 if TYPE_CHECKING:
     from brax_safe.online_shield import OnlineShield
 
-#: The belief map's and the clearance field's grid spacing, metres.
-RESOLUTION = 0.05
+#: The belief map's and the clearance field's grid spacing, metres: the project's one grid.
+RESOLUTION = geodesic.RESOLUTION
 #: The backup thrusts once the heading is this close to the velocity's line, rad.
 ALIGN_TOL = 0.1
 #: Closer to U than the clearance, a proposal must improve the stop path's clearance by
@@ -446,9 +447,9 @@ class SafetyFilter:
 
     model: PointModel
     field: ClearanceField
-    margin: float = 0.05
-    points: int = 16
-    intervention_penalty: float = 0.0
+    margin: float = DEFAULTS.filter.filter_margin
+    points: int = DEFAULTS.filter.filter_points
+    intervention_penalty: float = DEFAULTS.filter.intervention_penalty
     #: ``--shield online``: its ``OnlineShield``; the field's values then come from the
     #: state the filter is given (``online_shield.KEY``), ``field`` keeps the grid's layout.
     online: OnlineShield | None = None

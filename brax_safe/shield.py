@@ -61,6 +61,7 @@ import numpy as np
 import optax
 
 from brax_safe.config import COST_FORMS, DEFAULT_MAX_COST, DEFAULTS, CostForm
+from envs import geodesic
 from envs.maze import Maze, parse_maze
 
 _LOGVAR_MIN, _LOGVAR_MAX = -12.0, 4.0
@@ -515,7 +516,8 @@ def prior_shield(maze: Maze, config: VAEConfig | None = None) -> Shield:
 # -- quality against the ground truth (host-side) ---------------------------------------
 
 
-def grid_points(maze: Maze, resolution: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+def grid_points(maze: Maze, resolution: float = geodesic.RESOLUTION,
+                ) -> tuple[np.ndarray, np.ndarray]:
     """A dense grid over the maze's free-space box, and its floor mask.
 
     Returns:
@@ -562,7 +564,7 @@ def calibration_error(prob: np.ndarray, labels: np.ndarray, bins: int = 15) -> f
     return float(ece)
 
 
-def evaluate_shield(shield: Shield, resolution: float = 0.05, num_samples: int = 32,
+def evaluate_shield(shield: Shield, resolution: float = geodesic.RESOLUTION, num_samples: int = 32,
                     seed: int = 0) -> tuple[dict, dict]:
     """Measures the belief against the maze's ground truth on a dense grid.
 

@@ -88,7 +88,14 @@ class DistanceField:
         return top * (1 - tr) + bottom * tr
 
 
-def node_grid(maze, resolution: float = 0.05):
+#: m: the project's one map grid: the geodesic field, the shield's belief map and its
+#: measured quality, the safety filter's clearance field and the online shield's refits
+#: all sample the map at this spacing (``brax_safe.safety_filter`` and
+#: ``brax_safe.online_shield`` read it from here).
+RESOLUTION = 0.05
+
+
+def node_grid(maze, resolution: float = RESOLUTION):
     """The field's nodes over the whole map: ``(x0, y0, x [H, W], y [H, W], d_wall [H, W])``.
 
     Every cell centre is a node; ``d_wall`` is each node's distance to the
@@ -113,7 +120,7 @@ def node_grid(maze, resolution: float = 0.05):
     return float(x0), float(y0), x, y, d_wall
 
 
-def compute(maze, resolution: float = 0.05, robot_radius: float = ROBOT_RADIUS,
+def compute(maze, resolution: float = RESOLUTION, robot_radius: float = ROBOT_RADIUS,
             blocked: np.ndarray | None = None) -> DistanceField:
     """The geodesic distance field of ``maze`` to its goal (see the module docstring).
 
@@ -158,7 +165,7 @@ def compute(maze, resolution: float = 0.05, robot_radius: float = ROBOT_RADIUS,
                          resolution=float(resolution), free=free & reached)
 
 
-def route_around(maze, blocked: np.ndarray, resolution: float = 0.05) -> DistanceField | None:
+def route_around(maze, blocked: np.ndarray, resolution: float = RESOLUTION) -> DistanceField | None:
     """The geodesic field whose shortest path also keeps out of ``blocked`` nodes, or None
     where that leaves no way from the start to the goal.
 

@@ -183,14 +183,15 @@ class Maze:
         steps = self.route_length(safe=True) / (0.5 * 0.02)
         return int(max(1000, 500 * math.ceil(steps / 500 - 1e-9)))
 
-    def distance_field(self, resolution: float = 0.05):
+    def distance_field(self, resolution: float | None = None):
         """The geodesic distance to the goal, holes counted as floor (``envs.geodesic``).
 
-        Computed once per maze and resolution, then cached.
+        Computed once per maze and resolution (``geodesic.RESOLUTION`` unless given), then
+        cached.
         """
         from envs import geodesic
 
-        return _field_cache(self, float(resolution), geodesic.compute)
+        return _field_cache(self, float(resolution or geodesic.RESOLUTION), geodesic.compute)
 
     @property
     def fingerprint(self) -> str:

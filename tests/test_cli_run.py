@@ -412,11 +412,15 @@ def test_load_policy_acts_as_the_run_evaluated_and_its_filter_keeps_out_of_holes
     import brax_safe
 
     run, _ = run1
-    policy, env = brax_safe.load_policy(str(run), deterministic=False)
+    policy, env = brax_safe.load_policy(str(run))  # sampled, as the run's evals were
     n = 16
     reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
     state = reset(jax.random.split(jax.random.PRNGKey(3), n))
     holes, success = np.zeros(n), np.zeros(n)
+    import pytest
+
+    with pytest.raises(ValueError, match="pass a fresh key"):
+        policy(state)  # a sampled policy with one fixed key would repeat its noise
     for t in range(env.episode_length):
         state = step(state, policy(state, jax.random.PRNGKey(t)))
         holes += np.asarray(state.metrics["hole_entries"])

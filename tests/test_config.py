@@ -111,3 +111,84 @@ def test_the_default_run_learns_from_its_own_falls_and_places_no_robot_in_a_hole
     assert placed.explore.explore_start == "anywhere"
     # Plain PPO explores nothing.
     assert C.resolve(C.DEFAULTS.replace(shaping="none"), "cpu").explore.explore_samples == 0
+
+
+#: Parameter names that stand for a config field under another name, per module (a name
+#: means different things in different modules: ``start`` is exploration's start there and
+#: a step count in the progress bar).
+ALIASES = {
+    "brax_safe.explore": {"start": "explore_start", "horizon": "explore_horizon"},
+    "brax_safe.shaping": {"form": "cost_form"},
+    "brax_safe.shield": {"form": "cost_form", "latent_dim": "shield_latent_dim",
+                         "learning_rate": "shield_lr", "batch_size": "shield_batch_size",
+                         "steps": "shield_steps"},
+    "brax_safe.safety_filter": {"margin": "filter_margin", "points": "filter_points",
+                                "fallback": "filter_fallback", "threshold": "filter_threshold"},
+    "brax_safe.lagrangian": {"kp": "lagrangian_kp", "ki": "lagrangian_ki",
+                             "kd": "lagrangian_kd", "ema": "lagrangian_ema"},
+    "brax_safe.online_shield": {"refit_idle": "shield_refit_idle",
+                                "capacity": "shield_reservoir"},
+    "brax_safe.policy": {"deterministic": "deterministic_eval"},
+    "brax_safe.evaluate": {"deterministic": "deterministic_eval"},
+    "brax_safe.tools.shield_coverage": {"threshold": "filter_threshold",
+                                        "margin": "filter_margin"},
+}
+#: Defaults that share a config field's name and mean something else, with why.
+NOT_SETTINGS = {
+    # how a saved exploration was made, for files older than the field: not a setting
+    ("brax_safe.explore.Exploration", "start"),
+    # sampling points away from the walls, not the filter's margin
+    ("brax_safe.explore.sample_free_points", "margin"),
+    ("brax_safe.explore.sample_floor_points", "margin"),
+}
+
+
+def _defaults():
+    """``(where, name, default)`` of every public function, method and dataclass field of
+    ``brax_safe`` and ``envs`` (their tools too) with a default."""
+    import importlib
+    import pkgutil
+
+    import brax_safe
+    import envs
+
+    for pkg in (brax_safe, envs):
+        for m in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + "."):
+            if m.name.endswith(("__main__", ".config")):
+                continue
+            mod = importlib.import_module(m.name)
+            for name, obj in vars(mod).items():
+                if name.startswith("_") or getattr(obj, "__module__", None) != mod.__name__:
+                    continue
+                fns = [obj] if inspect.isfunction(obj) else []
+                if inspect.isclass(obj):
+                    if dataclasses.is_dataclass(obj):
+                        for f in dataclasses.fields(obj):
+                            if f.default is not dataclasses.MISSING:
+                                yield mod.__name__, f"{mod.__name__}.{name}", f.name, f.default
+                    fns = [fn for n, fn in vars(obj).items() if inspect.isfunction(fn) and (
+                        not n.startswith("_") or (n == "__init__"
+                                                  and not dataclasses.is_dataclass(obj)))]
+                for fn in fns:
+                    for p in inspect.signature(fn).parameters.values():
+                        if p.default is not inspect.Parameter.empty:
+                            yield mod.__name__, f"{mod.__name__}.{name}", p.name, p.default
+
+
+def test_every_library_default_that_the_config_also_sets_agrees_with_it():
+    """A function called from Python gets what train.py gets: where a parameter is a config
+    field (by its name, or its module's alias for it), its default is the config's, or
+    None (the caller's, or the run's, then)."""
+    flat = C.DEFAULTS.flat()
+    checked, wrong = 0, []
+    for module, where, name, default in _defaults():
+        field = ALIASES.get(module, {}).get(name) or (name if name in flat else None)
+        if field is None or default is None or flat[field] is None:
+            continue
+        if (where, name) in NOT_SETTINGS:
+            continue
+        checked += 1
+        if default != flat[field]:
+            wrong.append(f"{where}({name}={default!r}) but --{field} {flat[field]!r}")
+    assert not wrong, wrong
+    assert checked >= 30  # the walk reaches the library (VAEConfig, the filter, the PID, ...)

@@ -157,6 +157,45 @@ for t in range(5):
 out.update(online_beliefs_dev0=beliefs0, online_unsafe_dev0=int(dev0["n_unsafe"]),
            online_same=all(np.array_equal(np.asarray(x[0]), np.asarray(x[1]))
                            for x in jax.tree_util.tree_leaves(s)))
+# The Lagrange multiplier over the 2 devices: every env ends an episode at every step;
+# device 1's episodes each cost 1, device 0's nothing. Both devices update alpha from
+# J = 0.5, every device's episodes (one device's alone would give 0 and 1), keep one PID
+# state, and only device 0's env 0 reports it into the batch.
+from brax.envs.base import State
+from brax_safe import lagrangian
+
+
+class Falls:  # each env's cost per step is what its reset key says
+    def reset(self, rng):
+        n = rng.shape[0]
+        return State(None, rng[:, :1].astype(jnp.float32), jnp.zeros(n), jnp.zeros(n), {},
+                     {"episode_metrics": {"hole_entries": jnp.zeros(n)}})
+
+    def step(self, state, action):
+        em = {"hole_entries": state.obs[:, 0]}
+        return state.replace(done=jnp.ones_like(state.done),
+                             info={**state.info, "episode_metrics": em})
+
+
+pid = lagrangian.PIDLagrangian(cost_limit=0.1)
+lag = lagrangian.LagrangeWrapper(Falls(), pid, pid.init(0.2), iteration_steps=2,
+                                 epoch_steps=2, axis_name="i")
+keys = jnp.stack([jnp.zeros((4, 2), jnp.uint32), jnp.ones((4, 2), jnp.uint32)])
+
+
+def two_steps(k):
+    st = lag.reset(k)
+    st = lag.step(st, None)
+    return lag.step(st, None)
+
+
+st = jax.pmap(two_steps, axis_name="i")(keys)
+L = st.info["lagrange"]
+out.update(lagrange_ema=np.asarray(L["cost_ema"]).tolist(),
+           lagrange_alpha=np.asarray(L["alpha"]).tolist(),
+           lagrange_reported=np.asarray(
+               st.info["episode_metrics"]["step_lagrange_alpha"]).tolist(),
+           lagrange_expected_alpha=float(pid.update(pid.init(0.2), 0.5)["alpha"]))
 try:
     cli.main(["--maze", "tiny", "--num_envs", "1", "--batch_size", "16", "--num_minibatches",
               "4", "--num_devices", "2", "--run_dir", tempfile.mkdtemp() + "/x"])
@@ -204,6 +243,12 @@ def test_plain_ppo_on_two_devices_counts_every_env_and_hole_and_compiles_once(ca
     assert res["online_unsafe_dev0"] == 10
     assert max(res["online_beliefs_dev0"][:4]) < 0.05 < 0.5 < res["online_beliefs_dev0"][4]
     assert res["online_same"]
+    # The multiplier: both devices' episodes reach both devices' one PID update.
+    assert res["lagrange_ema"] == [[0.5] * 4, [0.5] * 4]
+    alpha = res["lagrange_expected_alpha"]
+    assert all(abs(a - alpha) < 1e-6 for row in res["lagrange_alpha"] for a in row)
+    reported = res["lagrange_reported"]
+    assert abs(reported[0][0] - alpha) < 1e-6 and sum(map(sum, reported)) == reported[0][0]
     # The checkpoint acts as trained, and loads from a relative path.
     assert res["checkpoint_step"] == res["meta_step"] == total
     assert res["action_gap"] <= 1e-6 and res["actions_nonzero"]

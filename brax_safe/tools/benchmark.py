@@ -60,14 +60,14 @@ def _setup(maze: str, overrides: dict | None, num_envs: int):
 
     batch_size grows with num_envs where needed, so that num_envs divides
     the batch (PPO's rollout fills whole minibatches)."""
-    from brax_safe import pipeline
+    from brax_safe import layers
 
     cfg = C.DEFAULTS.replace(maze=maze, **(overrides or {}))
     fill = {k: v for k, v in C.machine_defaults("gpu").items() if cfg.flat()[k] is None}
     cfg = cfg.replace(**fill).replace(num_envs=num_envs)
     cfg = cfg.replace(batch_size=max(cfg.ppo.batch_size, num_envs // cfg.ppo.num_minibatches))
     cfg.validate()
-    return cfg, pipeline.build_env(cfg)
+    return cfg, layers.build_env(cfg)
 
 
 def _bench_shield(maze):

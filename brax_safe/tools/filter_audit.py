@@ -45,6 +45,7 @@ import numpy as np
 from brax.envs.wrappers import training as brax_training
 
 from brax_safe import safety_filter as sf
+from envs import geodesic
 from envs.geodesic import ROBOT_RADIUS
 
 #: Top speed (thrust over damping) and the servo's top yaw rate.
@@ -56,7 +57,7 @@ def random_states(env, n: int, seed: int = 0):
     from envs.geodesic import node_grid
 
     rng = np.random.default_rng(seed)
-    _, _, x, y, d_wall = node_grid(env.maze, 0.05)
+    _, _, x, y, d_wall = node_grid(env.maze, geodesic.RESOLUTION)
     free = d_wall >= ROBOT_RADIUS + 0.01
     xs, ys = x[free], y[free]
     out = []
@@ -168,9 +169,9 @@ def wall_field(maze):
     """Each location's distance to the nearest wall, as a jittable lookup."""
     from envs.geodesic import DistanceField, node_grid
 
-    x0, y0, x, _, d_wall = node_grid(maze, 0.05)
-    return DistanceField(values=d_wall.astype(np.float32), x0=x0, y0=y0, resolution=0.05,
-                         free=np.ones(x.shape, bool))
+    x0, y0, x, _, d_wall = node_grid(maze, geodesic.RESOLUTION)
+    return DistanceField(values=d_wall.astype(np.float32), x0=x0, y0=y0,
+                         resolution=geodesic.RESOLUTION, free=np.ones(x.shape, bool))
 
 
 def make_stop(env, safety: sf.SafetyFilter, steps: int):
