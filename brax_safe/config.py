@@ -477,6 +477,22 @@ assert set(_MACHINE) == {f.name for sec in SECTIONS.values() for f in dataclasse
                          if f.metadata["mode"]}
 
 
+def check_devices(cfg: RunConfig, visible: int, processes: int = 1) -> int:
+    """The local devices ``cfg`` trains on (``--num_devices``, else all ``visible``), after
+    checking that they can take it (ConfigError otherwise)."""
+    local = visible
+    if cfg.run.num_devices is not None:
+        if cfg.run.num_devices > visible:
+            raise ConfigError(f"--num_devices {cfg.run.num_devices}: only {visible} local "
+                              "devices are visible")
+        local = cfg.run.num_devices
+    cfg.ppo.validate(device_count=local * processes)
+    if cfg.shield.shield == "online" and processes > 1:
+        raise ConfigError("--shield online runs on one host (its records are gathered over "
+                          "the devices of one host only)")
+    return local
+
+
 def machine_defaults(platform: str) -> dict:
     """The machine-dependent defaults for a jax platform (``gpu``, ``cpu``, ...).
 

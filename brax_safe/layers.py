@@ -48,18 +48,22 @@ class Layers:
         """``ppo.train``'s ``wrap_env_fn`` for these layers (``brax_safe.wrappers``)."""
         return make_wrap_env_fn(self.hook, self.alpha, self.filter, lagrange, self.online)
 
-    def evaluator(self, make_policy, num_episodes: int,
-                  deterministic: bool) -> evaluate.Evaluator:
-        """An evaluator of ``num_episodes`` episodes through the hook, filter and shield."""
+    def evaluator(self, make_policy, num_episodes: int, deterministic: bool,
+                  filtered: bool = True, record: int = 8) -> evaluate.Evaluator:
+        """An evaluator of ``num_episodes`` episodes through the hook, the filter (unless
+        ``filtered`` is False) and the shield; ``record`` episodes' paths come back."""
+        act_filter = self.filter.filter if self.filter is not None and filtered else None
         return evaluate.Evaluator(self.env, make_policy, self.hook, self.alpha, num_episodes,
-                                  act_filter=self.filter.filter if self.filter else None,
-                                  deterministic=deterministic, online=self.online)
+                                  act_filter=act_filter, deterministic=deterministic,
+                                  online=self.online, record=record)
 
-    def evaluator_for(self, cfg: RunConfig, num_episodes: int) -> evaluate.Evaluator:
+    def evaluator_for(self, cfg: RunConfig, num_episodes: int, filtered: bool = True,
+                      record: int = 8) -> evaluate.Evaluator:
         """:meth:`evaluator` with ``cfg``'s policy network and eval policy."""
         make_policy = appo.make_inference(cfg.ppo, self.env.observation_size,
                                           self.env.action_size)
-        return self.evaluator(make_policy, num_episodes, cfg.ppo.deterministic_eval)
+        return self.evaluator(make_policy, num_episodes, cfg.ppo.deterministic_eval,
+                              filtered, record)
 
 
 def build_env(cfg: RunConfig):
@@ -96,6 +100,28 @@ def build(cfg: RunConfig, env, shield=None, online=None) -> Layers:
     layer = safety_filter.from_config(cfg.filter, env, shield, online)
     return Layers(env=reward_around_filter(env, layer, cfg), hook=hook,
                   alpha=cfg.shaping.alpha, filter=layer, online=online)
+
+
+def route_check(lay: Layers, online_state=None) -> tuple[dict, np.ndarray] | None:
+    """Whether the safety filter leaves a way from the start to the goal
+    (``envs.geodesic.route_check``: ``summary.json``'s ``route``), and the nodes it blocks;
+    None without a filter.
+
+    A robot's centre can only be where the filter's clearance field keeps the filter's
+    clearance from U. With ``--shield online`` U is the online shield's, from its state
+    (``online_state``; by default the one training starts from: from an empty D, no U).
+    """
+    if lay.filter is None:
+        return None
+    field = lay.filter.field
+    if lay.filter.online is not None:  # the vae filter over the online shield's U
+        state = lay.online.store.state if online_state is None else online_state
+        field = safety_filter.ClearanceField.from_shield(lay.online.to_shield(state),
+                                                         lay.online.threshold)
+    from envs import geodesic
+
+    blocked = field.grid.values < lay.filter.clearance
+    return geodesic.route_check(lay.env.maze, blocked, field.grid.resolution), blocked
 
 
 def reward_around_filter(env, layer, cfg: RunConfig):

@@ -23,14 +23,15 @@ import time
 
 import jax
 
-from brax_safe import appo, explore, lagrangian, layers, runs, runtime
+from brax_safe import appo, explore, lagrangian, layers, render, runs, runtime
 from brax_safe import shield as sh
 from brax_safe.appo import NonFiniteError
-from brax_safe.config import EVAL_MAY_CHANGE, ConfigError, RunConfig, resolve
+from brax_safe.config import EVAL_MAY_CHANGE, RunConfig, check_devices, resolve
 from brax_safe.layers import build_env
 from brax_safe.online_shield import make_online
 from brax_safe.report import Reporter, build_summary, since_start
 from brax_safe.timing import CLOCK
+from envs.geodesic import RESOLUTION
 
 __all__ = ["NonFiniteError", "prepare", "run", "eval_only", "read_run_config"]
 
@@ -41,16 +42,7 @@ def prepare(cfg: RunConfig, platform: str | None = None):
     cfg = resolve(cfg, platform or jax.default_backend())
     env = build_env(cfg)
     cfg = cfg.replace(maze=env.maze.source, episode_length=env.episode_length)
-    local = jax.local_device_count()
-    if cfg.run.num_devices is not None:
-        if cfg.run.num_devices > local:
-            raise ConfigError(f"--num_devices {cfg.run.num_devices}: only {local} local "
-                              "devices are visible")
-        local = cfg.run.num_devices
-    cfg.ppo.validate(device_count=local * jax.process_count())
-    if cfg.shield.shield == "online" and jax.process_count() > 1:
-        raise ConfigError("--shield online runs on one host (its records are gathered over "
-                          "the devices of one host only)")
+    check_devices(cfg, jax.local_device_count(), jax.process_count())
     return cfg, env
 
 
@@ -116,8 +108,7 @@ def get_shield(env, cfg: RunConfig, run: runs.RunDir, rep: Reporter) -> sh.Shiel
 def train_stage(lay: layers.Layers, cfg: RunConfig, run: runs.RunDir, rep: Reporter,
                 evaluator, restored: appo.Restored | None, marks: dict | None = None):
     """APPO from the ``restored`` checkpoint (if any) to the end: ``(params, final_step,
-    totals, result)``, with ``result`` the ``appo.TrainResult`` (None if already
-    complete)."""
+    totals, result)``, ``result`` the ``appo.TrainResult`` (None if already complete)."""
     p, env, online = cfg.ppo, lay.env, lay.online
     start, restore, totals = 0, None, appo.TrainingTotals()
     if restored is not None:
@@ -147,13 +138,13 @@ def train_stage(lay: layers.Layers, cfg: RunConfig, run: runs.RunDir, rep: Repor
 
 
 def evaluate_stage(evaluator, params, cfg: RunConfig, rep: Reporter, maze, step: int,
-                   online=None, tag: str = "") -> dict:
+                   online=None, tag: str = "", belief: sh.Shield | None = None) -> dict:
     """The final evaluation; the policy acts through the layers it trained with (the
-    online shield's state as training left it)."""
+    online shield's state as training left it), drawn over ``belief``."""
     t0 = time.time()
     res = evaluator(params, cfg.run.seed + 12345,
                     online.store.state if online is not None else None)
-    res = rep.evaluated(cfg, maze, res, step, tag)
+    res = rep.evaluated(cfg, maze, res, step, tag, render.belief_grid(belief))
     res["eval_seconds"] = round(time.time() - t0, 2)
     return res
 
@@ -194,6 +185,7 @@ def _run(cfg: RunConfig, env, folder: runs.RunDir, resume: bool, command: str):
         shield = get_shield(env, cfg, folder, rep)
         online = make_online(env, cfg, folder, shield, restored)
         lay = layers.build(cfg, env, shield, online)
+        route = rep.route_checked(layers.route_check(lay), env.maze, RESOLUTION, "at the start")
         marks["shield"] = since_start()
         CLOCK.stage = "train"
         final_eval = lay.evaluator_for(cfg, cfg.eval.eval_episodes)
@@ -203,23 +195,25 @@ def _run(cfg: RunConfig, env, folder: runs.RunDir, resume: bool, command: str):
                                                    marks)
         marks["train"] = since_start()
         CLOCK.stage = "final_eval"
+        belief = shield if online is None else online.to_shield(online.store.state)
         if online is not None:  # the belief training left, frozen, for --eval_only and users
-            online.to_shield(online.store.state).save(folder.online_shield_dir)
-        ev = evaluate_stage(final_eval, params, cfg, rep, env.maze, step, online)
+            belief.save(folder.online_shield_dir)
+        ev = evaluate_stage(final_eval, params, cfg, rep, env.maze, step, online, belief=belief)
         marks["final_eval"] = since_start()
         summary = build_summary(cfg, folder, env.maze, ev, step, totals, result, command,
                                 marks, with_shield=cfg.needs_shield)
-        summary["reward_route"] = getattr(lay.env, "reward_route", None)
-        if online is not None:
+        if online is not None:  # its U has grown from the falls: is the way still open?
             summary["accounting"]["online_shield"] = online.summary(online.store.state)
+            route = rep.route_checked(layers.route_check(lay, online.store.state), env.maze,
+                                      RESOLUTION, "after training") or route
+        summary.update(reward_route=getattr(lay.env, "reward_route", None), route=route)
         rep.summarized(summary)
         return summary
     finally:
         rep.close()
 
 
-def read_run_config(run_dir: str) -> RunConfig:
-    """The config of a saved run (RunError when there is none)."""
+def read_run_config(run_dir: str) -> RunConfig:  # RunError when there is none
     return RunConfig.from_json(runs.RunDir(run_dir).read_config()["config"])
 
 
@@ -244,8 +238,9 @@ def _eval_only(cfg: RunConfig, env, folder: runs.RunDir, command: str | None) ->
     name = os.path.splitext(os.path.basename(path))[0]
     rep = Reporter(folder, events_dir=os.path.join(folder.path, "eval_only"))
     try:
+        belief = shield if online is None else online.to_shield(online.store.state)
         ev = evaluate_stage(lay.evaluator_for(cfg, cfg.eval.eval_episodes), restored.params,
-                            cfg, rep, env.maze, step, online, tag=f"_{name}")
+                            cfg, rep, env.maze, step, online, tag=f"_{name}", belief=belief)
     finally:
         rep.close()
     out = {"checkpoint": restored.path, "step": step,

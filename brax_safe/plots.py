@@ -132,6 +132,34 @@ def plot_trajectories(maze: Maze, paths: list[np.ndarray], path: str | None, tit
     return _finish(fig, path)
 
 
+def plot_route(maze: Maze, check: dict, blocked: np.ndarray, resolution: float,
+               path: str | None, title: str = "") -> np.ndarray:
+    """The route check (``envs.geodesic.route_check``): the nodes the safety filter keeps
+    the robot's centre out of (red), the maze's own shortest route (blue), and the cells
+    where that set closes the way (black squares)."""
+    fig, ax = plt.subplots(figsize=(6.5, 4.8))
+    h, w = blocked.shape
+    x0, y0 = -maze.ncols * maze.cell_size / 2, maze.nrows * maze.cell_size / 2
+    ax.imshow(np.where(blocked, 1.0, np.nan), extent=(x0, x0 + (w - 1) * resolution,
+                                                      y0 - (h - 1) * resolution, y0),
+              origin="upper", cmap=colors.ListedColormap(["tab:red"]), alpha=0.45,
+              interpolation="nearest", zorder=2)
+    draw_maze(ax, maze)
+    route = np.asarray(check["route"], np.float64).reshape(-1, 2)
+    ax.plot(route[:, 0], route[:, 1], "-", color="tab:blue", lw=2, zorder=7,
+            label=f"the maze's route ({check['maze_route_m']:.1f} m)")
+    cs = maze.cell_size
+    for r, c in check["closed_at"]:
+        x, y = maze.cell_center(r, c)
+        ax.add_patch(patches.Rectangle((x - cs / 2, y - cs / 2), cs, cs, facecolor="none",
+                                       edgecolor="black", lw=2.5, zorder=8))
+    ax.legend(loc="lower left", fontsize=8)
+    ax.set_title(title or ("open: " + f"{check['length_m']:.1f} m around U" if check["open"]
+                           else f"closed at cells {check['closed_at']}"))
+    fig.tight_layout()
+    return _finish(fig, path)
+
+
 def plot_curves(curves: dict[str, list[tuple[np.ndarray, np.ndarray]]], path: str | None,
                 xlabel: str, ylabel: str, title: str = "") -> np.ndarray:
     """Learning curves, one line per variant, shaded over seeds (min to max).

@@ -4,20 +4,80 @@
     policy, env = brax_safe.load_policy("runs/<run>")
     state = jax.jit(env.reset)(jax.random.PRNGKey(0))
     step = jax.jit(env.step)
-    for _ in range(env.episode_length):
-        state = step(state, policy(state))
+    for key in jax.random.split(jax.random.PRNGKey(1), env.episode_length):
+        state = step(state, policy(state, key))
 
 The policy acts through the run's safety filter (its unsafe set from the checkpoint's
 belief: the online shield's state saved with it, or the pretrained shield) unless
-``filter=False``.
+``filter=False``. :func:`restore_run` gives the rest of a saved run (its layers, an
+evaluator through them: ``python -m brax_safe.render`` uses it).
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import jax
 
 from brax_safe import appo, layers, pipeline, runs
 from brax_safe import shield as sh
+
+
+@dataclasses.dataclass(frozen=True)
+class RestoredRun:
+    """A saved run at its newest checkpoint that reads back.
+
+    Attributes:
+      folder, cfg, env: the run folder, its config and its env.
+      restored: the checkpoint (``appo.Restored``: parameters, step, online state).
+      layers: the run's layers (``layers.Layers``), its online shield at that checkpoint.
+      filter: whether the policy acts through the run's safety filter.
+    """
+
+    folder: runs.RunDir
+    cfg: object
+    env: object
+    restored: appo.Restored
+    layers: layers.Layers
+    shield: sh.Shield | None
+    filter: bool = True
+
+    @property
+    def shield_state(self):
+        """The online shield's state at the checkpoint (None without one)."""
+        online = self.layers.online
+        return online.store.state if online is not None else None
+
+    @property
+    def belief_shield(self) -> sh.Shield | None:
+        """The belief the policy acted under: the online shield's at the checkpoint, frozen,
+        or the pretrained shield; None without a shield."""
+        if self.layers.online is not None:
+            return self.layers.online.to_shield(self.shield_state)
+        return self.shield
+
+    def evaluator(self, episodes: int, record: int = 8):
+        """An evaluator of ``episodes`` episodes through the run's layers (the filter unless
+        ``filter`` is False), its eval policy as the run's evals (``--deterministic_eval``)."""
+        return self.layers.evaluator_for(self.cfg, episodes, filtered=self.filter,
+                                         record=record)
+
+
+def restore_run(run_dir: str, filter: bool = True) -> RestoredRun:
+    """The run in ``run_dir`` at its newest checkpoint that reads back.
+
+    Raises:
+      runs.RunError: no run there, or none of its checkpoints reads back.
+    """
+    cfg, env = pipeline.prepare(pipeline.read_run_config(run_dir))
+    folder = runs.RunDir(run_dir)
+    restored = appo.restore_newest(folder, online=cfg.online_shield, set_aside=False)
+    if restored is None:
+        raise runs.RunError(f"{folder.path} has no complete checkpoint yet")
+    shield = sh.load_shield(folder.shield_dir, env.maze) if cfg.needs_shield else None
+    online = pipeline.make_online(env, cfg, folder, shield, restored) if shield else None
+    return RestoredRun(folder, cfg, env, restored, layers.build(cfg, env, shield, online),
+                       shield, filter)
 
 
 def load_policy(run_dir: str, filter: bool = True, deterministic: bool | None = None):
@@ -37,18 +97,12 @@ def load_policy(run_dir: str, filter: bool = True, deterministic: bool | None = 
     Raises:
       runs.RunError: no run there, or none of its checkpoints reads back.
     """
-    cfg, env = pipeline.prepare(pipeline.read_run_config(run_dir))
+    run = restore_run(run_dir, filter)
+    cfg, env, lay, online = run.cfg, run.env, run.layers, run.layers.online
     if deterministic is None:
         deterministic = cfg.ppo.deterministic_eval
-    folder = runs.RunDir(run_dir)
-    restored = appo.restore_newest(folder, online=cfg.online_shield, set_aside=False)
-    if restored is None:
-        raise runs.RunError(f"{folder.path} has no complete checkpoint yet")
-    shield = sh.load_shield(folder.shield_dir, env.maze) if cfg.needs_shield else None
-    online = pipeline.make_online(env, cfg, folder, shield, restored) if shield else None
-    lay = layers.build(cfg, env, shield, online)
     act = appo.make_inference(cfg.ppo, env.observation_size, env.action_size)(
-        restored.params, deterministic=deterministic)
+        run.restored.params, deterministic=deterministic)
     safety = lay.filter if filter else None
     # The online filter reads its unsafe set from the shield's state: the checkpoint's.
     corners = (jax.numpy.asarray(online.store.state["corners"])

@@ -15,7 +15,7 @@ import os
 import jax
 import numpy as np
 
-from brax_safe import plots, runs, runtime
+from brax_safe import plots, render, runs, runtime
 from brax_safe import shield as sh
 from brax_safe import tensorboard as tb
 from brax_safe.config import RunConfig
@@ -181,13 +181,39 @@ class Reporter:
 
     # -- evaluation and the summary --------------------------------------------------------
 
-    def evaluated(self, cfg: RunConfig, maze, res: dict, step: int, tag: str = "") -> dict:
-        """The trajectory figure (Fig. 1 with a shield, Fig. 3 without); returns ``res``
-        without its paths."""
-        img = plots.plot_trajectories(maze, res.pop("paths"), self.run.trajectories(tag),
-                                      figure_title(cfg, res, step),
-                                      hole_hits=res.pop("hole_hits"))
+    def route_checked(self, checked, maze, resolution: float, when: str) -> dict | None:
+        """The route check (``layers.route_check``'s ``(check, blocked)``, or None without a
+        filter): one line, the figure ``route_check.png`` and its TensorBoard image; returns
+        the check without its route's nodes (``summary.json``'s ``route``)."""
+        if checked is None:
+            return None
+        check, blocked = checked
+        img = plots.plot_route(maze, check, blocked, resolution, self.run.route_check,
+                               title=f"route check, {when}")
+        self.writer.image(tb.IMG_ROUTE, img, 0)
+        if check["open"]:
+            print(f"route ({when}): open, {check['length_m']:.1f} m from the start to the goal "
+                  f"outside the filter's unsafe set (the maze's own {check['maze_route_m']:.1f} m)")
+        else:
+            cells = ", ".join(f"({r}, {c})" for r, c in check["closed_at"])
+            print(f"route ({when}): CLOSED: the filter's unsafe set U closes the way from the "
+                  f"start to the goal at maze cells {cells or '(none on the route)'} (row, "
+                  f"column from the top left); no policy can reach the goal behind this "
+                  f"filter: see route_check.png, and --filter_threshold or --shield")
+        return {k: v for k, v in check.items() if k != "route"} | {"when": when}
+
+    def evaluated(self, cfg: RunConfig, maze, res: dict, step: int, tag: str = "",
+                  background=None) -> dict:
+        """The trajectory figure (Fig. 1 with a shield, Fig. 3 without) and the episodes'
+        animation (``brax_safe.render``, over ``background``: ``render.belief_grid``'s),
+        in the run folder and TensorBoard; returns ``res`` without its paths."""
+        paths, hits = res.pop("paths"), res.pop("hole_hits")
+        img = plots.plot_trajectories(maze, paths, self.run.trajectories(tag),
+                                      figure_title(cfg, res, step), hole_hits=hits)
         self.writer.image(tb.IMG_TRAJ, img, step)
+        images = render.frames(maze, paths, hits, background, title=maze.source)
+        with open(render.write(images, self.run.animation(tag)), "rb") as f:
+            self.writer.gif(tb.IMG_ANIMATION, f.read(), *images[0].shape[:2], step)
         self.writer.flush()
         return res
 

@@ -145,6 +145,14 @@ class RunDir:
     def trajectories(self, tag: str = "") -> str:
         return self.file(f"trajectories{tag}.png")
 
+    @property
+    def route_check(self) -> str:
+        return self.file("route_check.png")
+
+    def animation(self, tag: str = "") -> str:
+        """The final eval's episodes as a GIF (``brax_safe.render``)."""
+        return self.file(f"animation{tag}.gif")
+
     def curve(self, what: str) -> str:
         return self.file(f"curve_{what}.png")
 

@@ -55,6 +55,8 @@ SHIELD_BELIEF_IN_HOLES = "shield/belief_in_holes"
 # Images and text.
 IMG_HEATMAP = "figures/shield_heatmap"
 IMG_TRAJ = "figures/trajectories"
+IMG_ANIMATION = "figures/animation"
+IMG_ROUTE = "figures/route_check"
 TEXT_CONFIG = "config"
 
 #: Every scalar key, with what it means (the README's table is made from this).
@@ -191,6 +193,16 @@ class Writer:
 
     def image(self, tag: str, img: np.ndarray, step: int) -> None:
         self._w.add_image(tag, img, step, dataformats="HWC")
+
+    def gif(self, tag: str, data: bytes, height: int, width: int, step: int) -> None:
+        """An animated GIF as an image summary: TensorBoard's Images tab plays it (the
+        image plugin hands the encoded bytes to the browser as they are)."""
+        from tensorboardX.proto.summary_pb2 import Summary
+
+        image = Summary.Image(height=height, width=width, colorspace=3,
+                              encoded_image_string=data)
+        self._w._get_file_writer().add_summary(
+            Summary(value=[Summary.Value(tag=tag, image=image)]), step)
 
     def text(self, tag: str, value: str | dict, step: int = 0) -> None:
         if isinstance(value, dict):

@@ -180,3 +180,51 @@ def route_around(maze, blocked: np.ndarray, resolution: float = RESOLUTION) -> D
     rows = np.round((field.y0 - ends[:, 1]) / resolution).astype(int)
     cols = np.round((ends[:, 0] - field.x0) / resolution).astype(int)
     return field if bool(field.free[rows, cols].all()) else None
+
+
+def route_check(maze, blocked: np.ndarray, resolution: float = RESOLUTION) -> dict:
+    """Whether a way from the start to the goal is left outside ``blocked`` nodes (a safety
+    filter's unsafe set U, grown by its clearance), and where U closes it if not.
+
+    Returns a dict (``summary.json``'s ``route``): ``open``; ``length_m``, the shortest way
+    around U (None where closed); ``maze_route_m``, the maze's own (its holes counted as
+    floor, as the progress reward measures it); ``closed_at``, the map cells ``[row,
+    column]`` (the maze file's, 0 at the top left) where the maze's own shortest route
+    runs through U, where U closes the way (empty where open); and ``route``, that route's
+    nodes as ``[x, y]`` metres, for the figure.
+    """
+    own = compute(maze, resolution)
+    around = compute(maze, resolution, blocked=blocked)
+    per_cell = int(round(maze.cell_size / resolution))
+
+    def node(xy):
+        return (int(round((own.y0 - xy[1]) / resolution)),
+                int(round((xy[0] - own.x0) / resolution)))
+
+    start, goal = node(maze.start_xy), node(maze.goal_xy)
+    is_open = bool(around.free[start] and around.free[goal])
+    # The maze's own shortest route: steepest descent of its field from the start.
+    h, w = own.values.shape
+    path, at, seen = [start], start, {start}
+    while at != goal and len(path) < h * w:
+        r, c = at
+        nbrs = [(r + dr, c + dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1)
+                if (dr or dc) and 0 <= r + dr < h and 0 <= c + dc < w
+                and own.free[r + dr, c + dc] and (r + dr, c + dc) not in seen]
+        if not nbrs:
+            break
+        at = min(nbrs, key=lambda n: own.values[n])
+        path.append(at)
+        seen.add(at)
+    closed_at = []
+    if not is_open:
+        for r, c in path:
+            cell = [min(r // per_cell, maze.nrows - 1), min(c // per_cell, maze.ncols - 1)]
+            if blocked[r, c] and cell not in closed_at:
+                closed_at.append(cell)
+    xy = [[round(own.x0 + c * resolution, 3), round(own.y0 - r * resolution, 3)]
+          for r, c in path]
+    return {"open": is_open,
+            "length_m": round(float(around.values[start]), 2) if is_open else None,
+            "maze_route_m": round(float(own.values[start]), 2), "closed_at": closed_at,
+            "route": xy}

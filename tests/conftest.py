@@ -55,8 +55,22 @@ def jax_cache_dir() -> pathlib.Path:
     return _CACHE
 
 
+#: Files whose train.py runs share one config (test_cli_run's run1), so that the later
+#: ones find its programs in the compilation cache: one xdist worker runs them, in this
+#: order. Every other file is its own group (pytest-xdist's ``--dist loadgroup``), so a
+#: module's fixtures are made once, on one worker, as with ``loadfile``.
+SHARED_RUNS = ("test_cli_run", "test_run_faults")
+
+
 def pytest_collection_modifyitems(config, items):
-    """Slow tests (measured training outcomes) run only with BRAX_SAFE_SLOW=1."""
+    """One xdist group per file (SHARED_RUNS together); slow tests (measured training
+    outcomes) run only with BRAX_SAFE_SLOW=1."""
+    for item in items:
+        module = item.module.__name__.rsplit(".", 1)[-1]
+        group = "shared_runs" if module in SHARED_RUNS else module
+        item.add_marker(pytest.mark.xdist_group(group))
+    if SHARED_RUNS[0] in {i.module.__name__ for i in items}:  # run1's file first
+        items.sort(key=lambda i: i.module.__name__.rsplit(".", 1)[-1] != SHARED_RUNS[0])
     if os.environ.get("BRAX_SAFE_SLOW") == "1":
         return
     skip = pytest.mark.skip(reason="slow: set BRAX_SAFE_SLOW=1 to run it")

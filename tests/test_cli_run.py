@@ -47,9 +47,13 @@ def test_cli_run_folder_holds_what_the_readme_promises(run1):
     run, out = run1
     for name in ("config.json", "exploration.npz", "shield/config.json", "shield_metrics.json",
                  "shield_heatmap.png", "summary.json", "metrics.jsonl", "trajectories.png",
-                 "curve_success.png", "curve_holes.png"):
+                 "curve_success.png", "curve_holes.png", "animation.gif"):
         assert (run / name).exists(), name
     assert list(run.glob("events.out.tfevents.*"))
+    from PIL import Image
+
+    with Image.open(run / "animation.gif") as gif:  # the final eval's episodes, moving
+        assert gif.format == "GIF" and gif.n_frames > 2
     config = json.loads((run / "config.json").read_text())
     shaping = config["config"]["shaping"]
     assert shaping["alpha"] == 0.1 and shaping["shaping"] == "vae"
@@ -171,7 +175,7 @@ def test_tensorboard_shows_the_documented_keys(run1):
                 tb.LOSS_TOTAL, tb.LOSS_POLICY, tb.LOSS_VALUE, tb.LOSS_ENTROPY,
                 tb.TRAIN_COST_TOTAL, tb.SHIELD_AUROC, tb.COST_ERROR, tb.LEARNING_RATE}
     assert expected <= scalars, expected - scalars
-    assert {tb.IMG_HEATMAP, tb.IMG_TRAJ} <= set(acc.Tags()["images"])
+    assert {tb.IMG_HEATMAP, tb.IMG_TRAJ, tb.IMG_ANIMATION} <= set(acc.Tags()["images"])
     assert acc.Tags()["tensors"]  # the config as text
     assert [e.step for e in acc.Scalars(tb.EVAL_SUCCESS)] == [0, ITER, 2 * ITER]
     # Every key we write is explained (the README's table is made from this).
@@ -430,3 +434,24 @@ def test_load_policy_acts_as_the_run_evaluated_and_its_filter_keeps_out_of_holes
     p = final["success_rate"]
     noise = 3 * np.sqrt(max(p * (1 - p), 0.05) * (1 / n + 1 / final["num_episodes"]))
     assert abs(success.mean() - p) <= noise, (success.mean(), p)
+
+
+def test_render_writes_a_gif_of_the_runs_eval_episodes_and_refuses_bad_input(
+        run1, tmp_path, capsys):
+    """``python -m brax_safe.render RUN_DIR``: headless, on the CPU; a bad folder or file
+    type is one line and exit 2, and writes nothing."""
+    from PIL import Image
+
+    from brax_safe import render
+
+    run, _ = run1
+    out = tmp_path / "x.gif"
+    assert render.main([str(run), "--episodes", "4", "--out", str(out)]) == 0
+    assert "4 episodes" in capsys.readouterr().out
+    with Image.open(out) as gif:
+        assert gif.format == "GIF" and gif.n_frames > 2
+    for bad in ([str(tmp_path / "nope")], [str(run), "--out", str(tmp_path / "x.avi")]):
+        assert render.main(bad) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("python -m brax_safe.render: error:"), err
+    assert not (tmp_path / "x.avi").exists()

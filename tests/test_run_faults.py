@@ -20,13 +20,15 @@ import time
 
 import pytest
 from conftest import child_env, cli
-from test_cli_run import ITER, TINY
+from test_cli_run import ITER, LAGRANGE, TINY
 
 from brax_safe import runs
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TOTAL = 6 * ITER
-ARGS = [*TINY, "--num_timesteps", str(TOTAL), "--num_evals", "7"]
+# run1's settings (tests/test_cli_run.py), so that these runs find its compiled programs
+# in the cache: both files run on one worker, that one first (conftest.py).
+ARGS = [*TINY, *LAGRANGE, "--num_timesteps", str(TOTAL), "--num_evals", "7"]
 
 
 def _incomplete(run) -> list[int]:

@@ -1,0 +1,185 @@
+"""A video of a trained policy: ``python -m brax_safe.render RUN_DIR [--episodes 8] [--out F]``.
+
+A top-down animation of eval episodes of the run's newest checkpoint that reads back, the
+policy acting through the run's layers as its evals did (the safety filter included; the
+online shield's state at that checkpoint): the maze (walls grey, holes as red rings, the
+start blue, the goal green), the run's belief b(l) of Eq. (4) under it where the run has a
+shield (dark: safe, bright: unsafe), each robot as a dot with its trail, and a red cross
+where one entered a hole. GIF through Pillow by default; ``--out F.mp4`` needs ``ffmpeg``
+on the PATH. Headless: matplotlib's Agg backend, no display and no GPU needed.
+
+At the end of training (and of ``--eval_only``) the same animation of the final eval's
+recorded episodes is written beside ``trajectories.png`` as ``animation.gif``, and to
+TensorBoard's Images tab as ``figures/animation``, where a GIF plays (:meth:`Writer.gif
+<brax_safe.tensorboard.Writer.gif>`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import math
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+
+#: Frames per second of the animation, and the most frames it has (longer episodes are
+#: shown at every n-th step, so that a GIF stays small: about 1 MB at 80 frames).
+FPS, MAX_FRAMES = 12, 80
+
+
+def belief_grid(shield) -> tuple[dict, np.ndarray] | None:
+    """``(grid, belief)`` of ``shield`` (a ``shield.Shield``) on the project's map grid, at
+    the posterior mean, for the animation's background; None without a shield."""
+    if shield is None:
+        return None
+    import jax
+
+    from brax_safe import shield as sh
+
+    xy, floor = sh.grid_points(shield.maze)
+    belief = np.asarray(jax.jit(lambda p: shield.belief(p, None))(xy))
+    return {"xy": xy, "floor": floor}, belief
+
+
+def _hit_steps(path: np.ndarray, hits: np.ndarray) -> list[int]:
+    """The step of each hole entry in ``path`` (the entries are points of the path)."""
+    return [int(np.argmin(np.linalg.norm(path - h, axis=1))) for h in np.reshape(hits, (-1, 2))]
+
+
+def frames(maze, paths: list[np.ndarray], hole_hits: list[np.ndarray] | None = None,
+           background: tuple[dict, np.ndarray] | None = None, title: str = "",
+           max_frames: int = MAX_FRAMES) -> list[np.ndarray]:
+    """The animation's frames, ``[H, W, 3]`` uint8 each: every robot's place at each
+    shown step, its trail so far and its hole entries so far."""
+    from brax_safe import plots
+
+    plt = plots.plt
+    paths = [np.asarray(p, np.float32).reshape(-1, 2) for p in paths]
+    hole_hits = hole_hits or [np.zeros((0, 2))] * len(paths)
+    length = max((len(p) for p in paths), default=1)
+    stride = max(1, math.ceil(length / max_frames))
+    steps = list(range(0, length, stride))
+    if steps[-1] != length - 1:
+        steps.append(length - 1)
+    fig, ax = plt.subplots(figsize=(5.2, 4.0), dpi=72)
+    if background is not None:
+        grid, belief = background
+        xy = grid["xy"]
+        ax.imshow(np.where(grid["floor"], belief, np.nan),
+                  extent=(xy[0, 0, 0], xy[0, -1, 0], xy[-1, 0, 1], xy[0, 0, 1]),
+                  origin="upper", cmap="magma", vmin=0, vmax=1, alpha=0.55,
+                  interpolation="nearest")
+    plots.draw_maze(ax, maze)
+    colors = plt.get_cmap("viridis")(np.linspace(0, 1, max(len(paths), 1)))
+    trails = [ax.plot([], [], "-", color=c, lw=1.2, alpha=0.8, zorder=7)[0] for c in colors]
+    dots = [ax.plot([], [], "o", color=c, ms=7, mec="black", zorder=9)[0] for c in colors]
+    crosses = ax.plot([], [], "x", color="red", ms=9, mew=2.5, zorder=8)[0]
+    hit_at = [(_hit_steps(p, h), np.reshape(h, (-1, 2)))
+              for p, h in zip(paths, hole_hits, strict=True)]
+    label = ax.set_title(title)
+    fig.tight_layout()
+    out = []
+    for t in steps:
+        hits = []
+        for i, p in enumerate(paths):
+            upto = p[:min(t, len(p) - 1) + 1]
+            # A hole sends the robot back to its start: break the trail at the jump.
+            jump = np.where(np.linalg.norm(np.diff(upto, axis=0), axis=1) > 0.2)[0]
+            shown = upto[jump[-1] + 1:] if len(jump) else upto
+            trails[i].set_data(shown[:, 0], shown[:, 1])
+            dots[i].set_data([upto[-1, 0]], [upto[-1, 1]])
+            hits += [h for s, h in zip(*hit_at[i], strict=True) if s <= t]
+        hits = np.reshape(np.asarray(hits, np.float32), (-1, 2))
+        crosses.set_data(hits[:, 0], hits[:, 1])
+        label.set_text(f"{title}  step {t}" if title else f"step {t}")
+        out.append(plots._to_rgb(fig))
+    plt.close(fig)
+    return out
+
+
+def gif_bytes(images: list[np.ndarray], fps: int = FPS) -> bytes:
+    """``images`` as one looping GIF."""
+    from PIL import Image
+
+    pil = [Image.fromarray(f) for f in images]
+    buf = io.BytesIO()
+    pil[0].save(buf, format="GIF", save_all=True, append_images=pil[1:],
+                duration=round(1000 / fps), loop=0)
+    return buf.getvalue()
+
+
+def write(images: list[np.ndarray], path: str, fps: int = FPS) -> str:
+    """Writes ``images`` to ``path``: a GIF, or an MP4 through ``ffmpeg``.
+
+    Raises:
+      RuntimeError: an ``.mp4`` without ``ffmpeg``, or another suffix.
+    """
+    ext = os.path.splitext(path)[1].lower()
+    if ext == ".gif":
+        data = gif_bytes(images, fps)
+        tmp = path + ".tmp"
+        with open(tmp, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)  # never half a file where an earlier one was
+        return path
+    if ext != ".mp4":
+        raise RuntimeError(f"{path}: the animation is written as .gif or .mp4")
+    if shutil.which("ffmpeg") is None:
+        raise RuntimeError("an .mp4 needs ffmpeg on the PATH (apt install ffmpeg); "
+                           "a .gif needs nothing more")
+    h, w = images[0].shape[:2]
+    h2, w2 = h - h % 2, w - w % 2  # the H.264 encoder wants even sizes
+    cmd = ["ffmpeg", "-loglevel", "error", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24",
+           "-s", f"{w2}x{h2}", "-r", str(fps), "-i", "-", "-pix_fmt", "yuv420p", path]
+    raw = b"".join(np.ascontiguousarray(f[:h2, :w2]).tobytes() for f in images)
+    subprocess.run(cmd, input=raw, check=True)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m brax_safe.render",
+                                description=__doc__.splitlines()[0].split(": ", 1)[1],
+                                allow_abbrev=False)
+    p.add_argument("run_dir", help="a run folder (runs/<run>)")
+    p.add_argument("--episodes", type=int, default=8, help="episodes shown (default 8)")
+    p.add_argument("--out", default=None,
+                   help="the file, .gif or .mp4 (default RUN_DIR/animation-<step>.gif)")
+    p.add_argument("--seed", type=int, default=0, help="the episodes' starts and noise")
+    p.add_argument("--no-filter", dest="filter", action="store_false",
+                   help="the bare policy, without the run's safety filter")
+    a = p.parse_args(argv)
+    if a.episodes < 1:
+        p.error("--episodes must be >= 1")
+    from brax_safe import runtime
+
+    runtime.setup()
+    from brax_safe import policy, runs
+
+    try:
+        run = policy.restore_run(a.run_dir, filter=a.filter)
+        out = a.out or os.path.join(run.folder.path, f"animation-{run.restored.step}.gif")
+        if os.path.splitext(out)[1].lower() not in (".gif", ".mp4"):
+            raise RuntimeError(f"--out {out}: the animation is written as .gif or .mp4")
+        ev = run.evaluator(a.episodes, record=min(a.episodes, 8))(
+            run.restored.params, a.seed, run.shield_state)
+        title = (f"{run.env.maze.source}, step {run.restored.step:,}: "
+                 f"{ev['success_rate']:.0%} reached, "
+                 f"{ev['hole_entries_per_episode']:.2f} holes / episode")
+        images = frames(run.env.maze, ev["paths"], ev["hole_hits"],
+                        belief_grid(run.belief_shield), title)
+        write(images, out)
+    except (runs.RunError, RuntimeError, OSError, subprocess.CalledProcessError) as e:
+        print(f"python -m brax_safe.render: error: {runs.reason(e)}", file=sys.stderr)
+        return 2
+    print(f"{out}: {len(images)} frames, {a.episodes} episodes "
+          f"({ev['success_rate']:.0%} reached the goal, "
+          f"{ev['hole_entries_per_episode']:.2f} holes per episode)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

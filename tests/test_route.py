@@ -1,0 +1,48 @@
+"""The route check (issue: a maze the shield closes says so before training): whether the
+safety filter's unsafe set U leaves a way from the start to the goal, and where it closes."""
+
+import numpy as np
+import pytest
+
+import envs
+from brax_safe import safety_filter as sf
+from envs import geodesic
+from envs.maze import SUITE, parse_maze
+
+# The only way from the top row to the bottom one runs between two holes (centres 2 m
+# apart, 1.2 m between their edges), through cell (2, 2).
+GAP = """
+1 1 1 1 1
+1 R 0 0 1
+1 H 0 H 1
+1 0 0 G 1
+1 1 1 1 1
+"""
+
+
+def _blocked(field: sf.ClearanceField, clearance: float) -> np.ndarray:
+    return field.grid.values < clearance
+
+
+def test_a_belief_over_the_gap_closes_the_way_there_and_the_truth_leaves_it_open():
+    maze = parse_maze(GAP, source="gap")
+    truth = sf.ClearanceField.oracle(maze)
+    open_ = geodesic.route_check(maze, _blocked(truth, 0.1))
+    assert open_["open"] and open_["closed_at"] == []
+    assert open_["length_m"] >= open_["maze_route_m"] > 0
+    # A belief that joins the two holes into one band across row 2 (y in [-0.5, 0.5]).
+    band = sf.ClearanceField.from_belief(
+        maze, lambda xy: (abs(xy[:, 1]) < 0.5).astype(np.float32), threshold=0.5)
+    closed = geodesic.route_check(maze, _blocked(band, 0.1))
+    assert not closed["open"] and closed["length_m"] is None
+    assert [2, 2] in closed["closed_at"]  # the gap's cell is named
+    assert all(r == 2 or maze.rows[r][c] != "1" for r, c in closed["closed_at"])
+
+
+@pytest.mark.parametrize("maze", SUITE)
+def test_the_oracle_filter_leaves_every_suite_maze_a_route(maze):
+    """Every suite maze's holes leave a way, so the ground-truth filter's U must too."""
+    env = envs.PointMazeHoles(maze)
+    layer = sf.build(env, "oracle", 0.5, 0.05, 16, 0.0, "nearest")
+    check = geodesic.route_check(env.maze, _blocked(layer.field, layer.clearance))
+    assert check["open"], (maze, check["closed_at"])
