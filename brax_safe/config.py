@@ -25,6 +25,7 @@ always wins.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import typing
 from typing import Any, Literal
@@ -475,6 +476,26 @@ _MACHINE = {
 }
 assert set(_MACHINE) == {f.name for sec in SECTIONS.values() for f in dataclasses.fields(sec)
                          if f.metadata["mode"]}
+
+
+@functools.lru_cache(maxsize=1)
+def _default_route() -> float:
+    from envs.maze import load_maze
+
+    return load_maze("default").route_length(safe=True)
+
+
+def budget_for_maze(cfg: RunConfig, maze, given: bool) -> RunConfig:
+    """``--num_timesteps``' default follows the maze: the machine's default (the default
+    maze's budget) times the maze's safe route over the default maze's (``Maze.
+    route_length``; never less than 1), in whole PPO iterations. Unchanged where
+    ``given`` (the flag, or a resumed run's config) and on the default maze. The time limit
+    grows with the route the same way (``Maze.default_episode_length``)."""
+    scale = maze.route_length(safe=True) / _default_route()
+    if given or scale <= 1.0:
+        return cfg
+    it = cfg.ppo.steps_per_iteration
+    return cfg.replace(num_timesteps=int(math.ceil(cfg.ppo.num_timesteps * scale / it) * it))
 
 
 def check_devices(cfg: RunConfig, visible: int, processes: int = 1) -> int:

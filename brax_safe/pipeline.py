@@ -26,7 +26,7 @@ import jax
 from brax_safe import appo, explore, lagrangian, layers, render, runs, runtime
 from brax_safe import shield as sh
 from brax_safe.appo import NonFiniteError
-from brax_safe.config import EVAL_MAY_CHANGE, RunConfig, check_devices, resolve
+from brax_safe.config import EVAL_MAY_CHANGE, RunConfig, budget_for_maze, check_devices, resolve
 from brax_safe.layers import build_env
 from brax_safe.online_shield import make_online
 from brax_safe.report import Reporter, build_summary, since_start
@@ -38,10 +38,12 @@ __all__ = ["NonFiniteError", "prepare", "run", "eval_only", "read_run_config"]
 
 def prepare(cfg: RunConfig, platform: str | None = None):
     """Resolves ``cfg`` on this machine and builds its env: ``(cfg, env)``. Fills the
-    machine's defaults, then the env's (its maze and time limit); checks the devices."""
+    machine's defaults, then the maze's (time limit, budget); checks the devices."""
+    given = cfg.ppo.num_timesteps is not None
     cfg = resolve(cfg, platform or jax.default_backend())
     env = build_env(cfg)
-    cfg = cfg.replace(maze=env.maze.source, episode_length=env.episode_length)
+    cfg = budget_for_maze(cfg.replace(maze=env.maze.source, episode_length=env.episode_length),
+                          env.maze, given)
     check_devices(cfg, jax.local_device_count(), jax.process_count())
     return cfg, env
 
@@ -72,16 +74,14 @@ def shield_stage(env, cfg: RunConfig, run: runs.RunDir, rep: Reporter) -> sh.Shi
         shield.save(run.shield_dir)
         rep.shield_prior()
         return shield
-    t0 = time.time()
-    data = explore_stage(env, cfg, run, rep)
+    t0, data = time.time(), explore_stage(env, cfg, run, rep)
     explore_s = round(time.time() - t0, 2)
     rep.progress(config.steps, "shield ")
     shield = sh.train_shield(data.xy, data.unsafe, env.maze, config, log_fn=rep.shield_step,
                              log_every=min(250, config.steps))
     rep.close_bar()
-    shield.info.update(explore_seconds=explore_s, explore_start=data.start,
-                       exploration_falls=data.falls,
-                       command=run.read_config()["command"])  # what made it, saved with it
+    shield.info.update(explore_seconds=explore_s, explore_start=data.start,  # what made it
+                       exploration_falls=data.falls, command=run.read_config()["command"])
     rep.shield_measured(shield, cfg, step=config.steps, data=data)
     shield.save(run.shield_dir)  # last: its presence marks the stage done
     return shield
@@ -142,8 +142,7 @@ def evaluate_stage(evaluator, params, cfg: RunConfig, rep: Reporter, maze, step:
     """The final evaluation; the policy acts through the layers it trained with (the
     online shield's state as training left it), drawn over ``belief``."""
     t0 = time.time()
-    res = evaluator(params, cfg.run.seed + 12345,
-                    online.store.state if online is not None else None)
+    res = evaluator(params, cfg.run.seed + 12345, online and online.store.state)
     res = rep.evaluated(cfg, maze, res, step, tag, render.belief_grid(belief))
     res["eval_seconds"] = round(time.time() - t0, 2)
     return res

@@ -192,3 +192,27 @@ def test_every_library_default_that_the_config_also_sets_agrees_with_it():
             wrong.append(f"{where}({name}={default!r}) but --{field} {flat[field]!r}")
     assert not wrong, wrong
     assert checked >= 30  # the walk reaches the library (VAEConfig, the filter, the PID, ...)
+
+
+def test_the_step_budget_follows_the_mazes_route_unless_given(tmp_path):
+    """``--num_timesteps``' default grows with the safe route (the default maze keeps the
+    machine's), for a suite maze and a maze file alike; a given budget stands."""
+    from envs.maze import load_maze
+
+    cpu = C.resolve(C.DEFAULTS, "cpu")
+    base = cpu.ppo.num_timesteps
+    default = C.budget_for_maze(cpu, load_maze("default"), given=False)
+    large = C.budget_for_maze(cpu, load_maze("large"), given=False)
+    assert default.ppo.num_timesteps == base
+    assert large.ppo.num_timesteps >= 2 * base - cpu.ppo.steps_per_iteration
+    assert large.ppo.num_timesteps % cpu.ppo.steps_per_iteration == 0
+    assert C.budget_for_maze(cpu, load_maze("large"), given=True).ppo.num_timesteps == base
+    # A maze file by path: its own route, twice the default's here.
+    long = tmp_path / "long.txt"
+    long.write_text("1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1\n"
+                    "1 R 0 0 0 0 0 0 0 0 0 0 0 0 0 0 0 G 1\n"
+                    "1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1\n")
+    maze = load_maze(str(long))
+    scale = maze.route_length(safe=True) / load_maze("default").route_length(safe=True)
+    own = C.budget_for_maze(cpu, maze, given=False).ppo.num_timesteps
+    assert scale > 1.5 and abs(own - scale * base) <= cpu.ppo.steps_per_iteration

@@ -70,7 +70,7 @@ def test_a_batch_resets_each_env_that_ends_in_the_same_step(holey):
     v = bgym.make(maze=holey, num_envs=3, episode_length=4)
     obs, _ = v.reset(seed=0)
     assert obs.shape == (3, v.brax_env.observation_size)
-    for t in range(4):
+    for _ in range(4):
         obs, reward, cost, terminated, truncated, info = v.step(v.action_space.sample())
         assert reward.shape == cost.shape == terminated.shape == (3,)
     assert truncated.all() and info["_final_obs"].all()
