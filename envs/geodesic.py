@@ -189,8 +189,8 @@ def route_check(maze, blocked: np.ndarray, resolution: float = RESOLUTION) -> di
     Returns a dict (``summary.json``'s ``route``): ``open``; ``length_m``, the shortest way
     around U (None where closed); ``maze_route_m``, the maze's own (its holes counted as
     floor, as the progress reward measures it); ``closed_at``, the map cells ``[row,
-    column]`` (the maze file's, 0 at the top left) where the maze's own shortest route
-    runs through U, where U closes the way (empty where open); and ``route``, that route's
+    column]`` (the maze file's, 0 at the top left) where most of the maze's own shortest
+    route runs through U, where U closes the way (empty where open); and ``route``, that route's
     nodes as ``[x, y]`` metres, for the figure.
     """
     own = compute(maze, resolution)
@@ -217,11 +217,12 @@ def route_check(maze, blocked: np.ndarray, resolution: float = RESOLUTION) -> di
         path.append(at)
         seen.add(at)
     closed_at = []
-    if not is_open:
+    if not is_open:  # the cells where most of the route's nodes lie in U, in route order
+        cells: dict[tuple[int, int], list[bool]] = {}
         for r, c in path:
-            cell = [min(r // per_cell, maze.nrows - 1), min(c // per_cell, maze.ncols - 1)]
-            if blocked[r, c] and cell not in closed_at:
-                closed_at.append(cell)
+            cell = (min(r // per_cell, maze.nrows - 1), min(c // per_cell, maze.ncols - 1))
+            cells.setdefault(cell, []).append(bool(blocked[r, c]))
+        closed_at = [list(cell) for cell, b in cells.items() if sum(b) * 2 > len(b)]
     xy = [[round(own.x0 + c * resolution, 3), round(own.y0 - r * resolution, 3)]
           for r, c in path]
     return {"open": is_open,

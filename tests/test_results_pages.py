@@ -42,3 +42,13 @@ def test_every_results_page_opens_with_what_holds_at_todays_defaults(page):
     opening = "\n".join(text[:head])
     assert head <= 30, f"{page}: its opening runs {head} lines"
     assert "today" in opening.lower(), f"{page}: its opening does not say what holds today"
+
+
+def test_the_maze_budget_table_is_what_its_tool_prints(capsys):
+    from brax_safe.tools import maze_budgets
+
+    assert maze_budgets.main([]) == 0
+    printed = _printed(capsys)
+    lines = (ROOT / "results/mazes/README.md").read_text().splitlines()
+    missing = [line for line in printed if line not in lines]
+    assert len(printed) > 10 and not missing, missing[:3]

@@ -35,8 +35,7 @@ def test_a_belief_over_the_gap_closes_the_way_there_and_the_truth_leaves_it_open
         maze, lambda xy: (abs(xy[:, 1]) < 0.5).astype(np.float32), threshold=0.5)
     closed = geodesic.route_check(maze, _blocked(band, 0.1))
     assert not closed["open"] and closed["length_m"] is None
-    assert [2, 2] in closed["closed_at"]  # the gap's cell is named
-    assert all(r == 2 or maze.rows[r][c] != "1" for r, c in closed["closed_at"])
+    assert closed["closed_at"] == [[2, 2]]  # the gap's cell, and only it
 
 
 @pytest.mark.parametrize("maze", SUITE)
