@@ -128,7 +128,7 @@ def _config(argv: list[str]) -> tuple[C.RunConfig, argparse.Namespace]:
         raise C.ConfigError(f"--{'resume' if ns.resume else 'eval_only'} needs --run_dir")
     if not (ns.resume or ns.eval_only):
         return C.DEFAULTS.replace(**given), ns
-    cfg = pipeline.read_run_config(ns.run_dir)
+    cfg = runs.RunDir(ns.run_dir).run_config()
     may = C.EVAL_MAY_CHANGE if ns.eval_only else C.RESUME_MAY_CHANGE
     ignored = sorted(set(given) - set(may) - {"run_dir"})
     if ignored:

@@ -33,7 +33,7 @@ from brax_safe.report import Reporter, build_summary, since_start
 from brax_safe.timing import CLOCK
 from envs.geodesic import RESOLUTION
 
-__all__ = ["NonFiniteError", "prepare", "run", "eval_only", "read_run_config"]
+__all__ = ["NonFiniteError", "prepare", "run", "eval_only"]
 
 
 def prepare(cfg: RunConfig, platform: str | None = None):
@@ -138,12 +138,12 @@ def train_stage(lay: layers.Layers, cfg: RunConfig, run: runs.RunDir, rep: Repor
 
 
 def evaluate_stage(evaluator, params, cfg: RunConfig, rep: Reporter, maze, step: int,
-                   online=None, tag: str = "", belief: sh.Shield | None = None) -> dict:
-    """The final evaluation; the policy acts through the layers it trained with (the
-    online shield's state as training left it), drawn over ``belief``."""
+                   online=None, background=None, tag: str = "") -> dict:
+    """The final evaluation, through the layers the policy trained with (the online
+    shield's state as training left it), drawn over ``render.belief_grid``'s background."""
     t0 = time.time()
     res = evaluator(params, cfg.run.seed + 12345, online and online.store.state)
-    res = rep.evaluated(cfg, maze, res, step, tag, render.belief_grid(belief))
+    res = rep.evaluated(cfg, maze, res, step, tag, background)
     res["eval_seconds"] = round(time.time() - t0, 2)
     return res
 
@@ -192,28 +192,25 @@ def _run(cfg: RunConfig, env, folder: runs.RunDir, resume: bool, command: str):
                     else lay.evaluator_for(cfg, cfg.ppo.num_eval_envs))
         params, step, totals, result = train_stage(lay, cfg, folder, rep, periodic, restored,
                                                    marks)
+        belief = shield if online is None else online.to_shield(online.store.state)
+        if online is not None:  # the belief training left: saved, and is the way still open?
+            belief.save(folder.online_shield_dir)
+            route = rep.route_checked(layers.route_check(lay, online.store.state), env.maze,
+                                      RESOLUTION, "after training") or route
+        background = render.belief_grid(belief)  # the figures' (the final eval compiles none)
         marks["train"] = since_start()
         CLOCK.stage = "final_eval"
-        belief = shield if online is None else online.to_shield(online.store.state)
-        if online is not None:  # the belief training left, frozen, for --eval_only and users
-            belief.save(folder.online_shield_dir)
-        ev = evaluate_stage(final_eval, params, cfg, rep, env.maze, step, online, belief=belief)
+        ev = evaluate_stage(final_eval, params, cfg, rep, env.maze, step, online, background)
         marks["final_eval"] = since_start()
         summary = build_summary(cfg, folder, env.maze, ev, step, totals, result, command,
                                 marks, with_shield=cfg.needs_shield)
-        if online is not None:  # its U has grown from the falls: is the way still open?
+        if online is not None:
             summary["accounting"]["online_shield"] = online.summary(online.store.state)
-            route = rep.route_checked(layers.route_check(lay, online.store.state), env.maze,
-                                      RESOLUTION, "after training") or route
         summary.update(reward_route=getattr(lay.env, "reward_route", None), route=route)
         rep.summarized(summary)
         return summary
     finally:
         rep.close()
-
-
-def read_run_config(run_dir: str) -> RunConfig:  # RunError when there is none
-    return RunConfig.from_json(runs.RunDir(run_dir).read_config()["config"])
 
 
 def eval_only(cfg: RunConfig, env, *, command: str | None = None) -> dict:
@@ -239,7 +236,8 @@ def _eval_only(cfg: RunConfig, env, folder: runs.RunDir, command: str | None) ->
     try:
         belief = shield if online is None else online.to_shield(online.store.state)
         ev = evaluate_stage(lay.evaluator_for(cfg, cfg.eval.eval_episodes), restored.params,
-                            cfg, rep, env.maze, step, online, tag=f"_{name}", belief=belief)
+                            cfg, rep, env.maze, step, online, render.belief_grid(belief),
+                            tag=f"_{name}")
     finally:
         rep.close()
     out = {"checkpoint": restored.path, "step": step,

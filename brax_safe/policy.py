@@ -69,7 +69,7 @@ def restore_run(run_dir: str, filter: bool = True) -> RestoredRun:
     Raises:
       runs.RunError: no run there, or none of its checkpoints reads back.
     """
-    cfg, env = pipeline.prepare(pipeline.read_run_config(run_dir))
+    cfg, env = pipeline.prepare(runs.RunDir(run_dir).run_config())
     folder = runs.RunDir(run_dir)
     restored = appo.restore_newest(folder, online=cfg.online_shield, set_aside=False)
     if restored is None:

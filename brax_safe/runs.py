@@ -200,6 +200,12 @@ class RunDir:
         finally:
             self.unlock()
 
+    def run_config(self):
+        """The run's ``RunConfig`` (``config.json``'s); RunError when there is none."""
+        from brax_safe.config import RunConfig
+
+        return RunConfig.from_json(self.read_config()["config"])
+
     def unlock(self) -> None:
         """Ends :meth:`lock` (the run is over)."""
         fd = _LOCKS.pop(self.path, None)

@@ -59,7 +59,7 @@ def _train(argv: list[str], resume: bool = False) -> None:
     try:
         given, _ = cli.parse_flags(argv)
         if resume:
-            cfg = pipeline.read_run_config(given["run_dir"])
+            cfg = runs.RunDir(given["run_dir"]).run_config()
         else:
             cfg = DEFAULTS.replace(**given)
         cfg, env = pipeline.prepare(cfg)
