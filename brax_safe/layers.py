@@ -113,15 +113,17 @@ def route_check(lay: Layers, online_state=None) -> tuple[dict, np.ndarray] | Non
     """
     if lay.filter is None:
         return None
-    field = lay.filter.field
-    if lay.filter.online is not None:  # the vae filter over the online shield's U
+    values = lay.filter.field.grid.values
+    if lay.filter.online is not None:  # the vae filter over the online shield's U: the
+        # field the filter reads from the state (an unfitted shield's U is empty)
+        import jax
+
         state = lay.online.store.state if online_state is None else online_state
-        field = safety_filter.ClearanceField.from_shield(lay.online.to_shield(state),
-                                                         lay.online.threshold)
+        values = np.asarray(jax.jit(lay.online.field_values)(state))
     from envs import geodesic
 
-    blocked = field.grid.values < lay.filter.clearance
-    return geodesic.route_check(lay.env.maze, blocked, field.grid.resolution), blocked
+    blocked = values < lay.filter.clearance
+    return geodesic.route_check(lay.env.maze, blocked, lay.filter.field.grid.resolution), blocked
 
 
 def reward_around_filter(env, layer, cfg: RunConfig):

@@ -45,3 +45,24 @@ def test_the_oracle_filter_leaves_every_suite_maze_a_route(maze):
     layer = sf.build(env, "oracle", 0.5, 0.05, 16, 0.0, "nearest")
     check = geodesic.route_check(env.maze, _blocked(layer.field, layer.clearance))
     assert check["open"], (maze, check["closed_at"])
+
+
+def test_the_online_filter_from_an_empty_d_leaves_the_way_open():
+    """From an empty D the online shield's U is empty (its belief reads 0 until the first
+    refit), so the check before training is open: it reads the field the filter reads
+    from the state, not the unfitted VAE's own belief (which closed `field` once)."""
+    from brax_safe import layers, shaping
+    from brax_safe import online_shield as osh
+    from brax_safe import shield as sh
+
+    env = envs.PointMazeHoles("field")
+    online = osh.OnlineShield(shield=sh.prior_shield(env.maze), capacity=1_000,
+                              refit_every=10, refit_steps=10, batch_size=64,
+                              learning_rate=5e-3, threshold=0.5)
+    online.store.set(online.initial_state())
+    layer = sf.build(env, "vae", 0.5, 0.05, 16, 0.0, "nearest", shield=online.shield,
+                     online=online)
+    lay = layers.Layers(env=env, hook=shaping.no_hook(), alpha=0.0, filter=layer,
+                        online=online)
+    check, blocked = layers.route_check(lay)
+    assert check["open"] and not blocked.any(), check["closed_at"]
