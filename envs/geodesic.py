@@ -193,7 +193,7 @@ def route_check(maze, blocked: np.ndarray, resolution: float = RESOLUTION) -> di
     route runs through U, where U closes the way (empty where open); and ``route``, that route's
     nodes as ``[x, y]`` metres, for the figure.
     """
-    own = compute(maze, resolution)
+    own = maze.distance_field(resolution)  # the maze's own field, computed once per maze
     around = compute(maze, resolution, blocked=blocked)
     per_cell = int(round(maze.cell_size / resolution))
 

@@ -3,17 +3,9 @@ drive, and Gymnasium's own checker on its plain adapter."""
 
 import numpy as np
 import pytest
+from test_multidevice import HOLEY  # every cell beside the start a hole: a drive falls in
 
 from brax_safe import gym as bgym
-
-# Every floor cell beside the start is a hole: any drive falls in soon.
-HOLEY = """
-1 1 1 1 1
-1 H H H 1
-1 H R H 1
-1 H H G 1
-1 1 1 1 1
-"""
 
 
 @pytest.fixture(scope="module")
