@@ -244,7 +244,7 @@ def brax_env_state():
     return frame.f_locals["env_state"]
 
 
-def online_state_of(env_state) -> dict:
+def online_state_of(env_state) -> online_shield.OnlineState:
     """The online shield's state in Brax's (pmapped) env state: device 0's copy, which the
     gathered records keep equal to every other device's."""
     return jax.tree_util.tree_map(lambda x: np.asarray(x[0]),

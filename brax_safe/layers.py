@@ -115,11 +115,9 @@ def route_check(lay: Layers, online_state=None) -> tuple[dict, np.ndarray] | Non
         return None
     values = lay.filter.field.grid.values
     if lay.filter.online is not None:  # the vae filter over the online shield's U: the
-        # field the filter reads from the state (an unfitted shield's U is empty)
-        import jax
-
+        # field the filter reads from the state (an unfitted shield's U: its seen falls)
         state = lay.online.store.state if online_state is None else online_state
-        values = np.asarray(jax.jit(lay.online.field_values)(state))
+        values = np.asarray(state.values)
     from envs import geodesic
 
     blocked = values < lay.filter.clearance

@@ -47,7 +47,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 import os
 
 import jax
@@ -55,6 +54,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 from brax.envs.base import State, Wrapper
+from flax import struct
 
 from brax_safe import explore, runs
 from brax_safe import shield as sh
@@ -66,28 +66,57 @@ from envs.geodesic import ROBOT_RADIUS, node_grid
 KEY = "online_shield"
 #: The field's grid: the project's one (the safety filter's, ``envs.geodesic.RESOLUTION``).
 RESOLUTION = geodesic.RESOLUTION
-#: The clearance where U is empty, m (as ``safety_filter.ClearanceField``).
-FAR = 1e3
+#: The clearance where U is empty, m (``envs.geodesic.FAR``).
+FAR = geodesic.FAR
+
+
+@struct.dataclass
+class OnlineState:
+    """The online shield's state: D, the VAE and its optimizer, the field the filter reads.
+
+    A registered pytree (``flax.struct``), carried unbatched in ``State.info[KEY]`` and
+    saved with each checkpoint as its leaves in field order (alphabetical, the order of
+    the dict it replaced, so a run saved before reads back the same).
+
+    Attributes:
+      corners: the filter's cell corners of ``values`` [(H-1)(W-1), 4, 2].
+      explored_unsafe: the unsafe records D started with (the exploration's falls).
+      fitted: 1.0 once the VAE was fit, else 0.0 (the prior: nothing believed unsafe).
+      key: the reservoir's and the refits' random stream.
+      logit_offset: the belief's logit correction, -log w (Eq. 8).
+      n_safe, n_unsafe: the safe and unsafe records seen (each class's ring or reservoir
+        keeps up to ``capacity``).
+      opt: Adam's state for the refits.
+      params: the VAE's weights.
+      refit_t, refit_unsafe: the step and ``n_unsafe`` of the last refit (-1 before one).
+      refits: refits so far.
+      safe, unsafe: D's records [capacity, 2] (a reservoir of safe steps, a ring of falls).
+      seen: the grid nodes beside a fall, always in U.
+      t: the training steps the state has learnt from.
+      values: the clearance to U on the grid's nodes, m ([1, 1] zeros without a field).
+    """
+
+    corners: jax.Array
+    explored_unsafe: jax.Array
+    fitted: jax.Array
+    key: jax.Array
+    logit_offset: jax.Array
+    n_safe: jax.Array
+    n_unsafe: jax.Array
+    opt: optax.OptState
+    params: OnlineState
+    refit_t: jax.Array
+    refit_unsafe: jax.Array
+    refits: jax.Array
+    safe: jax.Array
+    seen: jax.Array
+    t: jax.Array
+    unsafe: jax.Array
+    values: jax.Array
 
 
 class OnlineError(ValueError):
     """A saved online shield that does not fit this run (its config changed)."""
-
-
-def distance_transform(mask: jax.Array) -> jax.Array:
-    """Exact Euclidean distance, in grid steps, from each node to the nearest True node
-    of ``mask`` [H, W] (0 on them); two min-plus passes, O(H W (H + W)). Jittable.
-
-    With no True node the result is huge (about 3e4); callers check ``mask.any()``.
-    """
-    h, w = mask.shape
-    big = jnp.float32(1e9)
-    r = jnp.arange(h, dtype=jnp.float32)
-    c = jnp.arange(w, dtype=jnp.float32)
-    dr = (r[:, None] - r[None, :]) ** 2  # [H, H]
-    col = jnp.min(jnp.where(mask[None, :, :], dr[:, :, None], big), axis=1)  # [H, W]
-    dc = (c[:, None] - c[None, :]) ** 2  # [W, W]
-    return jnp.sqrt(jnp.min(col[:, None, :] + dc[None, :, :], axis=2))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -146,7 +175,7 @@ class OnlineShield:
         gap = (np.minimum(d_wall, 1e3) - ROBOT_RADIUS).astype(np.float32)
         return x0, y0, nodes, free, gap
 
-    def initial_state(self, xy=None, unsafe=None, fitted: bool | None = None) -> dict:
+    def initial_state(self, xy=None, unsafe=None, fitted: bool | None = None) -> OnlineState:
         """The state of a new run (numpy): the starting shield's VAE and D = ``(xy, unsafe)``
         (exploration's records, or none), its safe records subsampled into the reservoir."""
         n = self.capacity
@@ -168,49 +197,42 @@ class OnlineShield:
             fitted = int(self.shield.info.get("num_records", 0)) > 0
         x0, y0, nodes, free, gap = self.grid
         seen = np.zeros(free.shape, bool)
-        seen = np.asarray(_mark_seen(jnp.asarray(seen), jnp.asarray(bad_xy),
-                                     jnp.ones(len(bad_xy), bool), x0, y0))
-        state = {
-            "params": params, "opt": opt,
-            "safe": safe, "unsafe": bad,
-            "n_safe": np.int32(n_safe), "n_unsafe": np.int32(n_bad),
-            "seen": seen,
-            "logit_offset": np.float32(self.shield.logit_offset),
-            "fitted": np.float32(1.0 if fitted else 0.0),
-            "t": np.int32(0), "refits": np.int32(0),
-            "refit_t": np.int32(0), "refit_unsafe": np.int32(-1),
+        seen = np.asarray(geodesic.mark_seen(jnp.asarray(seen), jnp.asarray(bad_xy),
+                                             jnp.ones(len(bad_xy), bool), x0, y0, RESOLUTION))
+        state = OnlineState(
+            params=params, opt=opt, safe=safe, unsafe=bad,
+            n_safe=np.int32(n_safe), n_unsafe=np.int32(n_bad), seen=seen,
+            logit_offset=np.float32(self.shield.logit_offset),
+            fitted=np.float32(1.0 if fitted else 0.0),
+            t=np.int32(0), refits=np.int32(0), refit_t=np.int32(0),
+            refit_unsafe=np.int32(-1),
             # The reservoir's and the refits' random stream: state, not a constant of the
             # program, so that another seed runs the same compiled program.
-            "key": np.asarray(jax.random.PRNGKey(self.seed)),
-            "explored_unsafe": np.int32(n_bad),
-        }
+            key=np.asarray(jax.random.PRNGKey(self.seed)), explored_unsafe=np.int32(n_bad),
+            values=np.zeros((1, 1), np.float32), corners=np.zeros((1, 4, 2), np.float32))
         if self.with_field:
             state = jax.tree_util.tree_map(np.asarray, jax.jit(self.with_new_field)(
                 jax.tree_util.tree_map(jnp.asarray, state)))
-        else:
-            state.update(values=np.zeros((1, 1), np.float32),
-                         corners=np.zeros((1, 4, 2), np.float32))
         return state
 
     # -- the belief and the field (jittable) ----------------------------------------------
 
-    def belief(self, s: dict, xy: jax.Array) -> jax.Array:
+    def belief(self, s: OnlineState, xy: jax.Array) -> jax.Array:
         """b(l) at the posterior mean, Eqs. (4) and (8), from the state's VAE; 0 before the
         first fit (the prior: nothing is known to be unsafe)."""
         sd = self.shield
         l = (xy - jnp.asarray(sd.center)) / jnp.asarray(sd.scale)
-        mu, _ = self.model.apply(s["params"], l, method=sh.VAE.encode_location)
-        logit = self.model.apply(s["params"], mu, method=sh.VAE.label_logit)
-        return s["fitted"] * jax.nn.sigmoid(logit + s["logit_offset"])
+        mu, _ = self.model.apply(s.params, l, method=sh.VAE.encode_location)
+        logit = self.model.apply(s.params, mu, method=sh.VAE.label_logit)
+        return s.fitted * jax.nn.sigmoid(logit + s.logit_offset)
 
-    def field_values(self, s: dict) -> jax.Array:
+    def field_values(self, s: OnlineState) -> jax.Array:
         """The clearance to U on the grid's nodes, m (``ClearanceField.from_belief``'s
         values): the distance to the nearest unsafe node less a grid diagonal."""
         x0, y0, nodes, free, _ = self.grid
         b = self.belief(s, jnp.asarray(nodes).reshape(-1, 2)).reshape(free.shape)
-        unsafe = ((b > self.threshold) & jnp.asarray(free)) | s["seen"]
-        d = distance_transform(unsafe) * RESOLUTION - RESOLUTION * math.sqrt(2.0)
-        return jnp.where(jnp.any(unsafe), d, FAR).astype(jnp.float32)
+        return geodesic.clearance(((b > self.threshold) & jnp.asarray(free)) | s.seen,
+                                  RESOLUTION)
 
     def corners_of(self, values: jax.Array) -> jax.Array:
         """[(H-1)(W-1), 4, 2]: the field's and the wall gap's cell corners, as the safety
@@ -220,46 +242,45 @@ class OnlineShield:
         cells = jnp.stack([both[:-1, :-1], both[:-1, 1:], both[1:, :-1], both[1:, 1:]], 2)
         return cells.reshape(-1, 4, 2)
 
-    def with_new_field(self, s: dict) -> dict:
+    def with_new_field(self, s: OnlineState) -> OnlineState:
         """``s`` with the field of its belief: its node values and, laid out once here
         rather than at every step, the cell corners the filter reads."""
         values = self.field_values(s)
-        return dict(s, values=values, corners=self.corners_of(values))
+        return s.replace(values=values, corners=self.corners_of(values))
 
-    def corners(self, s: dict) -> jax.Array:
+    def corners(self, s: OnlineState) -> jax.Array:
         """The filter's cell corners of the state's field (see :meth:`corners_of`)."""
-        return s["corners"]
+        return s.corners
 
     # -- learning (jittable) ----------------------------------------------------------------
 
-    def record(self, s: dict, xy: jax.Array, unsafe: jax.Array) -> dict:
+    def record(self, s: OnlineState, xy: jax.Array, unsafe: jax.Array) -> OnlineState:
         """D after one batched step's records ``xy`` [B, 2], ``unsafe`` [B]."""
         n = self.capacity
         bad = unsafe > 0.5
         good = ~bad
-        s = dict(s)
         rank = jnp.cumsum(bad) - 1
-        slot = jnp.where(bad, (s["n_unsafe"] + rank) % n, n)
-        s["unsafe"] = s["unsafe"].at[slot].set(xy, mode="drop")
+        slot = jnp.where(bad, (s.n_unsafe + rank) % n, n)
         # Reservoir sampling (Vitter's algorithm R), one batch at a time: the k-th safe
         # record seen replaces a random slot with probability capacity / (k + 1).
-        k = s["n_safe"] + jnp.cumsum(good) - 1
-        key = jax.random.fold_in(s["key"], s["t"])
+        k = s.n_safe + jnp.cumsum(good) - 1
+        key = jax.random.fold_in(s.key, s.t)
         j = jax.random.randint(key, k.shape, 0, jnp.maximum(k + 1, 1))
         j = jnp.where(k < n, k, j)
-        s["safe"] = s["safe"].at[jnp.where(good & (j < n), j, n)].set(xy, mode="drop")
-        s["n_unsafe"] = s["n_unsafe"] + jnp.sum(bad).astype(jnp.int32)
-        s["n_safe"] = s["n_safe"] + jnp.sum(good).astype(jnp.int32)
         x0, y0 = self.grid[:2]
-        s["seen"] = _mark_seen(s["seen"], xy, bad, x0, y0)
-        return s
+        return s.replace(
+            unsafe=s.unsafe.at[slot].set(xy, mode="drop"),
+            safe=s.safe.at[jnp.where(good & (j < n), j, n)].set(xy, mode="drop"),
+            n_unsafe=s.n_unsafe + jnp.sum(bad).astype(jnp.int32),
+            n_safe=s.n_safe + jnp.sum(good).astype(jnp.int32),
+            seen=geodesic.mark_seen(s.seen, xy, bad, x0, y0, RESOLUTION))
 
-    def refit(self, s: dict) -> dict:
+    def refit(self, s: OnlineState) -> OnlineState:
         """``refit_steps`` Adam steps of the weighted ELBO on D, warm-started; then the
         logit correction and the field."""
         n = self.capacity
-        n_s = jnp.minimum(s["n_safe"], n)
-        n_u = jnp.minimum(s["n_unsafe"], n)
+        n_s = jnp.minimum(s.n_safe, n)
+        n_u = jnp.minimum(s.n_unsafe, n)
         total = jnp.maximum(n_s + n_u, 1).astype(jnp.float32)
         w = jnp.clip(n_s / jnp.maximum(n_u, 1), 1.0, self.shield.config.max_pos_weight)
         half = self.batch_size // 2
@@ -281,21 +302,21 @@ class OnlineShield:
             ks, ku, kz = jax.random.split(key, 3)
             i_s = jax.random.randint(ks, (half,), 0, jnp.maximum(n_s, 1))
             i_u = jax.random.randint(ku, (half,), 0, jnp.maximum(n_u, 1))
-            l = (jnp.concatenate([s["safe"][i_s], s["unsafe"][i_u]]) - center) / scale
+            l = (jnp.concatenate([s.safe[i_s], s.unsafe[i_u]]) - center) / scale
             grads = jax.grad(loss_fn)(params, l, kz)
             updates, opt_state = opt.update(grads, opt_state)
             return (optax.apply_updates(params, updates), opt_state), None
 
-        key = jax.random.fold_in(jax.random.fold_in(s["key"], 1), s["refits"])
-        (params, opt_state), _ = jax.lax.scan(one, (s["params"], s["opt"]),
+        key = jax.random.fold_in(jax.random.fold_in(s.key, 1), s.refits)
+        (params, opt_state), _ = jax.lax.scan(one, (s.params, s.opt),
                                               jax.random.split(key, self.refit_steps))
-        s = dict(s, params=params, opt=opt_state, logit_offset=-jnp.log(w).astype(jnp.float32),
-                 fitted=jnp.float32(1.0), refits=s["refits"] + 1, refit_t=s["t"],
-                 refit_unsafe=s["n_unsafe"])
+        s = s.replace(params=params, opt=opt_state,
+                      logit_offset=-jnp.log(w).astype(jnp.float32), fitted=jnp.float32(1.0),
+                      refits=s.refits + 1, refit_t=s.t, refit_unsafe=s.n_unsafe)
         return self.with_new_field(s) if self.with_field else s
 
-    def learn(self, s: dict, xy: jax.Array, unsafe: jax.Array,
-              axis_name: str | None = None) -> dict:
+    def learn(self, s: OnlineState, xy: jax.Array, unsafe: jax.Array,
+              axis_name: str | None = None) -> OnlineState:
         """One training step: record, and refit when due (and D is not empty).
 
         ``axis_name``: the devices' axis (Brax's pmap) when training runs on several; the
@@ -308,50 +329,50 @@ class OnlineShield:
             xy = jax.lax.all_gather(xy, axis_name, tiled=True)
             unsafe = jax.lax.all_gather(unsafe, axis_name, tiled=True)
         s = self.record(s, xy, unsafe)
-        s["t"] = s["t"] + 1
-        new_fall = s["n_unsafe"] != s["refit_unsafe"]  # -1 before the first refit
-        idle = (s["t"] - s["refit_t"]) >= self.refit_idle * self.refit_every
-        due = (((s["t"] % self.refit_every) == 0) & (s["n_safe"] + s["n_unsafe"] > 0)
+        s = s.replace(t=s.t + 1)
+        new_fall = s.n_unsafe != s.refit_unsafe  # -1 before the first refit
+        idle = (s.t - s.refit_t) >= self.refit_idle * self.refit_every
+        due = (((s.t % self.refit_every) == 0) & (s.n_safe + s.n_unsafe > 0)
                & (new_fall | idle))
-        return jax.lax.cond(due, self.refit, lambda x: dict(x), s)
+        return jax.lax.cond(due, self.refit, lambda x: x, s)
 
     def wrap(self, env, training: bool, axis_name: str | None = None) -> OnlineShieldWrapper:
         return OnlineShieldWrapper(env, self, training, axis_name)
 
     # -- what the host reads -----------------------------------------------------------------
 
-    def to_shield(self, s: dict) -> sh.Shield:
+    def to_shield(self, s: OnlineState) -> sh.Shield:
         """A frozen :class:`Shield` with the state's VAE (the final evaluation's and the
         saved one); its ``unsafe_seen`` are D's unsafe records."""
-        n_u = min(int(s["n_unsafe"]), self.capacity)
-        seen = np.unique(np.rint(np.asarray(s["unsafe"][:n_u]) / sh.SEEN_GRID)
+        n_u = min(int(s.n_unsafe), self.capacity)
+        seen = np.unique(np.rint(np.asarray(s.unsafe[:n_u]) / sh.SEEN_GRID)
                          .astype(np.int64), axis=0).reshape(-1, 2)
         info = dict(self.shield.info, **self.counts(s), online=True)
         return dataclasses.replace(
-            self.shield, params=jax.tree_util.tree_map(jnp.asarray, s["params"]),
-            logit_offset=float(s["logit_offset"]), info=info,
+            self.shield, params=jax.tree_util.tree_map(jnp.asarray, s.params),
+            logit_offset=float(s.logit_offset), info=info,
             unsafe_seen=(seen * sh.SEEN_GRID).astype(np.float32))
 
-    def counts(self, s: dict) -> dict:
+    def counts(self, s: OnlineState) -> dict:
         n = self.capacity
-        return {"records": int(min(int(s["n_safe"]), n) + min(int(s["n_unsafe"]), n)),
-                "unsafe_records": int(s["n_unsafe"]),
-                "training_unsafe_records": int(s["n_unsafe"]) - int(s["explored_unsafe"]),
-                "safe_steps_seen": int(s["n_safe"]), "refits": int(s["refits"])}
+        return {"records": int(min(int(s.n_safe), n) + min(int(s.n_unsafe), n)),
+                "unsafe_records": int(s.n_unsafe),
+                "training_unsafe_records": int(s.n_unsafe) - int(s.explored_unsafe),
+                "safe_steps_seen": int(s.n_safe), "refits": int(s.refits)}
 
-    def quality(self, s: dict) -> dict:
+    def quality(self, s: OnlineState) -> dict:
         """The belief against the ground truth on a 5 cm floor grid (a diagnostic; never
         used for training): AUROC, mean belief in the holes and on the floor."""
         xy, floor, hole = self._truth
         b = np.asarray(self._belief_jit(jax.tree_util.tree_map(jnp.asarray, s),
                                         jnp.asarray(xy.reshape(-1, 2)))).reshape(floor.shape)
-        a = sh.auroc(b[floor], hole[floor]) if float(s["fitted"]) else 0.5
+        a = sh.auroc(b[floor], hole[floor]) if float(s.fitted) else 0.5
         return {"auroc": None if a != a else a,
                 "belief_in_holes": float(b[floor & hole].mean()) if (floor & hole).any()
                 else None,
                 "belief_on_floor": float(b[floor & ~hole].mean())}
 
-    def row(self, s: dict) -> dict:
+    def row(self, s: OnlineState) -> dict:
         """The TensorBoard values at an eval: D's size, its unsafe records, the refits, and
         the belief's quality against the ground truth (a diagnostic)."""
         c, q = self.counts(s), self.quality(s)
@@ -359,7 +380,7 @@ class OnlineShield:
                 tb.SHIELD_RECORDS: c["records"], tb.SHIELD_UNSAFE_RECORDS: c["unsafe_records"],
                 tb.SHIELD_REFITS: c["refits"]}
 
-    def summary(self, s: dict) -> dict:
+    def summary(self, s: OnlineState) -> dict:
         """``summary.json``'s ``accounting.online_shield``."""
         return {**self.counts(s), **self.quality(s),
                 "refit_every_env_steps_per_env": self.refit_every,
@@ -391,19 +412,19 @@ class OnlineShield:
 
         return log, also_save
 
-    def save(self, path: str, s: dict) -> None:
+    def save(self, path: str, s: OnlineState) -> None:
         """Writes the state to ``path`` (.npz) through a temporary file."""
         leaves = jax.tree_util.tree_leaves(s)
         tmp = path + ".tmp.npz"
         np.savez(tmp, *[np.asarray(x) for x in leaves])
         os.replace(tmp, path)
 
-    def load(self, path: str) -> dict:
+    def load(self, path: str) -> OnlineState:
         """The state saved by :meth:`save`; refused if its shapes are not this config's."""
         with np.load(path) as z:
             return self.from_leaves([z[f"arr_{i}"] for i in range(len(z.files))], path)
 
-    def from_leaves(self, saved: list, path: str) -> dict:
+    def from_leaves(self, saved: list, path: str) -> OnlineState:
         """The state of :meth:`save`'s arrays, in order; refused (OnlineError) if their
         shapes are not this config's."""
         template = self.store.template
@@ -448,34 +469,22 @@ def make_online(env, cfg, run: runs.RunDir, shield: sh.Shield, restored=None):
     return online
 
 
-def _mark_seen(seen, xy, bad, x0: float, y0: float):
-    """``seen`` with the four corners of each unsafe record's grid square set, as
-    ``ClearanceField.from_belief`` marks ``unsafe_seen``."""
-    h, w = seen.shape
-    c = jnp.clip(jnp.floor((xy[:, 0] - x0) / RESOLUTION).astype(jnp.int32), 0, w - 2)
-    r = jnp.clip(jnp.floor((y0 - xy[:, 1]) / RESOLUTION).astype(jnp.int32), 0, h - 2)
-    r = jnp.where(bad, r, h)  # out of bounds: dropped
-    for dr, dc in ((0, 0), (0, 1), (1, 0), (1, 1)):
-        seen = seen.at[r + dr, c + dc].set(True, mode="drop")
-    return seen
-
-
 class OnlineStore:
     """The host's copy of the online shield's state: set before training (where it starts)
     and after each epoch (read out of Brax's env state by ``brax_safe.appo``); what the
     evals, the checkpoints and the logs read."""
 
     def __init__(self):
-        self._state: dict | None = None
-        self.template: dict | None = None
+        self._state: OnlineState | None = None
+        self.template: OnlineState | None = None
 
-    def set(self, state: dict) -> None:
+    def set(self, state: OnlineState) -> None:
         self._state = jax.tree_util.tree_map(np.asarray, state)
         if self.template is None:
             self.template = self._state
 
     @property
-    def state(self) -> dict:
+    def state(self) -> OnlineState:
         return self._state
 
 
@@ -502,7 +511,7 @@ class OnlineShieldWrapper(Wrapper):
         return self.reset_with(rng, jax.tree_util.tree_map(
             lambda x: jnp.asarray(np.asarray(x)[None])[0], self.online.store.state))
 
-    def reset_with(self, rng: jax.Array, s: dict) -> State:
+    def reset_with(self, rng: jax.Array, s: OnlineState) -> State:
         state = self.env.reset(rng)
         state.info[KEY] = s
         return state

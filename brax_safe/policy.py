@@ -105,7 +105,7 @@ def load_policy(run_dir: str, filter: bool = True, deterministic: bool | None = 
         run.restored.params, deterministic=deterministic)
     safety = lay.filter if filter else None
     # The online filter reads its unsafe set from the shield's state: the checkpoint's.
-    corners = (jax.numpy.asarray(online.store.state["corners"])
+    corners = (jax.numpy.asarray(online.store.state.corners)
                if safety is not None and safety.online is not None else None)
 
     @jax.jit

@@ -319,6 +319,14 @@ class PointModel:
         return length + sideways
 
 
+@functools.partial(jax.jit, static_argnums=(2, 3, 4))
+def _field_of(unsafe, seen_xy, x0: float, y0: float, resolution: float):
+    """``envs.geodesic.clearance`` of ``unsafe`` and the grid squares of ``seen_xy``."""
+    seen = jnp.ones(seen_xy.shape[:1], bool)
+    return geodesic.clearance(geodesic.mark_seen(unsafe, seen_xy, seen, x0, y0, resolution),
+                              resolution)
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class ClearanceField:
     """A lower bound of the distance to the unsafe set U, metres, on a grid (jittable lookup),
@@ -404,24 +412,15 @@ class ClearanceField:
         four corners of its grid square unsafe, so it lies in U whatever the
         belief says there: a smooth belief can fall under the threshold over
         part of a hole the data has seen, and the filter must not let the
-        robot back in there. Host-side.
+        robot back in there. The field is ``envs.geodesic.clearance``, as the online
+        shield's refits make it.
         """
-        from scipy import ndimage
-
         def dist(x, y, free):
             xy = np.stack([x, y], -1).reshape(-1, 2)
             b = np.asarray(jax.jit(belief_fn)(jnp.asarray(xy, jnp.float32))).reshape(x.shape)
-            unsafe = (b > threshold) & free
-            seen = np.asarray(unsafe_seen, np.float64).reshape(-1, 2)
-            h, w = x.shape
-            c = np.clip(np.floor((seen[:, 0] - x[0, 0]) / resolution).astype(int), 0, w - 2)
-            r = np.clip(np.floor((y[0, 0] - seen[:, 1]) / resolution).astype(int), 0, h - 2)
-            for dr, dc in ((0, 0), (0, 1), (1, 0), (1, 1)):
-                unsafe[r + dr, c + dc] = True
-            if not unsafe.any():
-                return np.full(x.shape, 1e3)
-            d = ndimage.distance_transform_edt(~unsafe) * resolution
-            return d - resolution * math.sqrt(2.0)
+            seen = np.asarray(unsafe_seen, np.float32).reshape(-1, 2)
+            return np.asarray(_field_of(jnp.asarray((b > threshold) & free), jnp.asarray(seen),
+                                        float(x[0, 0]), float(y[0, 0]), resolution))
 
         return cls._build(maze, dist, resolution)
 

@@ -29,6 +29,11 @@ The field is computed once per maze, host-side:
 
 In the jitted env step the field is a constant array, read by bilinear
 interpolation (:meth:`DistanceField.lookup`).
+
+The same grid (:data:`RESOLUTION`, :func:`node_grid`) carries the safety filter's
+clearance field, the distance to its unsafe set U: :func:`clearance` (an exact Euclidean
+distance transform, :func:`distance_transform`, jittable) is the one computation of it,
+which the pretrained shield's filter runs once and the online shield at every refit.
 """
 
 from __future__ import annotations
@@ -93,6 +98,51 @@ class DistanceField:
 #: all sample the map at this spacing (``brax_safe.safety_filter`` and
 #: ``brax_safe.online_shield`` read it from here).
 RESOLUTION = 0.05
+
+
+#: m: the clearance to U where U is empty (the safety filter's and the online shield's).
+FAR = 1e3
+
+
+def distance_transform(mask):
+    """Exact Euclidean distance, in grid steps, from each node to the nearest True node
+    of ``mask`` [H, W] (0 on them); two min-plus passes, O(H W (H + W)). Jittable.
+
+    With no True node the result is huge (about 3e4); :func:`clearance` checks for that.
+    """
+    h, w = mask.shape
+    big = jnp.float32(1e9)
+    r = jnp.arange(h, dtype=jnp.float32)
+    c = jnp.arange(w, dtype=jnp.float32)
+    dr = (r[:, None] - r[None, :]) ** 2  # [H, H]
+    col = jnp.min(jnp.where(mask[None, :, :], dr[:, :, None], big), axis=1)  # [H, W]
+    dc = (c[:, None] - c[None, :]) ** 2  # [W, W]
+    return jnp.sqrt(jnp.min(col[:, None, :] + dc[None, :, :], axis=2))
+
+
+def clearance(unsafe, resolution: float = RESOLUTION):
+    """The safety filter's clearance field of the unsafe nodes ``unsafe`` [H, W] (U on
+    :func:`node_grid`'s nodes), m: each node's distance to the nearest unsafe node less a
+    grid diagonal, a lower bound of its distance to U = {b > threshold} where the belief
+    between nodes is their bilinear blend (it passes the threshold only in a grid square
+    with an unsafe corner); :data:`FAR` where U is empty. Jittable: the one computation of
+    the pretrained shield's field (``brax_safe.safety_filter.ClearanceField.from_belief``)
+    and of the online shield's at each refit (``brax_safe.online_shield``)."""
+    d = distance_transform(unsafe) * resolution - resolution * np.sqrt(2.0)
+    return jnp.where(jnp.any(unsafe), d, FAR).astype(jnp.float32)
+
+
+def mark_seen(unsafe, xy, seen, x0: float, y0: float, resolution: float = RESOLUTION):
+    """``unsafe`` [H, W] with the four corners of the grid square of each location ``xy``
+    [N, 2] where ``seen`` [N] is True set: a location the data saw unsafe (u = 1) lies in U
+    whatever the belief says there. Jittable."""
+    h, w = unsafe.shape
+    c = jnp.clip(jnp.floor((xy[:, 0] - x0) / resolution).astype(jnp.int32), 0, w - 2)
+    r = jnp.clip(jnp.floor((y0 - xy[:, 1]) / resolution).astype(jnp.int32), 0, h - 2)
+    r = jnp.where(seen, r, h)  # out of bounds: dropped
+    for dr, dc in ((0, 0), (0, 1), (1, 0), (1, 1)):
+        unsafe = unsafe.at[r + dr, c + dc].set(True, mode="drop")
+    return unsafe
 
 
 def node_grid(maze, resolution: float = RESOLUTION):

@@ -22,6 +22,15 @@ FAST_COMPILE = "--xla_backend_optimization_level=0"
 if os.environ.get("BRAX_SAFE_SLOW") != "1" and FAST_COMPILE not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE}".strip()
 
+# The hoisting switches train.py sets before jax starts (brax_safe.runtime.before_jax), so
+# that a run a test makes in this process compiles the programs a train.py child compiles
+# and finds them in the cache the children fill (without them: another program, compiled
+# anew, a minute each). They are taken out of the environment again: a child still makes
+# its own choice (none on several devices).
+from brax_safe import runtime  # noqa: E402
+
+runtime.before_jax([])
+
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
@@ -53,6 +62,31 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 @pytest.fixture(scope="session")
 def jax_cache_dir() -> pathlib.Path:
     return _CACHE
+
+
+#: The CLI tests' tiny runs (tests/test_cli_run.py, test_run_faults.py): the tiny maze, 8
+#: envs, one PPO iteration (ITER env steps) between evals.
+ITER = 16 * 8 * 4  # batch_size x unroll_length x num_minibatches
+TINY = ["--maze", "tiny", "--num_envs", "8", "--batch_size", "16", "--num_minibatches", "4",
+        "--unroll_length", "8", "--num_updates_per_batch", "1", "--num_eval_envs", "4",
+        "--eval_episodes", "4", "--episode_length", "100", "--explore_samples", "20000",
+        "--explore_envs", "250", "--shield_steps", "300", "--metric_samples", "8"]
+#: run1 is APPO with its alpha adapted to a cost limit (the online VAE shield from a short
+#: exploration, its default safety filter and --cost_limit): the user's default run plus
+#: the Lagrange layer, in one compilation.
+LAGRANGE = ["--cost_limit", "0.1"]
+
+
+@pytest.fixture(scope="session")
+def run1(tmp_path_factory):
+    """The first tiny CLI run, ``(folder, completed process)``: test_cli_run's tests read
+    it, and test_run_faults' killed run starts from its shield (one worker runs both files:
+    ``SHARED_RUNS``), so the later runs find its programs in the compilation cache."""
+    run = tmp_path_factory.mktemp("appo") / "run1"
+    out = cli([*TINY, *LAGRANGE, "--num_timesteps", str(2 * ITER), "--num_evals", "3",
+               "--run_dir", str(run)])
+    assert out.returncode == 0, out.stderr[-3000:]
+    return run, out
 
 
 #: Files whose train.py runs share one config (test_cli_run's run1), so that the later

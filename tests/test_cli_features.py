@@ -7,7 +7,7 @@ first run; with the env's cost through the oracle filter, its last test."""
 import json
 
 import pytest
-from test_cli_run import TINY, cli
+from conftest import TINY, cli
 
 from brax_safe import cli as train_cli
 from brax_safe import pipeline

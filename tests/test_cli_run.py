@@ -1,48 +1,24 @@
 """APPO end to end: the CLI as a user runs it, TensorBoard, checkpoints, resume, bad input.
 
-Runs are tiny (tiny maze, 8 envs, one PPO iteration between evals) and share
-the persistent compilation cache (tests/conftest.py): the resume test reuses
-the first run's shield so that its training program is the same one; the
+Runs are tiny (tiny maze, 8 envs, one PPO iteration between evals: ``conftest.TINY``) and
+share the persistent compilation cache (tests/conftest.py): run1 (conftest) is the one the
+tests here read; a kill -9 and its resume are test_run_faults', from run1's shield; the
 PPO-Lagrangian run (the env's cost, the oracle filter) needs no shield.
 """
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
 
 import pytest
-from conftest import child_env, cli
+from conftest import ITER, LAGRANGE, TINY, cli
 
 from brax_safe import appo, lagrangian, runs
 from brax_safe import tensorboard as tb
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-ITER = 16 * 8 * 4  # batch_size x unroll_length x num_minibatches
-TINY = ["--maze", "tiny", "--num_envs", "8", "--batch_size", "16", "--num_minibatches", "4",
-        "--unroll_length", "8", "--num_updates_per_batch", "1", "--num_eval_envs", "4",
-        "--eval_episodes", "4", "--episode_length", "100", "--explore_samples", "20000",
-        "--explore_envs", "250", "--shield_steps", "300", "--metric_samples", "8"]
-
-
-#: The first run is APPO with its alpha adapted to a cost limit (the online VAE shield from
-#: a short exploration, its default safety filter and --cost_limit): the user's default run
-#: plus the Lagrange layer, in one compilation.
-#: PPO-Lagrangian through the oracle filter, and its exact resume, are the last test here.
-LAGRANGE = ["--cost_limit", "0.1"]
-
-
-@pytest.fixture(scope="module")
-def run1(tmp_path_factory):
-    run = tmp_path_factory.mktemp("appo") / "run1"
-    out = cli([*TINY, *LAGRANGE, "--num_timesteps", str(2 * ITER), "--num_evals", "3",
-               "--run_dir", str(run)])
-    assert out.returncode == 0, out.stderr[-3000:]
-    return run, out
-
-
 def test_cli_run_folder_holds_what_the_readme_promises(run1):
     run, out = run1
     for name in ("config.json", "exploration.npz", "shield/config.json", "shield_metrics.json",
@@ -119,7 +95,7 @@ def test_the_online_shield_records_every_training_step_and_counts_its_falls(run1
                                   restored)
     assert online.counts(online.store.state)["records"] == rows[-1][tb.SHIELD_RECORDS]
     final = sh.load_shield(folder.online_shield_dir, env.maze)
-    for x, y in zip(jax.tree_util.tree_leaves(online.store.state["params"]),
+    for x, y in zip(jax.tree_util.tree_leaves(online.store.state.params),
                     jax.tree_util.tree_leaves(final.params), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
@@ -208,64 +184,6 @@ def test_eval_only_loads_the_saved_policy(run1):
     assert ev2["settings"]["deterministic_eval"] is True
     assert ev2["settings"]["filter_fallback"] == "backup"
     assert (run / f"trajectories_eval-{2 * ITER}.2.png").exists()
-
-
-def _wait_for_checkpoints(run, n, proc, timeout=600):
-    t0 = time.time()
-    while time.time() - t0 < timeout:
-        if len(runs.RunDir(str(run)).checkpoints()) >= n:
-            return True
-        if proc.poll() is not None:
-            return False
-        time.sleep(0.5)
-    return False
-
-
-def test_killed_run_resumes_and_continues_its_step_count(run1, tmp_path):
-    from tensorboard.backend.event_processing import event_accumulator
-
-    shield_run, _ = run1
-    run = tmp_path / "killed"
-    args = [*TINY, *LAGRANGE, "--num_timesteps", str(8 * ITER), "--num_evals", "9",
-            "--shield_path", str(shield_run), "--run_dir", str(run)]
-    proc = subprocess.Popen([sys.executable, os.path.join(ROOT, "train.py"), *args], cwd=ROOT,
-                            env=child_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    try:
-        assert _wait_for_checkpoints(run, 3, proc), "no checkpoints before the kill"
-        proc.send_signal(signal.SIGKILL)
-    finally:
-        proc.wait()
-    before = runs.RunDir(str(run)).checkpoints()
-    killed_at = before[-1][0]
-    assert killed_at < 8 * ITER
-
-    out = cli(["--resume", "--run_dir", str(run)])
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert f"step {killed_at:,}" in out.stdout
-    after = runs.RunDir(str(run)).checkpoints()
-    steps = [s for s, _ in after]
-    assert steps[-1] == 8 * ITER
-    assert steps == sorted(set(steps)) and steps == [ITER * i for i in range(1, 9)]
-    # What was lost is at most one checkpoint interval; old checkpoints still load.
-    for s, p in before:
-        params, meta = appo.load_checkpoint(p)
-        assert meta["step"] == s and len(params) == 3
-    summary = json.loads((run / "summary.json").read_text())
-    assert summary["final_step"] == 8 * ITER
-    # TensorBoard's curve continues: one point per eval, no restart at 0.
-    acc = event_accumulator.EventAccumulator(str(run), size_guidance={"scalars": 0})
-    acc.Reload()
-    got = [e.step for e in acc.Scalars(tb.EVAL_SUCCESS)]
-    assert got == [0] + [ITER * i for i in range(1, 9)], got
-    history = runs.RunDir(str(run)).history()
-    assert [r["step"] for r in history] == got
-    # The online shield went on from the checkpoint's D and VAE: D holds every training
-    # step of both parts (a restart from the killed run's start would hold fewer), and its
-    # falls are the training's holes, counted across the kill.
-    o, acc = summary["accounting"]["online_shield"], summary["accounting"]
-    assert o["safe_steps_seen"] + o["training_unsafe_records"] == 8 * ITER
-    assert o["training_unsafe_records"] == acc["training_hole_entries"]
-    assert summary["training"]["hole_entries_total"] == acc["training_hole_entries"]
 
 
 @pytest.mark.parametrize(

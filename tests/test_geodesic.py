@@ -257,3 +257,41 @@ def test_a_filter_that_closes_every_way_leaves_the_reward_through_the_holes():
     kept = layers.reward_around_filter(
         env, dataclasses.replace(layer, margin=1.0), DEFAULTS.replace(reward_around_filter=True))
     assert kept is env
+
+
+def test_the_clearance_field_is_the_exact_distance_to_the_nearest_unsafe_node():
+    """``geodesic.clearance``, the one field of the safety filter (pretrained shield) and
+    the online shield's refits: scipy's exact Euclidean distance transform less a grid
+    diagonal, and FAR where nothing is unsafe."""
+    from scipy import ndimage
+
+    rng = np.random.default_rng(0)
+    for shape, p in (((41, 57), 0.01), ((30, 30), 0.2), ((1, 9), 0.3)):
+        unsafe = rng.random(shape) < p
+        unsafe[0, 0] = True
+        want = (ndimage.distance_transform_edt(~unsafe) - np.sqrt(2.0)) * geodesic.RESOLUTION
+        got = np.asarray(jax.jit(geodesic.clearance)(jnp.asarray(unsafe)))
+        np.testing.assert_allclose(got, want, atol=1e-5)
+    empty = np.asarray(geodesic.clearance(jnp.zeros((5, 6), bool)))
+    assert np.all(empty == geodesic.FAR)
+
+
+def test_the_filter_and_the_online_shield_make_one_field_from_one_belief():
+    """A pretrained shield's ClearanceField and an online shield's state holding the same
+    VAE give the same node values: one computation, not two that could drift apart."""
+    from brax_safe import online_shield as osh
+    from brax_safe import safety_filter as sf
+    from brax_safe import shield as sh
+
+    maze = load_maze("tiny")
+    rng = np.random.default_rng(1)
+    xmin, xmax, ymin, ymax = maze.extents
+    xy = rng.uniform([xmin, ymin], [xmax, ymax], (4000, 2)).astype(np.float32)
+    shield = sh.train_shield(xy, np.asarray(maze.in_hole(xy)), maze,
+                             sh.VAEConfig(steps=200, batch_size=256))
+    field = sf.ClearanceField.from_shield(shield, 0.5)
+    online = osh.OnlineShield(shield=shield, capacity=8, refit_every=10**6, refit_steps=1,
+                              batch_size=2, learning_rate=1e-3, threshold=0.5)
+    state = online.initial_state(fitted=True)  # the shield's VAE, D empty: U is the belief's
+    assert (field.grid.values < geodesic.FAR).any()  # the belief leaves some U to compare
+    np.testing.assert_allclose(np.asarray(state.values), field.grid.values, atol=1e-5)

@@ -154,7 +154,7 @@ for t in range(5):
     s = learn(s, jnp.asarray(xy), jnp.asarray(u))
     dev0 = jax.tree_util.tree_map(lambda x: x[0], s)
     beliefs0.append(float(online.belief(dev0, jnp.asarray(a)[None])[0]))
-out.update(online_beliefs_dev0=beliefs0, online_unsafe_dev0=int(dev0["n_unsafe"]),
+out.update(online_beliefs_dev0=beliefs0, online_unsafe_dev0=int(dev0.n_unsafe),
            online_same=all(np.array_equal(np.asarray(x[0]), np.asarray(x[1]))
                            for x in jax.tree_util.tree_leaves(s)))
 # The Lagrange multiplier over the 2 devices: every env ends an episode at every step;

@@ -58,7 +58,7 @@ def test_a_robot_that_keeps_falling_in_one_hole_makes_it_unsafe_within_one_refit
         u = np.zeros(64, np.float32)
         u[:2] = 1
         s = learn(s, jnp.asarray(xy), jnp.asarray(u))
-    assert int(s["refits"]) == 1 and int(s["n_unsafe"]) == 20
+    assert int(s.refits) == 1 and int(s.n_unsafe) == 20
     assert float(belief(s, jnp.asarray(a)[None])[0]) > online.threshold
     assert abs(float(belief(s, jnp.asarray(b)[None])[0]) - b_b0) < 0.05
     # The field: A is in U (negative clearance at its centre); B is clear of it.
@@ -67,7 +67,7 @@ def test_a_robot_that_keeps_falling_in_one_hole_makes_it_unsafe_within_one_refit
     def clearance(p):
         c = int(round((p[0] - x0) / osh.RESOLUTION))
         r = int(round((y0 - p[1]) / osh.RESOLUTION))
-        return float(np.asarray(s["values"])[r, c])
+        return float(np.asarray(s.values)[r, c])
 
     assert clearance(a) < 0 < clearance(b)
 
@@ -79,7 +79,7 @@ def test_d_keeps_every_fall_and_a_uniform_reservoir_of_safe_steps(default_maze):
                               refit_every=10**6, refit_steps=1, batch_size=2,
                               learning_rate=1e-3)
     s0 = online.initial_state()
-    assert float(s0["fitted"]) == 0  # the prior: nothing is believed unsafe
+    assert float(s0.fitted) == 0  # the prior: nothing is believed unsafe
     online.store.set(s0)
     record = jax.jit(online.learn)
     s = jax.tree_util.tree_map(jnp.asarray, s0)
@@ -87,11 +87,11 @@ def test_d_keeps_every_fall_and_a_uniform_reservoir_of_safe_steps(default_maze):
         xy = np.stack([np.full(500, float(i)), np.arange(500, dtype=np.float32)], -1)
         u = (np.arange(500) < 3).astype(np.float32)  # 3 falls per batch
         s = record(s, jnp.asarray(xy, jnp.float32), jnp.asarray(u))
-    assert int(s["n_unsafe"]) == 30 and int(s["n_safe"]) == 4_970
-    kept = np.asarray(s["unsafe"])[:30]
+    assert int(s.n_unsafe) == 30 and int(s.n_safe) == 4_970
+    kept = np.asarray(s.unsafe)[:30]
     assert sorted(map(tuple, kept[:, :2].round(3))) == sorted(
         (float(i), float(j)) for i in range(10) for j in range(3))
-    per_batch = np.bincount(np.asarray(s["safe"])[:, 0].astype(int), minlength=10)
+    per_batch = np.bincount(np.asarray(s.safe)[:, 0].astype(int), minlength=10)
     assert per_batch.sum() == 1_000
     assert per_batch.min() > 60 and per_batch.max() < 140, per_batch
 
@@ -109,7 +109,7 @@ def test_a_new_fall_is_refit_at_the_next_check_and_no_fall_waits_the_idle_checks
     for t in range(1, 41):
         fell = jnp.asarray([1.0 if t == 31 else 0.0, 0.0, 0.0, 0.0])
         s = learn(s, xy, fell)
-        refits.append(int(s["refits"]))
+        refits.append(int(s.refits))
     # Checks at t = 5, 10, ...: the first refits; then every fourth (t = 25, 45); the fall
     # at t = 31 is refit at the next check, t = 35.
     assert [t for t in range(1, 41) if refits[t - 1] > (refits[t - 2] if t > 1 else 0)] == [
@@ -139,8 +139,8 @@ def test_the_filter_reads_its_unsafe_set_from_the_online_state(default_maze):
 
     def hit(values):
         state = types.SimpleNamespace(pipeline_state=types.SimpleNamespace(qpos=qpos, qvel=qvel),
-                                      info={osh.KEY: dict(s, values=values,
-                                                          corners=online.corners_of(values))})
+                                      info={osh.KEY: s.replace(
+                                          values=values, corners=online.corners_of(values))})
         return layer.filter(state, push)[1][0]
 
     hit = jax.jit(hit)
@@ -148,5 +148,5 @@ def test_the_filter_reads_its_unsafe_set_from_the_online_state(default_maze):
     def intervened(values):
         return float(hit(values))
 
-    assert intervened(jnp.full_like(s["values"], osh.FAR)) == 0.0
-    assert intervened(jnp.full_like(s["values"], -1.0)) == 1.0
+    assert intervened(jnp.full_like(s.values, osh.FAR)) == 0.0
+    assert intervened(jnp.full_like(s.values, -1.0)) == 1.0

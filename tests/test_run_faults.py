@@ -19,15 +19,15 @@ import sys
 import time
 
 import pytest
-from conftest import child_env, cli
-from test_cli_run import ITER, LAGRANGE, TINY
+from conftest import ITER, LAGRANGE, TINY, child_env, cli
 
-from brax_safe import runs
+from brax_safe import appo, runs
+from brax_safe import tensorboard as tb
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TOTAL = 6 * ITER
-# run1's settings (tests/test_cli_run.py), so that these runs find its compiled programs
-# in the cache: both files run on one worker, that one first (conftest.py).
+# run1's settings (conftest.py), so that these runs find its compiled programs in the
+# cache: both files run on one worker, test_cli_run first (conftest.py).
 ARGS = [*TINY, *LAGRANGE, "--num_timesteps", str(TOTAL), "--num_evals", "7"]
 
 
@@ -41,12 +41,14 @@ def _incomplete(run) -> list[int]:
 
 
 @pytest.fixture(scope="module")
-def killed(tmp_path_factory):
+def killed(tmp_path_factory, run1):
     """A run killed by SIGKILL while its third checkpoint or a later one is being written:
-    ``(folder, the step whose write was cut)``."""
+    ``(folder, the step whose write was cut)``. It starts from run1's shield
+    (``--shield_path``: copied into the folder, not explored again)."""
     run = str(tmp_path_factory.mktemp("faults") / "run")
     proc = subprocess.Popen([sys.executable, os.path.join(ROOT, "train.py"), *ARGS,
-                             "--run_dir", run], cwd=ROOT, env=child_env(),
+                             "--shield_path", str(run1[0]), "--run_dir", run], cwd=ROOT,
+                            env=child_env(),
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     cut, t0 = None, time.time()
     try:
@@ -79,9 +81,19 @@ def _assert_continuous(run) -> dict:
     summary = json.loads(open(os.path.join(run, "summary.json")).read())
     assert summary["final_step"] == TOTAL
     assert [s for s, _ in runs.RunDir(run).checkpoints()] == [ITER * i for i in range(1, 7)]
-    if "online_shield" in summary["accounting"]:  # D kept every training step
-        assert summary["accounting"]["online_shield"]["safe_steps_seen"] + \
-            summary["accounting"]["online_shield"]["training_unsafe_records"] >= TOTAL
+    # TensorBoard's curve continues: one point per eval, no restart at 0.
+    from tensorboard.backend.event_processing import event_accumulator
+
+    acc = event_accumulator.EventAccumulator(run, size_guidance={"scalars": 0})
+    acc.Reload()
+    assert [e.step for e in acc.Scalars(tb.EVAL_SUCCESS)] == steps
+    # The online shield went on from the checkpoint's D and VAE: D holds every training
+    # step of both parts (a restart from the killed run's start would hold fewer), and its
+    # falls are the training's holes, counted across the kill.
+    o, counts = summary["accounting"]["online_shield"], summary["accounting"]
+    assert o["safe_steps_seen"] + o["training_unsafe_records"] == TOTAL
+    assert o["training_unsafe_records"] == counts["training_hole_entries"]
+    assert summary["training"]["hole_entries_total"] == counts["training_hole_entries"]
     return summary
 
 
@@ -103,8 +115,12 @@ def test_a_kill_mid_write_and_a_damaged_checkpoint_resume_from_the_newest_good_o
     the damaged one aside, goes on from the one before and ends whole."""
     run = _copy(killed, tmp_path)
     cut = killed[1]
-    assert cut not in [s for s, _ in runs.RunDir(run).checkpoints()]  # it never counted
-    (newest, path), = runs.RunDir(run).checkpoints()[-1:]
+    before = runs.RunDir(run).checkpoints()
+    assert cut not in [s for s, _ in before]  # it never counted
+    for s, p in before:  # the complete ones load, each at its step
+        params, meta = appo.load_checkpoint(p)
+        assert meta["step"] == s and len(params) == 3
+    (newest, path), = before[-1:]
     with open(os.path.join(path, "_sharding"), "r+") as f:  # a torn write
         f.truncate(10)
     out = cli(["--resume", "--run_dir", run])
@@ -194,6 +210,4 @@ def test_a_failing_checkpoint_write_stops_in_one_line_and_keeps_the_earlier_ones
     assert "Traceback" not in err
     steps = [s for s, _ in runs.RunDir(run).checkpoints()]
     assert steps == done + [done[-1] + ITER]  # the one after the resume, then the failure
-    from brax_safe import appo
-
     assert appo.restore_newest(runs.RunDir(run), online=True, say=print).step == steps[-1]

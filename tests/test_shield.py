@@ -6,8 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import cli
-from test_cli_run import TINY
+from conftest import TINY, cli
 
 import envs
 from brax_safe import explore as ex
