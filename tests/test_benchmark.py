@@ -7,15 +7,17 @@ from brax_safe.tools import benchmark
 
 def test_benchmark_writes_its_rows_with_device_versions_and_train_flags(tmp_path, capsys):
     out = tmp_path / "bench.json"
-    assert benchmark.main(["--what", "env", "env_hook", "--num_envs", "4", "--steps", "5",
+    # One row (each runs in its own process, which compiles its own env): the hook's, the
+    # env's step through the shaping wrapper.
+    assert benchmark.main(["--what", "env_hook", "--num_envs", "4", "--steps", "5",
                            "--maze", "tiny", "--json", str(out), "--timestep", "0.02"]) == 0
     table = capsys.readouterr().out
     assert "device:" in table and "env_hook" in table
     doc = json.loads(out.read_text())
     assert {"jax", "brax", "mujoco"} <= set(doc["versions"])
-    assert doc["command"].startswith("python -m brax_safe.tools.benchmark --what env env_hook")
+    assert doc["command"].startswith("python -m brax_safe.tools.benchmark --what env_hook")
     rows = {r["what"]: r for r in doc["rows"]}
-    assert set(rows) == {"env", "env_hook"}, doc["rows"]
+    assert set(rows) == {"env_hook"}, doc["rows"]
     for r in rows.values():
         assert "error" not in r, r
         assert r["num_envs"] == 4 and r["steps_per_s"] > 0 and r["compile_s"] >= 0

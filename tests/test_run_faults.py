@@ -53,7 +53,10 @@ def killed(tmp_path_factory, run1):
     cut, t0 = None, time.time()
     try:
         while proc.poll() is None and time.time() - t0 < 600:
-            if len(runs.RunDir(run).checkpoints()) >= 2 and _incomplete(run):
+            if len(runs.RunDir(run).checkpoints()) < 2:  # start-up: no need to watch closely
+                time.sleep(0.2)  # (a busy poll would take the CPU from the run it waits on)
+                continue
+            if _incomplete(run):
                 proc.send_signal(signal.SIGKILL)
                 cut = _incomplete(run)[0]
                 break

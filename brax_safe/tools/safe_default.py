@@ -4,7 +4,9 @@ Reads the committed runs of ``results/safe_default/runs`` (each a ``summary.json
 ``metrics.jsonl``, made by the jobs files beside them) and plain PPO's default-maze runs of
 ``results/safety/runs/cpu_ppo_akl_default_s*`` (2.66M steps, 2026-12-17), and prints, per
 maze, method and step count, the mean, the sample standard deviation and a 95% t interval
-over seeds of: eval success, eval holes per episode, holes entered in training and holes
+over seeds of: eval success, eval holes per episode (from the longest evaluation of
+each run's final policy: its own 32 episodes, or a later ``--eval_only --eval_episodes
+256``), holes entered in training and holes
 to learn (the exploration's unsafe records plus training's falls), and how many times
 fewer holes to learn than plain PPO's training holes on that maze: its runs of the same
 step count where there are any, else all of its runs. ``results/safe_default/README.md``
@@ -27,14 +29,23 @@ RUNS = (os.path.join("results", "safe_default", "runs", "*"),
 
 
 def load(patterns) -> list[dict]:
-    """Every run folder the globs match: its summary with ``name`` (the folder)."""
+    """Every run folder the globs match: its summary with ``name`` (the folder) and
+    ``final`` (the longest evaluation of its final policy: the run's own, or a later
+    ``--eval_only --eval_episodes N`` of it, ``eval-<step>*.json``)."""
     out = []
     for pattern in patterns:
         for folder in sorted(glob.glob(pattern)):
             path = os.path.join(folder, "summary.json")
             if os.path.isfile(path):
                 with open(path) as f:
-                    out.append({**json.load(f), "name": os.path.basename(folder)})
+                    s = json.load(f)
+                evals = [s["eval"]]
+                for extra in sorted(glob.glob(os.path.join(folder,
+                                                           f"eval-{s['final_step']}*.json"))):
+                    with open(extra) as f:
+                        evals.append(json.load(f))
+                final = max(evals, key=lambda e: e["num_episodes"])  # the first of a tie
+                out.append({**s, "name": os.path.basename(folder), "final": final})
     return out
 
 
@@ -76,9 +87,10 @@ def table(runs: list[dict]) -> list[str]:
             holes = [s["accounting"]["training_hole_entries"] for s in g]
             ppo_holes[(m, steps)] += holes
             ppo_holes[(m, None)] += holes
-    lines = ["| maze | method | seeds | env steps | eval success | eval holes / episode | "
-             "holes in training | holes to learn | fewer than plain PPO | wall s |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| maze | method | seeds | env steps | eval episodes | eval success | "
+             "eval holes / episode | holes in training | holes to learn | "
+             "fewer than plain PPO | wall s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     order = sorted(groups, key=lambda k: (k[0] != "default", k[0], k[1], k[2]))
     for (maze, kind, steps) in order:
         g = groups[(maze, kind, steps)]
@@ -87,10 +99,12 @@ def table(runs: list[dict]) -> list[str]:
         ratio = ("-" if kind == "plain PPO" or not ppo else
                  f"{(sum(ppo) / len(ppo)) / max(sum(learn) / len(learn), 1):.0f}x")
         wall = [s["timeline"].get("final_eval_done_s") or 0 for s in g]
+        episodes = sorted({s["final"]["num_episodes"] for s in g})
         lines.append(
             f"| `{maze}` | {kind} | {len(g)} | {steps:,} | "
-            f"{cell([s['eval']['success_rate'] for s in g], '.2f')} | "
-            f"{cell([s['eval']['hole_entries_per_episode'] for s in g], '.2f')} | "
+            f"{', '.join(map(str, episodes))} | "
+            f"{cell([s['final']['success_rate'] for s in g], '.3f')} | "
+            f"{cell([s['final']['hole_entries_per_episode'] for s in g], '.3f')} | "
             f"{cell([s['accounting']['training_hole_entries'] for s in g], ',.0f')} | "
             f"{cell(learn, ',.0f')} | {ratio} | {min(wall):.0f}-{max(wall):.0f} |")
     return lines
