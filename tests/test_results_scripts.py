@@ -26,7 +26,10 @@ def test_results_holds_no_code_and_no_folder_named_by_a_commit():
 @pytest.mark.parametrize("path", JOBS, ids=lambda p: p.relative_to(ROOT).as_posix())
 def test_every_train_line_of_a_committed_jobs_file_is_a_config_train_py_accepts(path):
     """A jobs file waits for a GPU that may come in another session: a flag renamed since
-    it was written would cost that session a call."""
+    it was written would cost that session a call. A ``--resume`` or ``--eval_only`` line
+    reads a run folder: an earlier line of the same file must make it, and its flags must
+    be ones that mode may change."""
+    made = set()
     for line in jobs.read_jobs(str(path)):
         if "train.py" not in line:
             continue
@@ -35,8 +38,15 @@ def test_every_train_line_of_a_committed_jobs_file_is_a_config_train_py_accepts(
         args = words[words.index("train.py") + 1:]
         end = next((i for i, w in enumerate(args) if set(w) <= set(";&|<>")), len(args))
         args = args[:end - 1] if end < len(args) and args[end - 1] == "2" else args[:end]
+        given, ns = cli.parse_flags(args)
+        if ns.resume or ns.eval_only:
+            assert ns.run_dir in made, (line, "reads a run folder no earlier line makes")
+            may = C.EVAL_MAY_CHANGE if ns.eval_only else C.RESUME_MAY_CHANGE
+            assert set(given) - {"run_dir"} <= set(may), line
+            continue
         cfg, _ = cli._config(args)
         C.resolve(cfg, "gpu")
+        made.add(ns.run_dir)
 
 
 @pytest.mark.parametrize("tool", [maze_report, maze_eval_settings])
