@@ -104,7 +104,7 @@ class OnlineState:
     n_safe: jax.Array
     n_unsafe: jax.Array
     opt: optax.OptState
-    params: OnlineState
+    params: dict
     refit_t: jax.Array
     refit_unsafe: jax.Array
     refits: jax.Array

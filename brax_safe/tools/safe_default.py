@@ -4,10 +4,10 @@ Reads the committed runs of ``results/safe_default/runs`` (each a ``summary.json
 ``metrics.jsonl``, made by the jobs files beside them) and plain PPO's default-maze runs of
 ``results/safety/runs/cpu_ppo_akl_default_s*`` (2.66M steps, 2026-12-17), and prints, per
 maze, method and step count, the mean, the sample standard deviation and a 95% t interval
-over seeds of: eval success, eval holes per episode (from the longest evaluation of
-each run's final policy: its own 32 episodes, or a later ``--eval_only --eval_episodes
-256``), holes entered in training and holes
-to learn (the exploration's unsafe records plus training's falls), and how many times
+over seeds of: eval success, eval holes per episode (from the longest evaluation of each
+run's final policy: its own 32 episodes, or a later ``--eval_only --eval_episodes 256``),
+holes entered in training and holes to learn (the exploration's unsafe records plus
+training's falls), and how many times
 fewer holes to learn than plain PPO's training holes on that maze: its runs of the same
 step count where there are any, else all of its runs. ``results/safe_default/README.md``
 holds what it prints (``tests/test_results_pages.py`` checks it).
