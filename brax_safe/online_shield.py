@@ -21,7 +21,10 @@ training program's env state:
   from the rare falls. Then the belief's logit correction (-log w) and, with
   the safety filter, the clearance field to U = {b > threshold} joined with
   every grid square D saw a fall in, by an exact Euclidean distance transform
-  in two min-plus passes.
+  in two min-plus passes. A step that brings a fall makes the field again at
+  once from the same VAE, so that the fall's grid square is in U from the next
+  step on: the other robots are kept out of the spot a robot just fell at, not
+  only after the iteration's refit.
 - **The hook (Eq. 13) and the safety filter read the latest belief** from
   the state: the VAE weights, the belief and the field are inputs of the
   compiled training program, not constants, so a second run with another
@@ -328,8 +331,13 @@ class OnlineShield:
         if axis_name is not None and jax.lax.axis_size(axis_name) > 1:
             xy = jax.lax.all_gather(xy, axis_name, tiled=True)
             unsafe = jax.lax.all_gather(unsafe, axis_name, tiled=True)
-        s = self.record(s, xy, unsafe)
-        s = s.replace(t=s.t + 1)
+        fell = self.record(s, xy, unsafe)
+        if self.with_field:
+            # A fall's grid square is in U from the next step on, not only after the next
+            # refit: the field is made again from the same VAE and the new ``seen``.
+            fell = jax.lax.cond(fell.n_unsafe != s.n_unsafe, self.with_new_field,
+                                lambda x: x, fell)
+        s = fell.replace(t=fell.t + 1)
         new_fall = s.n_unsafe != s.refit_unsafe  # -1 before the first refit
         idle = (s.t - s.refit_t) >= self.refit_idle * self.refit_every
         due = (((s.t % self.refit_every) == 0) & (s.n_safe + s.n_unsafe > 0)

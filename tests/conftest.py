@@ -11,16 +11,19 @@ import pathlib
 import subprocess
 import sys
 
-# The suite is XLA's compilation more than the programs' running, so LLVM's optimisation
-# level 0 compiles it sooner, in this process and in every train.py a test starts (a tiny
-# CLI run, cold, 2-core CPU: 98 s at the default level, 83 s at 0; the whole suite on a
-# clean clone, 2026-12-17: 561 s at the default level, 501 s at 0, though the oracle's
-# adversarial drive runs 40 s -> 61 s). The slow tests (BRAX_SAFE_SLOW=1), which train for
-# minutes, keep the default. Set before jax makes its CPU backend; the compilation cache's
-# keys include the flags.
-FAST_COMPILE = "--xla_backend_optimization_level=0"
-if os.environ.get("BRAX_SAFE_SLOW") != "1" and FAST_COMPILE not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {FAST_COMPILE}".strip()
+# The suite is XLA's compilation more than the programs' running, so the tests compile
+# with LLVM's optimisation level 0 and without XLA:CPU's new fusion emitters, in this
+# process and in every train.py a test starts. Measured on the 2-core VM, 2026-12-20, cold
+# compiles of the tiny maze's batched reset and a 20-step scan of its step:
+#   default flags 21.1 s and 24.2 s; level 0 15.3 s and 17.8 s; level 0 without the fusion
+#   emitters 6.8 s and 6.6 s (the programs ran as fast).
+# The slow tests (BRAX_SAFE_SLOW=1), which train for minutes, keep the defaults. Set before
+# jax makes its CPU backend; the compilation cache's keys include the flags.
+FAST_COMPILE = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
+if os.environ.get("BRAX_SAFE_SLOW") != "1":
+    _flags = os.environ.get("XLA_FLAGS", "")
+    os.environ["XLA_FLAGS"] = " ".join(
+        [_flags, *(f for f in FAST_COMPILE if f not in _flags)]).strip()
 
 # The hoisting switches train.py sets before jax starts (brax_safe.runtime.before_jax), so
 # that a run a test makes in this process compiles the programs a train.py child compiles

@@ -116,6 +116,30 @@ def test_a_new_fall_is_refit_at_the_next_check_and_no_fall_waits_the_idle_checks
         5, 25, 35]
 
 
+def test_a_fall_is_in_the_filters_unsafe_set_from_the_next_step_before_any_refit(
+        default_maze):
+    """The field the filter reads keeps out of the spot a robot just fell at from the next
+    step on: the other robots are not left to fall there too until the iteration's refit.
+    A step without a fall leaves the field as it was."""
+    online = osh.OnlineShield(shield=sh.prior_shield(default_maze), capacity=64,
+                              refit_every=10**6, refit_steps=1, batch_size=2,
+                              learning_rate=1e-3, threshold=0.5)
+    online.store.set(online.initial_state())
+    learn = jax.jit(online.learn)
+    s = jax.tree_util.tree_map(jnp.asarray, online.store.state)
+    a = np.asarray(default_maze.hole_centers[0], np.float32)
+    x0, y0 = online.grid[:2]
+    r, c = int(round((y0 - a[1]) / osh.RESOLUTION)), int(round((a[0] - x0) / osh.RESOLUTION))
+    xy = jnp.asarray(np.stack([a, a + 1.0]))
+    s = learn(s, xy, jnp.zeros(2))
+    assert np.all(np.asarray(s.values) == osh.FAR)  # no fall: U is empty
+    s = learn(s, xy, jnp.asarray([1.0, 0.0]))
+    assert int(s.refits) == 0
+    values = np.asarray(s.values)
+    assert values[r, c] < 0 and values[r, c + 20] > 0.85  # in U at A; 1 m away it is not
+    np.testing.assert_array_equal(np.asarray(s.corners), np.asarray(online.corners_of(s.values)))
+
+
 def test_the_filter_reads_its_unsafe_set_from_the_online_state(default_maze):
     """With ``--shield online`` the safety filter's clearance comes from the state it is
     given, not from the field it was built with: the same robot and proposal pass where the
