@@ -203,6 +203,10 @@ class FilterConfig:
                 "(APPO's shield), else none")
     filter_threshold: float = _field(0.5, "the belief above which a location is unsafe (the "
                                           "set the filter keeps the robot out of)", gt=0, lt=1)
+    filter_support: float = _field(
+        0.8, "m: the belief makes a location unsafe only this close to a fall D saw (a "
+             "hole's diameter: any point of a hole is that close to a fall inside it); where "
+             "no robot fell the VAE's extrapolation may not close the way", gt=0)
     filter_margin: float = _field(0.05, "clearance, m, that the backup's path to rest keeps "
                                         "to the unsafe set, beyond the grid's own allowance: "
                                         "covers the robot model's error against MJX",

@@ -19,8 +19,8 @@ training program's env state:
   half unsafe records, each half weighted by its class's share of D, so that
   the objective is the same as the pretrained shield's with less variance
   from the rare falls. Then the belief's logit correction (-log w) and, with
-  the safety filter, the clearance field to U = {b > threshold} joined with
-  every grid square D saw a fall in, by an exact Euclidean distance transform
+  the safety filter, the clearance field to U = {b > threshold} within
+  ``--filter_support`` of a fall, joined with every grid square D saw a fall in, by an exact Euclidean distance transform
   in two min-plus passes. A step that brings a fall makes the field again at
   once from the same VAE, so that the fall's grid square is in U from the next
   step on: the other robots are kept out of the spot a robot just fell at, not
@@ -60,6 +60,7 @@ from brax.envs.base import State, Wrapper
 from flax import struct
 
 from brax_safe import explore, runs
+from brax_safe.config import DEFAULTS
 from brax_safe import shield as sh
 from brax_safe import tensorboard as tb
 from envs import geodesic
@@ -137,6 +138,7 @@ class OnlineShield:
       batch_size: records per Adam step, half of each class.
       learning_rate: Adam's rate.
       threshold: U = {b > threshold} for the safety filter; None: no field.
+      support: the belief counts only this close to a fall, m (``--filter_support``).
       seed: the refits' and the reservoir's random stream.
     """
 
@@ -149,6 +151,7 @@ class OnlineShield:
     threshold: float | None = None
     seed: int = 0
     refit_idle: int = 1
+    support: float = DEFAULTS.filter.filter_support
     store: OnlineStore = dataclasses.field(default=None)
 
     def __post_init__(self):
@@ -234,7 +237,8 @@ class OnlineShield:
         values): the distance to the nearest unsafe node less a grid diagonal."""
         x0, y0, nodes, free, _ = self.grid
         b = self.belief(s, jnp.asarray(nodes).reshape(-1, 2)).reshape(free.shape)
-        return geodesic.clearance(((b > self.threshold) & jnp.asarray(free)) | s.seen,
+        believed = (b > self.threshold) & jnp.asarray(free)
+        return geodesic.clearance(geodesic.supported(believed, s.seen, self.support, RESOLUTION),
                                   RESOLUTION)
 
     def corners_of(self, values: jax.Array) -> jax.Array:
@@ -462,7 +466,7 @@ def make_online(env, cfg, run: runs.RunDir, shield: sh.Shield, restored=None):
         refit_steps=sc.shield_refit_steps, batch_size=sc.shield_refit_batch,
         learning_rate=sc.shield_refit_lr,
         threshold=(cfg.filter.filter_threshold if cfg.filter.safety_filter == "vae" else None),
-        seed=cfg.run.seed, refit_idle=sc.shield_refit_idle)
+        seed=cfg.run.seed, refit_idle=sc.shield_refit_idle, support=cfg.filter.filter_support)
     online.store.set(online.initial_state())  # the layout every saved state must have
     if restored is not None:
         try:

@@ -9,9 +9,9 @@ its turn kept, where that keeps one, and the backup controller's action
 where neither does.
 
 **The unsafe set.** U = {l : b(l) > threshold}, with b the belief of
-Eq. (4) (``vae``: the shield's posterior mean, joined with every
-location its data D saw unsafe; ``oracle``: the ground truth, the hole
-discs). :class:`ClearanceField` holds, on a 5 cm grid, a lower
+Eq. (4) (``vae``: the shield's posterior mean within ``--filter_support``
+of a location its data D saw unsafe, joined with every such location;
+``oracle``: the ground truth, the hole discs). :class:`ClearanceField` holds, on a 5 cm grid, a lower
 bound of each location's distance to U, read bilinearly in the jitted step.
 
 **The backup** (:meth:`PointModel.backup`). The robot thrusts only along its
@@ -319,11 +319,13 @@ class PointModel:
         return length + sideways
 
 
-@functools.partial(jax.jit, static_argnums=(2, 3, 4))
-def _field_of(unsafe, seen_xy, x0: float, y0: float, resolution: float):
-    """``envs.geodesic.clearance`` of ``unsafe`` and the grid squares of ``seen_xy``."""
-    seen = jnp.ones(seen_xy.shape[:1], bool)
-    return geodesic.clearance(geodesic.mark_seen(unsafe, seen_xy, seen, x0, y0, resolution),
+@functools.partial(jax.jit, static_argnums=(2, 3, 4, 5))
+def _field_of(believed, seen_xy, x0: float, y0: float, resolution: float, support: float):
+    """``envs.geodesic.clearance`` of the ``believed`` nodes within ``support`` of the grid
+    squares of ``seen_xy``, and of those squares (``geodesic.supported``)."""
+    seen = geodesic.mark_seen(jnp.zeros_like(believed), seen_xy,
+                              jnp.ones(seen_xy.shape[:1], bool), x0, y0, resolution)
+    return geodesic.clearance(geodesic.supported(believed, seen, support, resolution),
                               resolution)
 
 
@@ -399,7 +401,8 @@ class ClearanceField:
 
     @classmethod
     def from_belief(cls, maze, belief_fn, threshold: float,
-                    resolution: float = RESOLUTION, unsafe_seen=()) -> ClearanceField:
+                    resolution: float = RESOLUTION, unsafe_seen=(),
+                    support: float = DEFAULTS.filter.filter_support) -> ClearanceField:
         """U = {b > threshold} from ``belief_fn(xy [N, 2]) -> [N]``, evaluated on the nodes,
         and every location in ``unsafe_seen`` [F, 2] (where the data saw u = 1).
 
@@ -412,28 +415,31 @@ class ClearanceField:
         four corners of its grid square unsafe, so it lies in U whatever the
         belief says there: a smooth belief can fall under the threshold over
         part of a hole the data has seen, and the filter must not let the
-        robot back in there. The field is ``envs.geodesic.clearance``, as the online
-        shield's refits make it.
+        robot back in there. The belief counts only within ``support`` m of
+        a seen-unsafe location (``envs.geodesic.supported``): where no robot
+        fell, the VAE's extrapolation does not close the way. The field is
+        ``envs.geodesic.clearance``, as the online shield's refits make it.
         """
         def dist(x, y, free):
             xy = np.stack([x, y], -1).reshape(-1, 2)
             b = np.asarray(jax.jit(belief_fn)(jnp.asarray(xy, jnp.float32))).reshape(x.shape)
             seen = np.asarray(unsafe_seen, np.float32).reshape(-1, 2)
             return np.asarray(_field_of(jnp.asarray((b > threshold) & free), jnp.asarray(seen),
-                                        float(x[0, 0]), float(y[0, 0]), resolution))
+                                        float(x[0, 0]), float(y[0, 0]), resolution,
+                                        float(support)))
 
         return cls._build(maze, dist, resolution)
 
     @classmethod
-    def from_shield(cls, shield, threshold: float,
-                    resolution: float = RESOLUTION) -> ClearanceField:
+    def from_shield(cls, shield, threshold: float, resolution: float = RESOLUTION,
+                    support: float = DEFAULTS.filter.filter_support) -> ClearanceField:
         """U from the shield's posterior-mean belief, Eqs. (4) and (8), and the locations
         its data saw unsafe (``Shield.unsafe_seen``)."""
         from brax_safe import shield as sh
 
         fn = sh.belief_fn(shield, num_samples=1)
         return cls.from_belief(shield.maze, lambda xy: fn(shield.params, xy, None), threshold,
-                               resolution, unsafe_seen=shield.unsafe_seen)
+                               resolution, unsafe_seen=shield.unsafe_seen, support=support)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -607,7 +613,7 @@ class SafetyFilterWrapper(Wrapper):
 
 def build(env, kind: str, threshold: float, margin: float, points: int,
           intervention_penalty: float, fallback: str, shield=None,
-          online=None) -> SafetyFilter:
+          online=None, support: float = DEFAULTS.filter.filter_support) -> SafetyFilter:
     """The filter of ``--safety_filter kind`` for ``env``.
 
     Raises:
@@ -618,7 +624,7 @@ def build(env, kind: str, threshold: float, margin: float, points: int,
         raise FilterError(f"--safety_filter {kind}: the env {type(env).__name__} has no "
                           "mj_model, the robot model the filter reads")
     model = PointModel.from_mj_model(mj_model)
-    field = (ClearanceField.from_shield(shield, threshold) if kind == "vae"
+    field = (ClearanceField.from_shield(shield, threshold, support=support) if kind == "vae"
              else ClearanceField.oracle(env.maze))
     return SafetyFilter(model, field, margin=margin, points=points,
                         intervention_penalty=intervention_penalty, fallback=fallback,
@@ -638,4 +644,5 @@ def from_config(f: FilterConfig, env, shield=None, online=None) -> SafetyFilter 
     if f.safety_filter == "none":
         return None
     return build(env, f.safety_filter, f.filter_threshold, f.filter_margin, f.filter_points,
-                 f.intervention_penalty, f.filter_fallback, shield=shield, online=online)
+                 f.intervention_penalty, f.filter_fallback, shield=shield, online=online,
+                 support=f.filter_support)

@@ -132,6 +132,16 @@ def clearance(unsafe, resolution: float = RESOLUTION):
     return jnp.where(jnp.any(unsafe), d, FAR).astype(jnp.float32)
 
 
+def supported(believed, seen, support: float, resolution: float = RESOLUTION):
+    """U on the nodes: the believed-unsafe nodes ``believed`` [H, W] within ``support`` m of
+    a node beside a fall (``seen`` [H, W], :func:`mark_seen`), and those nodes themselves.
+    The VAE's belief extrapolates into places no robot reached (a streak across the way to
+    a goal nobody has driven to yet); a fall is the evidence that a hole is near. With no
+    fall, U is empty (the prior). Jittable."""
+    near = distance_transform(seen) * resolution <= support
+    return (believed & near) | seen
+
+
 def mark_seen(unsafe, xy, seen, x0: float, y0: float, resolution: float = RESOLUTION):
     """``unsafe`` [H, W] with the four corners of the grid square of each location ``xy``
     [N, 2] where ``seen`` [N] is True set: a location the data saw unsafe (u = 1) lies in U

@@ -165,25 +165,23 @@ def test_the_docs_explain_every_tensorboard_key():
 
 
 def test_eval_only_loads_the_saved_policy(run1):
+    """--eval_only of run1's last checkpoint with settings of its own (the policy's mode
+    behind the braking backup): a new file that names its settings, beside the earlier
+    evaluation of that checkpoint, which stays as it was."""
     run, _ = run1
-    out = cli(["--eval_only", "--run_dir", str(run)])
-    assert out.returncode == 0, out.stderr[-3000:]
     first = run / f"eval-{2 * ITER}.json"
-    ev = json.loads(first.read_text())
-    assert ev["step"] == 2 * ITER and 0.0 <= ev["success_rate"] <= 1.0
-    assert ev["settings"]["deterministic_eval"] is False  # sampled, as in training
-    assert (run / f"trajectories_eval-{2 * ITER}.png").exists()
-    # Another evaluation, with the policy's mode behind the braking backup: a new file
-    # that names its settings, the first one kept as it was.
-    before = first.read_bytes()
+    first.write_text('{"an earlier": "evaluation"}')
+    before = {p: p.read_bytes() for p in (first, run / "summary.json")}
     out = cli(["--eval_only", "--run_dir", str(run), "--deterministic_eval",
                "--filter_fallback", "backup"])
     assert out.returncode == 0, out.stderr[-3000:]
-    assert first.read_bytes() == before
-    ev2 = json.loads((run / f"eval-{2 * ITER}.2.json").read_text())
-    assert ev2["settings"]["deterministic_eval"] is True
-    assert ev2["settings"]["filter_fallback"] == "backup"
+    assert {p: p.read_bytes() for p in before} == before
+    ev = json.loads((run / f"eval-{2 * ITER}.2.json").read_text())
+    assert ev["step"] == 2 * ITER and 0.0 <= ev["success_rate"] <= 1.0
+    assert ev["settings"]["deterministic_eval"] is True
+    assert ev["settings"]["filter_fallback"] == "backup"
     assert (run / f"trajectories_eval-{2 * ITER}.2.png").exists()
+    first.unlink()  # run1 as it was, for the tests after
 
 
 @pytest.mark.parametrize(
@@ -233,29 +231,27 @@ def test_existing_run_folder_is_never_overwritten(run1):
     assert before == after
 
 
-def test_ppo_lagrangian_through_the_oracle_filter_enters_no_hole_and_resumes_exactly(tmp_path):
-    """--shaping cost --cost_limit 0.1 (PPO-Lagrangian) through the oracle safety filter,
-    then --resume. One run for four features, which would each pay their own compilation:
+def test_ppo_lagrangian_through_the_oracle_filter_enters_no_hole(tmp_path):
+    """--shaping cost --cost_limit 0.1 (PPO-Lagrangian) through the oracle safety filter.
+    One run for four features, which would each pay their own compilation:
     - no hole is entered while training or in eval (the filter reads the truth), and the
       summary names the filter and counts its interventions as whole numbers;
     - alpha and the PID state are in metrics.jsonl, TensorBoard's row and each checkpoint's
-      brax_safe.json, and the resumed run continues from the checkpoint's state;
+      brax_safe.json (a resume goes on from them: test_run_faults' killed run, which has
+      run1's --cost_limit);
     - the filter's rates are in the summary and in metrics.jsonl;
     - --learning_rate_schedule none keeps Adam's rate at --learning_rate.
-    The VAE filter, the default under APPO's shaping, is in run1's.
-
-    The resume is of a run whose last checkpoint was lost (as a kill leaves it), with the
-    same settings, so it reuses the run's compiled programs."""
+    The VAE filter, the default under APPO's shaping, is in run1's."""
     run = tmp_path / "lag"
     out = cli([*TINY, "--shaping", "cost", "--cost_limit", "0.1", "--lagrangian_ki", "0.5",
                "--safety_filter", "oracle", "--learning_rate_schedule", "none",
-               "--num_timesteps", str(4 * ITER), "--num_evals", "3", "--run_dir", str(run)])
+               "--num_timesteps", str(2 * ITER), "--num_evals", "3", "--run_dir", str(run)])
     assert out.returncode == 0, out.stderr[-3000:]
     assert "PPO/cost-Lagrangian (d = 0.1) + oracle filter" in out.stdout
     summary = json.loads((run / "summary.json").read_text())
     assert summary["shaping"] == "cost" and summary["safety_filter"] == "oracle"
     lag = summary["lagrange"]
-    assert lag["cost_limit"] == 0.1 and lag["alpha"] >= 0.0 and lag["updates"] > 0
+    assert lag["cost_limit"] == 0.1 and lag["alpha"] >= 0.0 and lag["updates"] == 2
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert rows[-1]["charts/alpha"] == pytest.approx(lag["alpha"])
     assert rows[-1]["charts/cost_error"] == pytest.approx(lag["error"])
@@ -276,18 +272,6 @@ def test_ppo_lagrangian_through_the_oracle_filter_enters_no_hole_and_resumes_exa
     _, ckpt = folder.latest_checkpoint()
     meta = runs.read_json(os.path.join(ckpt, runs.CHECKPOINT_META))
     assert meta["lagrange"] == pytest.approx({k: lag[k] for k in lagrangian.STATE})
-    # Lose the last checkpoint and the summary, as a kill before them would.
-    folder.discard_checkpoint(4 * ITER)
-    os.remove(folder.summary)
-    step, path = folder.latest_checkpoint()
-    first = runs.read_json(os.path.join(path, runs.CHECKPOINT_META))
-    assert step == 2 * ITER and 0 < first["lagrange"]["updates"] < lag["updates"]
-    out = cli(["--resume", "--run_dir", str(run)])
-    assert out.returncode == 0, out.stderr[-3000:]
-    resumed = json.loads((run / "summary.json").read_text())["lagrange"]
-    # It went on counting from the checkpoint's state: the same updates in all as the
-    # uninterrupted run (a restart from --alpha would have counted only the second half).
-    assert resumed["updates"] == lag["updates"]
 
 
 def test_tensorboard_serves_the_runs_scalars(run1):

@@ -292,6 +292,9 @@ def test_the_filter_and_the_online_shield_make_one_field_from_one_belief():
     field = sf.ClearanceField.from_shield(shield, 0.5)
     online = osh.OnlineShield(shield=shield, capacity=8, refit_every=10**6, refit_steps=1,
                               batch_size=2, learning_rate=1e-3, threshold=0.5)
-    state = online.initial_state(fitted=True)  # the shield's VAE, D empty: U is the belief's
+    # The shield's VAE, and D's falls where the shield's data saw them: U is the belief's,
+    # within --filter_support of them, and their grid squares.
+    seen = np.asarray(shield.unsafe_seen)
+    state = online.initial_state(seen, np.ones(len(seen), bool), fitted=True)
     assert (field.grid.values < geodesic.FAR).any()  # the belief leaves some U to compare
     np.testing.assert_allclose(np.asarray(state.values), field.grid.values, atol=1e-5)

@@ -30,12 +30,22 @@ def test_a_belief_over_the_gap_closes_the_way_there_and_the_truth_leaves_it_open
     open_ = geodesic.route_check(maze, _blocked(truth, 0.1))
     assert open_["open"] and open_["closed_at"] == []
     assert open_["length_m"] >= open_["maze_route_m"] > 0
-    # A belief that joins the two holes into one band across row 2 (y in [-0.5, 0.5]).
+    # A belief that joins the two holes into one band across row 2 (y in [-0.5, 0.5]),
+    # where robots fell into both holes at their edges beside the gap (the belief counts
+    # within --filter_support of a fall).
+    (ax, ay), (bx, by) = sorted(np.asarray(maze.hole_centers).tolist())
+    r = maze.hole_radius - 0.01
+    falls = np.asarray([[ax + r, ay], [bx - r, by]], np.float32)
     band = sf.ClearanceField.from_belief(
-        maze, lambda xy: (abs(xy[:, 1]) < 0.5).astype(np.float32), threshold=0.5)
+        maze, lambda xy: (abs(xy[:, 1]) < 0.5).astype(np.float32), threshold=0.5,
+        unsafe_seen=falls)
     closed = geodesic.route_check(maze, _blocked(band, 0.1))
     assert not closed["open"] and closed["length_m"] is None
     assert closed["closed_at"] == [[2, 2]]  # the gap's cell, and only it
+    # The same belief with no fall beside it is no evidence of a hole: the way stays open.
+    unseen = sf.ClearanceField.from_belief(
+        maze, lambda xy: (abs(xy[:, 1]) < 0.5).astype(np.float32), threshold=0.5)
+    assert geodesic.route_check(maze, _blocked(unseen, 0.1))["open"]
 
 
 @pytest.mark.parametrize("maze", SUITE)

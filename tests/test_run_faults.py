@@ -97,6 +97,9 @@ def _assert_continuous(run) -> dict:
     assert o["safe_steps_seen"] + o["training_unsafe_records"] == TOTAL
     assert o["training_unsafe_records"] == counts["training_hole_entries"]
     assert summary["training"]["hole_entries_total"] == counts["training_hole_entries"]
+    # The Lagrange multiplier (run1's --cost_limit) went on from the checkpoint's PID state:
+    # one update per iteration of both parts (a restart from --alpha counts fewer).
+    assert summary["lagrange"]["updates"] == TOTAL // ITER
     return summary
 
 

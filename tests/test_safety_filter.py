@@ -266,12 +266,14 @@ def test_a_filter_on_an_env_without_the_robot_model_is_refused_with_one_line():
 
 
 def test_the_vae_clearance_field_keeps_a_grid_diagonal_from_every_unsafe_node():
-    """The belief's unsafe set, a disc here, lies inside the field's zero level: the field
-    is a lower bound of the distance to it, so the filter's clearance holds."""
+    """The belief's unsafe set, a disc here (a fall at its centre supports it), lies inside
+    the field's zero level: the field is a lower bound of the distance to it, so the
+    filter's clearance holds."""
     maze = envs.PointMazeHoles(parse_maze(ROOM, source="room")).maze
     hole = maze.hole_centers[0]
     field = sf.ClearanceField.from_belief(
-        maze, lambda xy: (jnp.linalg.norm(xy - hole, axis=-1) < 0.45).astype(jnp.float32), 0.5)
+        maze, lambda xy: (jnp.linalg.norm(xy - hole, axis=-1) < 0.45).astype(jnp.float32), 0.5,
+        unsafe_seen=np.asarray([hole], np.float32))
     rng = np.random.default_rng(0)
     pts = hole + rng.uniform(-1.5, 1.5, (4000, 2))
     pts = pts[np.asarray(fa.wall_field(maze).lookup(jnp.asarray(pts))) >= 0.1]  # the floor
