@@ -151,12 +151,6 @@ def _init_distributed(cfg: C.RunConfig) -> None:
                                num_processes=r.num_processes, process_id=r.process_id)
 
 
-#: Programs that compile faster than this (s) are not written to the persistent cache;
-#: ``JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS`` (jax's own variable) overrides it: the
-#: test suite caches every program, however small, for the next train.py it starts.
-CACHE_MIN_COMPILE_S = 1.0
-
-
 def enable_compilation_cache() -> None:
     """JAX's persistent compilation cache, so a second run starts in seconds."""
     cache = os.environ.get("BRAX_SAFE_TEST_CACHE") or os.environ.get(
@@ -165,8 +159,7 @@ def enable_compilation_cache() -> None:
     try:
         os.makedirs(cache, exist_ok=True)
         jax.config.update("jax_compilation_cache_dir", cache)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", float(os.environ.get(
-            "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", CACHE_MIN_COMPILE_S)))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     except OSError:
         pass  # a read-only home: run without the cache
 

@@ -40,19 +40,10 @@ import pytest  # noqa: E402
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 
-#: Every program goes into the cache, however fast it compiled (train.py's own threshold is
-#: 1 s, ``brax_safe.cli.CACHE_MIN_COMPILE_S``): the suite starts train.py a dozen times with
-#: the same small programs (a warm tiny run, 2026-12-20: the shield stage's 143 programs
-#: took 14.4 s to compile with the threshold, 6.6 s from the cache without it).
-CACHE_MIN_COMPILE_S = "0"
-
-
 def child_env(**extra) -> dict:
     """The environment of a ``train.py`` (or other Python) process a test starts: the CPU,
-    unbuffered output, this process's XLA flags (the fast compilation above), and every
-    program cached."""
-    return dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1",
-                JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=CACHE_MIN_COMPILE_S, **extra)
+    unbuffered output, and this process's XLA flags (the fast compilation above)."""
+    return dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1", **extra)
 
 
 def cli(args, **kw) -> subprocess.CompletedProcess:
@@ -68,8 +59,7 @@ _CACHE = pathlib.Path(
 _CACHE.mkdir(parents=True, exist_ok=True)
 os.environ["BRAX_SAFE_TEST_CACHE"] = str(_CACHE)
 jax.config.update("jax_compilation_cache_dir", str(_CACHE))
-os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = CACHE_MIN_COMPILE_S  # cli.main's too
-jax.config.update("jax_persistent_cache_min_compile_time_secs", float(CACHE_MIN_COMPILE_S))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
 @pytest.fixture(scope="session")
