@@ -319,12 +319,11 @@ class PointModel:
         return length + sideways
 
 
-@functools.partial(jax.jit, static_argnums=(2, 3, 4, 5))
-def _field_of(believed, seen_xy, x0: float, y0: float, resolution: float, support: float):
-    """``envs.geodesic.clearance`` of the ``believed`` nodes within ``support`` of the grid
-    squares of ``seen_xy``, and of those squares (``geodesic.supported``)."""
-    seen = geodesic.mark_seen(jnp.zeros_like(believed), seen_xy,
-                              jnp.ones(seen_xy.shape[:1], bool), x0, y0, resolution)
+@functools.partial(jax.jit, static_argnums=(2, 3))
+def _field_of(believed, seen, resolution: float, support: float):
+    """``envs.geodesic.clearance`` of the ``believed`` nodes within ``support`` of the
+    ``seen`` ones, and of those (``geodesic.supported``). Both are [H, W] masks, so that
+    the program is the same whatever the number of seen locations (another seed's)."""
     return geodesic.clearance(geodesic.supported(believed, seen, support, resolution),
                               resolution)
 
@@ -424,9 +423,11 @@ class ClearanceField:
             xy = np.stack([x, y], -1).reshape(-1, 2)
             b = np.asarray(jax.jit(belief_fn)(jnp.asarray(xy, jnp.float32))).reshape(x.shape)
             seen = np.asarray(unsafe_seen, np.float32).reshape(-1, 2)
-            return np.asarray(_field_of(jnp.asarray((b > threshold) & free), jnp.asarray(seen),
-                                        float(x[0, 0]), float(y[0, 0]), resolution,
-                                        float(support)))
+            marked = geodesic.mark_seen(jnp.zeros(x.shape, bool), jnp.asarray(seen),
+                                        jnp.ones(len(seen), bool), float(x[0, 0]),
+                                        float(y[0, 0]), resolution)
+            return np.asarray(_field_of(jnp.asarray((b > threshold) & free), marked,
+                                        resolution, float(support)))
 
         return cls._build(maze, dist, resolution)
 

@@ -251,7 +251,8 @@ def test_ppo_lagrangian_through_the_oracle_filter_enters_no_hole(tmp_path):
     summary = json.loads((run / "summary.json").read_text())
     assert summary["shaping"] == "cost" and summary["safety_filter"] == "oracle"
     lag = summary["lagrange"]
-    assert lag["cost_limit"] == 0.1 and lag["alpha"] >= 0.0 and lag["updates"] == 2
+    # One update per finished episode batch: 128 steps per env, one 100-step episode each.
+    assert lag["cost_limit"] == 0.1 and lag["alpha"] >= 0.0 and lag["updates"] == 1
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert rows[-1]["charts/alpha"] == pytest.approx(lag["alpha"])
     assert rows[-1]["charts/cost_error"] == pytest.approx(lag["error"])

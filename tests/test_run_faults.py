@@ -98,8 +98,9 @@ def _assert_continuous(run) -> dict:
     assert o["training_unsafe_records"] == counts["training_hole_entries"]
     assert summary["training"]["hole_entries_total"] == counts["training_hole_entries"]
     # The Lagrange multiplier (run1's --cost_limit) went on from the checkpoint's PID state:
-    # one update per iteration of both parts (a restart from --alpha counts fewer).
-    assert summary["lagrange"]["updates"] == TOTAL // ITER
+    # one update per iteration that ends episodes, 3 in 384 steps per env of 100-step
+    # episodes, as an uninterrupted run counts (a restart from --alpha counts fewer).
+    assert summary["lagrange"]["updates"] == TOTAL // 8 // 100
     return summary
 
 
