@@ -20,11 +20,12 @@ training program's env state:
   the objective is the same as the pretrained shield's with less variance
   from the rare falls. Then the belief's logit correction (-log w) and, with
   the safety filter, the clearance field to U = {b > threshold} within
-  ``--filter_support`` of a fall, joined with every grid square D saw a fall in, by an exact Euclidean distance transform
-  in two min-plus passes. A step that brings a fall makes the field again at
-  once from the same VAE, so that the fall's grid square is in U from the next
-  step on: the other robots are kept out of the spot a robot just fell at, not
-  only after the iteration's refit.
+  ``--filter_support`` of a fall, joined with every grid square D saw a fall
+  in, by an exact Euclidean distance transform in two min-plus passes. A
+  step that brings a fall makes the field again at once from the same VAE,
+  so that the fall's grid square is in U from the next step on: the other
+  robots are kept out of the spot a robot just fell at, not only after the
+  iteration's refit.
 - **The hook (Eq. 13) and the safety filter read the latest belief** from
   the state: the VAE weights, the belief and the field are inputs of the
   compiled training program, not constants, so a second run with another
@@ -60,9 +61,9 @@ from brax.envs.base import State, Wrapper
 from flax import struct
 
 from brax_safe import explore, runs
-from brax_safe.config import DEFAULTS
 from brax_safe import shield as sh
 from brax_safe import tensorboard as tb
+from brax_safe.config import DEFAULTS
 from envs import geodesic
 from envs.geodesic import ROBOT_RADIUS, node_grid
 
@@ -335,13 +336,13 @@ class OnlineShield:
         if axis_name is not None and jax.lax.axis_size(axis_name) > 1:
             xy = jax.lax.all_gather(xy, axis_name, tiled=True)
             unsafe = jax.lax.all_gather(unsafe, axis_name, tiled=True)
-        fell = self.record(s, xy, unsafe)
+        recorded = self.record(s, xy, unsafe)
         if self.with_field:
             # A fall's grid square is in U from the next step on, not only after the next
             # refit: the field is made again from the same VAE and the new ``seen``.
-            fell = jax.lax.cond(fell.n_unsafe != s.n_unsafe, self.with_new_field,
-                                lambda x: x, fell)
-        s = fell.replace(t=fell.t + 1)
+            recorded = jax.lax.cond(recorded.n_unsafe != s.n_unsafe, self.with_new_field,
+                                    lambda x: x, recorded)
+        s = recorded.replace(t=recorded.t + 1)
         new_fall = s.n_unsafe != s.refit_unsafe  # -1 before the first refit
         idle = (s.t - s.refit_t) >= self.refit_idle * self.refit_every
         due = (((s.t % self.refit_every) == 0) & (s.n_safe + s.n_unsafe > 0)

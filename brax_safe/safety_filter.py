@@ -11,8 +11,9 @@ where neither does.
 **The unsafe set.** U = {l : b(l) > threshold}, with b the belief of
 Eq. (4) (``vae``: the shield's posterior mean within ``--filter_support``
 of a location its data D saw unsafe, joined with every such location;
-``oracle``: the ground truth, the hole discs). :class:`ClearanceField` holds, on a 5 cm grid, a lower
-bound of each location's distance to U, read bilinearly in the jitted step.
+``oracle``: the ground truth, the hole discs). :class:`ClearanceField`
+holds, on a 5 cm grid, a lower bound of each location's distance to U,
+read bilinearly in the jitted step.
 
 **The backup** (:meth:`PointModel.backup`). The robot thrusts only along its
 heading, so a velocity across the heading decays only through the slides'
