@@ -24,6 +24,8 @@ _ASSET = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets", "poi
 CONTROL_DT = 0.02
 #: Progress rewards (see PointMazeHoles): Safety Gym's straight line, or along the maze.
 REWARDS = ("euclidean", "geodesic")
+#: MJX's state at rest at the start, by model (PointMazeHoles._at_rest).
+_AT_REST: dict = {}
 #: The MJX substep, s (``--timestep``): 2 per control step.
 TIMESTEP = 0.01
 
@@ -289,10 +291,11 @@ class PointMazeHoles(PipelineEnv):
 
         if turn_servo not in SERVOS:
             raise ValueError(f"unknown turn_servo {turn_servo!r}; use one of {', '.join(SERVOS)}")
-        mj_model = mujoco.MjModel.from_xml_string(build_mjcf(
+        xml = build_mjcf(
             self.maze, goal_radius=goal_radius, timestep=timestep,
             solver_iterations=solver_iterations, ls_iterations=ls_iterations,
-        ))
+        )
+        mj_model = mujoco.MjModel.from_xml_string(xml)
         # The observation is computed in closed form from qpos/qvel (it equals
         # the sensor readings; see tests), so MJX skips the sensor stage.
         mj_model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_SENSOR
@@ -328,6 +331,19 @@ class PointMazeHoles(PipelineEnv):
         self._start = jnp.asarray(self.maze.start_xy)
         self._goal = jnp.asarray(self.maze.goal_xy)
         self._holes = jnp.asarray(self.maze.hole_centers)
+        # The physics state at rest at the start (_at_rest), made here, outside any trace,
+        # once per model in a process (tests and tools build many envs of one maze).
+        key = (xml, turn_servo)
+        if key not in _AT_REST:
+            q0 = np.concatenate([self.maze.start_xy, np.zeros(self.sys.nq - 2)])
+            _AT_REST[key] = jax.jit(self.pipeline_init)(
+                jnp.asarray(q0, jnp.float32), jnp.zeros(self.sys.nv))
+        self._rest = _AT_REST[key]
+        # The physics as one jitted function that every program calls: jax traces MJX's
+        # step once per batch shape and reuses it in each program that steps this env (the
+        # exploration, Brax's training and eval, ours), where tracing it again took 1-2 s
+        # each. XLA inlines it: the compiled programs are the same.
+        self._physics = jax.jit(self.pipeline_step)
 
     def _check_start_clear(self, reset_noise: float, goal_radius: float) -> None:
         """Refuses a maze where a reset could land in a hole or on the goal."""
@@ -377,9 +393,24 @@ class PointMazeHoles(PipelineEnv):
         info = dict(state.info, start_qpos=qpos, xy=qpos[:2])
         return state.replace(pipeline_state=ps, obs=self.observation(qpos, qvel), info=info)
 
+    def _at_rest(self, qpos: jax.Array):
+        """MJX's state with the robot at rest at ``qpos``: one state at rest, made once by
+        MJX's ``forward`` (``pipeline_init``) and kept, with ``qpos`` put in.
+
+        An MJX step computes everything from qpos, qvel, ctrl and the solver's warm start
+        before it integrates, so the step from this state is the step from
+        ``pipeline_init(qpos, 0)`` (tests/test_point_maze.py compares them); what differs,
+        the derived kinematics (xpos, contacts, ...), refreshes at the next physics step, as
+        after a fall into a hole, and nothing reads it before. Why: tracing MJX's forward
+        into every program that resets (the exploration, Brax's training and eval, ours)
+        took about 11 s of a tiny run's 70, compiled from the cache or not.
+        """
+        qvel = jnp.zeros_like(self._rest.qvel)
+        return self._rest.replace(qpos=qpos, qvel=qvel, q=qpos, qd=qvel)
+
     def _reset_qpos(self, qpos: jax.Array) -> State:
         xy = qpos[:2]
-        pipeline_state = self.pipeline_init(qpos, jnp.zeros(self.sys.nv))
+        pipeline_state = self._at_rest(qpos)
         zero = jnp.zeros(())
         metrics = {
             "cost": zero,
@@ -394,7 +425,7 @@ class PointMazeHoles(PipelineEnv):
 
     def step(self, state: State, action: jax.Array) -> State:
         prev_xy = state.pipeline_state.qpos[:2]
-        pipeline_state = self.pipeline_step(state.pipeline_state, action)
+        pipeline_state = self._physics(state.pipeline_state, action)
         xy = pipeline_state.qpos[:2]
 
         unsafe = self._get_cost(xy)

@@ -113,3 +113,37 @@ def test_nan_guard_stops_without_writing_that_checkpoint(tiny_env, tmp_path):
     with pytest.raises(appo.NonFiniteError, match="parameters"):
         logger.on_eval(3 * ITER, {**good, "step": 3 * ITER}, totals)
     assert run.latest_checkpoint()[0] == ITER
+
+
+def test_a_failing_checkpoint_write_raises_and_keeps_the_earlier_checkpoints(
+        tiny_env, tmp_path, monkeypatch):
+    """A full disk while a checkpoint is written (the write fails): the guard raises
+    RunWriteError naming the step and the reason (train.py's exit 4: test_cli_features),
+    and the checkpoint before stays complete, the newest that a resume reads back."""
+    import errno
+
+    from brax.training.acme import running_statistics
+    from brax.training.agents.ppo import checkpoint as ppo_ckpt
+
+    cfg = resolve(DEFAULTS.replace(**TINY_PPO), "cpu").ppo
+    run = runs.RunDir(str(tmp_path))
+    logger = appo.CheckpointGuard(run, cfg, tiny_env.observation_size, tiny_env.action_size)
+    net = cfg.network_factory()(tiny_env.observation_size, tiny_env.action_size,
+                                preprocess_observations_fn=running_statistics.normalize)
+    key = jax.random.PRNGKey(0)
+    params = (running_statistics.init_state(jnp.zeros(tiny_env.observation_size)),
+              net.policy_network.init(key), net.value_network.init(key))
+    row = {"step": ITER, "wall_s": 1.0, tb.LOSS_TOTAL: 0.5, tb.EVAL_SUCCESS: 0.0,
+           tb.EVAL_HOLE_ENTRIES: 0.0, tb.EVAL_TASK_RETURN: 1.0}
+    logger.on_params(ITER, params)
+    logger.on_eval(ITER, row, appo.TrainingTotals())
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(ppo_ckpt, "save", full)
+    with pytest.raises(runs.RunWriteError, match="checkpoint 1,024 could not be written "
+                                                 r"\(.*No space left on device"):
+        logger.on_params(2 * ITER, params)
+    assert [s for s, _ in run.checkpoints()] == [ITER]
+    assert appo.restore_newest(run, online=False, say=print).step == ITER

@@ -1,30 +1,16 @@
-"""The features of the CLI beyond the paper's pipeline: --env, the NaN stop, hole-free mazes,
-more bad input. Tiny runs, as in test_cli_run.py (a separate file so that pytest-xdist runs
-it beside that one); what needs no training is checked in-process, where it costs no
-interpreter start or compilation. The cost limit with the VAE shaping is test_cli_run's
-first run; with the env's cost through the oracle filter, its last test."""
-
-import json
+"""The features of the CLI beyond the paper's pipeline: --env, the NaN stop, a failing write,
+more bad input; all in-process, where they cost no interpreter start or compilation (a
+hole-free maze of the user's goes through test_shield's shield stage; the cost limit with
+the VAE shaping is test_cli_run's first run, with the env's cost through the oracle filter
+its last test)."""
 
 import pytest
-from conftest import TINY, cli
+from conftest import TINY
 
 from brax_safe import cli as train_cli
 from brax_safe import pipeline
 from brax_safe.config import DEFAULTS
 from envs.maze import load_maze
-
-
-def test_maze_with_no_holes_runs_through_the_shield_stage(tmp_path):
-    maze = tmp_path / "open.txt"
-    maze.write_text("1 1 1 1 1\n1 R 0 0 1\n1 0 0 G 1\n1 1 1 1 1\n")
-    run = tmp_path / "open"
-    out = cli([*TINY, "--maze", str(maze), "--stage", "shield", "--run_dir", str(run)])
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert "- (no holes)" in out.stdout
-    metrics = json.loads((run / "shield_metrics.json").read_text())
-    assert metrics["auroc"] is None and metrics["belief_in_holes"] is None
-    assert (run / "shield" / "config.json").exists()
 
 
 def test_env_flag_builds_the_lidar_variant_through_brax_s_registry():
@@ -52,6 +38,30 @@ def test_non_finite_training_stops_with_one_line_and_exit_3(tmp_path, capsys, mo
     assert "non-finite values at step" in err and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1, err
     assert (run / "config.json").exists() and not (run / "summary.json").exists()
+
+
+@pytest.mark.parametrize("fault", [
+    "checkpoint 1,024 could not be written (No space left on device)", "disk"])
+def test_a_failing_write_stops_with_one_line_and_exit_4(tmp_path, capsys, monkeypatch,
+                                                         fault):
+    """A write that fails while training (a full disk: appo.CheckpointGuard's RunWriteError,
+    as test_appo shows, or a plain OSError from another write) ends the CLI with one line
+    and exit 4 that says the complete checkpoints are the resume point."""
+    import errno
+
+    from brax_safe import runs
+
+    def full(*args, **kwargs):
+        if fault == "disk":
+            raise OSError(errno.ENOSPC, "No space left on device")
+        raise runs.RunWriteError(fault)
+
+    monkeypatch.setattr(pipeline, "train_stage", full)
+    assert train_cli.main([*TINY, "--shaping", "none", "--run_dir", str(tmp_path / "r")]) == 4
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert err.startswith("train.py: error:") and "No space left on device" in err, err
+    assert "--resume continues from the newest" in err
 
 
 @pytest.mark.parametrize("extra, message", [

@@ -147,6 +147,25 @@ def test_same_seed_same_trajectory(env, fns):
     assert not np.allclose(traj(11), traj(12))
 
 
+def test_a_reset_steps_as_one_made_by_mjx_forward_at_its_pose(env, fns):
+    """A reset keeps one state at rest made by MJX's forward and puts the new pose in
+    (PointMazeHoles._at_rest): the steps from it are, bit for bit, the steps from
+    ``pipeline_init`` at the reset's own pose, for random poses and actions."""
+    keys = jax.random.split(jax.random.PRNGKey(5), NUM_ENVS)
+    reset = fns["vreset"](keys)
+    qpos = reset.pipeline_state.qpos
+    init = jax.jit(jax.vmap(lambda q: env.pipeline_init(q, jnp.zeros(env.sys.nv))))(qpos)
+    assert not np.allclose(np.asarray(init.xpos), np.asarray(init.xpos)[:1])  # other poses
+    forward = reset.replace(pipeline_state=init)
+    actions = jax.random.uniform(jax.random.PRNGKey(6), (30, NUM_ENVS, 2), minval=-1, maxval=1)
+    for a in actions:
+        reset, forward = fns["vstep"](reset, a), fns["vstep"](forward, a)
+        for x, y in ((reset.pipeline_state.qpos, forward.pipeline_state.qpos),
+                     (reset.pipeline_state.qvel, forward.pipeline_state.qvel),
+                     (reset.obs, forward.obs), (reset.reward, forward.reward)):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
 def test_observation_equals_safety_gym_sensors(env):
     """Closed-form obs == MuJoCo's velocimeter and gyro at the robot's site."""
     m = mujoco.MjModel.from_xml_string(build_mjcf(env.maze))

@@ -1,5 +1,7 @@
 """A run folder survives faults: a kill during a checkpoint write, a damaged checkpoint, a
-damaged config.json, two processes on one folder, a write that fails (a full disk).
+damaged config.json, two processes on one folder. (A write that fails, a full disk, is
+test_appo's, at the checkpoint guard, and test_cli_features', at the exit status: a resume
+in this process to reach it cost 40 s of tracing.)
 
 One tiny run is killed by SIGKILL while it writes a checkpoint; each test works on its own
 copy of that folder. Each fault gets one line and its exit status; the resume after the
@@ -8,7 +10,6 @@ step totals of a run that was never interrupted (the others stop at the fault, t
 suite's time).
 """
 
-import errno
 import hashlib
 import json
 import os
@@ -188,33 +189,3 @@ def test_a_second_process_on_a_run_folder_is_refused_with_the_holders_pid(killed
     folder = runs.RunDir(run)
     folder.lock()
     folder.unlock()
-
-
-def test_a_failing_checkpoint_write_stops_in_one_line_and_keeps_the_earlier_ones(
-        killed, tmp_path, monkeypatch, capsys):
-    """A full disk, made by the write failing (no small tmpfs is mounted in CI): the run
-    stops with one line and exit status 4; the checkpoints before stay complete, and the
-    newest of them is where a resume would go on."""
-    from brax.training.agents.ppo import checkpoint as ppo_ckpt
-
-    from brax_safe import cli as train_cli
-
-    run = _copy(killed, tmp_path)
-    done = [s for s, _ in runs.RunDir(run).checkpoints()]
-    real, calls = ppo_ckpt.save, []
-
-    def save(*args, **kwargs):
-        calls.append(args)
-        if len(calls) == 2:
-            raise OSError(errno.ENOSPC, "No space left on device")
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(ppo_ckpt, "save", save)
-    assert train_cli.main(["--resume", "--run_dir", run]) == 4
-    err = capsys.readouterr().err
-    said = [line for line in err.splitlines() if line.startswith("train.py: error")]
-    assert len(said) == 1 and "No space left on device" in said[0], err
-    assert "Traceback" not in err
-    steps = [s for s, _ in runs.RunDir(run).checkpoints()]
-    assert steps == done + [done[-1] + ITER]  # the one after the resume, then the failure
-    assert appo.restore_newest(runs.RunDir(run), online=True, say=print).step == steps[-1]

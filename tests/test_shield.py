@@ -181,20 +181,28 @@ def test_loading_for_another_maze_fails_clearly(trained, tmp_path):
         sh.load_shield(str(tmp_path / "nothing"))
 
 
-def test_cli_shield_stage_end_to_end(tmp_path):
+def test_cli_shield_stage_end_to_end_on_a_users_maze_with_no_holes(tmp_path):
+    """``--stage shield`` on a maze file of the user's with no holes: the shield's files,
+    its scalars and heatmap in TensorBoard, no AUROC (nothing to rank) said as such, and a
+    second run into the folder refused. (A maze with holes goes through this stage in
+    test_cli_run's run1, which checks the same files; one run here, not two, saves a
+    compilation of its own: about 45 s.)"""
+    maze = tmp_path / "open.txt"
+    maze.write_text("1 1 1 1 1\n1 R 0 0 1\n1 0 0 G 1\n1 1 1 1 1\n")
     run = tmp_path / "run"
-    # test_cli_run's shield settings, so that its programs are in the compilation cache.
-    out = cli([*TINY, "--stage", "shield", "--run_dir", str(run)])
+    out = cli([*TINY, "--maze", str(maze), "--stage", "shield", "--run_dir", str(run)])
     assert out.returncode == 0, out.stderr[-2000:]
     for name in ("config.json", "exploration.npz", "shield/config.json", "shield/params",
                  "shield_metrics.json", "shield_heatmap.png"):
         assert (run / name).exists(), name
+    assert not (run / "summary.json").exists()  # the stage stops after the shield
     metrics = json.loads((run / "shield_metrics.json").read_text())
     assert {"auroc", "brier", "ece"} <= set(metrics)
+    assert metrics["auroc"] is None and metrics["belief_in_holes"] is None
+    assert "- (no holes)" in out.stdout
     # Both files say what made them.
     saved = json.loads((run / "shield" / "config.json").read_text())
     assert "--stage shield" in metrics["command"] and saved["info"]["command"] == metrics["command"]
-    assert "AUROC" in out.stdout
     config = json.loads((run / "config.json").read_text())
     assert config["versions"]["brax"] == "0.14.2"
     # The heatmap and the shield's scalars are in TensorBoard.
@@ -202,10 +210,12 @@ def test_cli_shield_stage_end_to_end(tmp_path):
 
     acc = event_accumulator.EventAccumulator(str(run), size_guidance={"images": 0})
     acc.Reload()
-    assert "shield/auroc" in acc.Tags()["scalars"]
+    assert "shield/brier" in acc.Tags()["scalars"]
     assert "figures/shield_heatmap" in acc.Tags()["images"]
-    # The saved shield loads for its maze.
-    assert sh.load_shield(str(run), maze=load_maze("tiny")).maze.source == "tiny"
+    # The saved shield loads for its maze, and for no other.
+    assert sh.load_shield(str(run), maze=load_maze(str(maze))).maze.source == str(maze)
+    with pytest.raises(Exception, match="trained on maze"):
+        sh.load_shield(str(run), maze=load_maze("tiny"))
 
     # Running again into the same folder is refused and leaves it as it was.
     before = sorted(p.name for p in run.iterdir())
