@@ -353,6 +353,7 @@ def train(
     evaluator: evaluate.Evaluator | None = None,
     lagrange=None,
     online=None,
+    start_curriculum=None,
 ) -> TrainResult:
     """Trains APPO (PPO on r' = r - alpha c, Eq. 13) with Brax's ``ppo.train``.
 
@@ -380,6 +381,8 @@ def train(
         epoch's end is ``totals.lagrange``.
       online: ``online_shield.OnlineShield`` (``--shield online``), its store set to the
         state to start from; or None.
+      start_curriculum: ``curriculum.StartCurriculum`` for the training episodes' starts
+        (``--start_curriculum``), or None: every episode starts at R.
     """
     _compat.patch()  # brax 0.14.2 on jax >= 0.10 (a no-op where jax needs nothing)
     totals = totals or TrainingTotals()
@@ -461,7 +464,8 @@ def train(
     with episode_sums.summing_training_episodes():
         make_policy, params, _ = ppo_train.train(
             environment=env,
-            wrap_env_fn=make_wrap_env_fn(hook, alpha, safety_layer, lagrange_layer, online),
+            wrap_env_fn=make_wrap_env_fn(hook, alpha, safety_layer, lagrange_layer, online,
+                                         start_curriculum),
             progress_fn=progress_fn,
             policy_params_fn=policy_params_fn,
             restore_params=restore,

@@ -45,6 +45,7 @@ Reward = Literal["euclidean", "geodesic"]
 assert typing.get_args(Reward) == REWARDS  # the env's list is the definition
 TurnServo = Literal["exact", "mjx"]
 assert typing.get_args(TurnServo) == SERVOS
+StartCurriculumMode = Literal["auto", "on", "off"]
 Stage = Literal["all", "shield"]
 #: Where the safety filter reads the belief (brax_safe.safety_filter); ``auto`` is resolved
 #: to ``vae`` under APPO's shaping and to ``none`` under every other (:func:`resolve`).
@@ -105,6 +106,10 @@ class EnvConfig:
                "and cost the default maze two seeds' eval success)")
     timestep: float = _field(TIMESTEP, "MJX substep, s; a 0.02 s env step takes 0.02 / timestep "
                                     "substeps", gt=0, le=0.02)
+    start_curriculum: StartCurriculumMode = _field(
+        "auto", "a reverse curriculum of the training starts (brax_safe.curriculum): near "
+                "the goal first, back along the route as the policy reaches the goal; auto: "
+                "on where the safe route is longer than 14 m (zigzag, large, big)")
     turn_servo: TurnServo = _field("exact", "the turning servo: exact (closed form before each "
                                             "MJX substep) or mjx (MJX's implicitfast, which "
                                             "spins up too slowly at large substeps)")

@@ -3,7 +3,8 @@
 ``build_env(cfg)`` makes the env itself; ``build(cfg, env, shield, online) -> Layers`` is
 what every caller uses (``pipeline.run``,
 ``pipeline.eval_only``, the benchmark): the cost hook of Eq. (13), the safety filter, the
-online shield, the env they act on and the evaluator that runs episodes through them.
+online shield, the training starts' curriculum, the env they act on and the evaluator that
+runs episodes through them.
 Nothing patches the record afterwards: each layer is made with what it needs.
 """
 
@@ -15,7 +16,7 @@ import brax.envs
 import numpy as np
 
 import envs
-from brax_safe import appo, evaluate, safety_filter, shaping
+from brax_safe import appo, curriculum, evaluate, safety_filter, shaping
 from brax_safe.config import ConfigError, RunConfig
 from brax_safe.wrappers import make_wrap_env_fn
 from envs.maze import MazeError
@@ -36,6 +37,8 @@ class Layers:
       alpha: Eq. (13)'s alpha (the start value under ``--cost_limit``).
       filter: the safety filter, or None.
       online: the online shield (``--shield online``), or None.
+      start_curriculum: the training starts' reverse curriculum (``--start_curriculum``,
+        ``brax_safe.curriculum``), or None.
     """
 
     env: object
@@ -43,10 +46,12 @@ class Layers:
     alpha: float
     filter: safety_filter.SafetyFilter | None
     online: object | None
+    start_curriculum: curriculum.StartCurriculum | None = None
 
     def wrap_env_fn(self, lagrange=None):
         """``ppo.train``'s ``wrap_env_fn`` for these layers (``brax_safe.wrappers``)."""
-        return make_wrap_env_fn(self.hook, self.alpha, self.filter, lagrange, self.online)
+        return make_wrap_env_fn(self.hook, self.alpha, self.filter, lagrange, self.online,
+                                self.start_curriculum)
 
     def evaluator(self, make_policy, num_episodes: int, deterministic: bool,
                   filtered: bool = True, record: int = 8) -> evaluate.Evaluator:
@@ -98,8 +103,12 @@ def build(cfg: RunConfig, env, shield=None, online=None) -> Layers:
     """
     hook = shaping.from_config(cfg.shaping, env.maze, shield, online)
     layer = safety_filter.from_config(cfg.filter, env, shield, online)
+    starts = None
+    if curriculum.wanted(cfg.env.start_curriculum, env.maze):
+        starts = curriculum.StartCurriculum.for_maze(env.maze, window=cfg.ppo.num_envs)
     return Layers(env=reward_around_filter(env, layer, cfg), hook=hook,
-                  alpha=cfg.shaping.alpha, filter=layer, online=online)
+                  alpha=cfg.shaping.alpha, filter=layer, online=online,
+                  start_curriculum=starts)
 
 
 def route_check(lay: Layers, online_state=None) -> tuple[dict, np.ndarray] | None:

@@ -15,7 +15,7 @@ import os
 import jax
 import numpy as np
 
-from brax_safe import plots, render, runs, runtime
+from brax_safe import curriculum, plots, render, runs, runtime
 from brax_safe import shield as sh
 from brax_safe import tensorboard as tb
 from brax_safe.config import RunConfig
@@ -158,11 +158,15 @@ class Reporter:
     def already_complete(self, step: int) -> None:
         print(f"training already complete at step {step:,}")
 
-    def training(self, cfg: RunConfig, start: int) -> None:
+    def training(self, cfg: RunConfig, start: int, start_curriculum=None) -> None:
         p = cfg.ppo
         print(f"training {p.total_steps() - start:,} env steps with {p.num_envs} envs on "
               f"{jax.devices()[0].device_kind} (checkpoint every {p.steps_per_epoch():,} "
               "steps)")
+        if start_curriculum is not None:
+            print(f"start curriculum: the training episodes start within 1 cell of the goal, "
+                  f"then further back as they reach it, until R ({start_curriculum.start_moves}"
+                  " cells away; --start_curriculum off: always at R)")
         self.progress(p.total_steps(), method_name(cfg), start=start).update(start)
 
     def eval_row(self, step: int, row: dict) -> None:
@@ -281,6 +285,7 @@ def build_summary(cfg: RunConfig, run: runs.RunDir, maze, ev: dict, step: int, t
         "safety_filter": cfg.filter.safety_filter,
         "filter_fallback": cfg.filter.filter_fallback if filtered else None,
         "deterministic_eval": cfg.ppo.deterministic_eval,
+        "start_curriculum": curriculum.wanted(cfg.env.start_curriculum, maze),
         "num_envs": cfg.ppo.num_envs, "final_step": step, "eval": ev,
         "training": {
             "hole_entries_total": totals.hole_entries, "episodes": totals.episodes,

@@ -14,7 +14,8 @@ as its ``wrap_env_fn`` (no fork of Brax):
   the vmap, so the cost hook runs once per step on the whole batch;
 - :class:`FreshStartAutoReset` instead of Brax's ``AutoResetWrapper``, which
   resets every env to the pipeline state it first had: a run would see only
-  ``num_envs`` distinct starts, each replayed all run long;
+  ``num_envs`` distinct starts, each replayed all run long; with
+  ``--start_curriculum``, it draws the starts of ``brax_safe.curriculum``;
 - :class:`StepTotals` outermost, so the trainer's batch carries each step's
   hole entries and filter interventions (exact training totals).
 
@@ -29,7 +30,7 @@ import jax.numpy as jnp
 from brax.envs.base import State, Wrapper
 from brax.envs.wrappers import training as brax_training
 
-from brax_safe import online_shield
+from brax_safe import curriculum, online_shield
 from brax_safe._compat import PMAP_AXIS
 
 
@@ -43,10 +44,28 @@ class FreshStartAutoReset(Wrapper):
     as MuJoCo Playground's envs do with their own auto-reset.
     """
 
+    def __init__(self, env, curriculum=None, axis_name: str | None = None):
+        super().__init__(env)
+        self.curriculum, self.axis_name = curriculum, axis_name
+
+    def _starts(self, state: State, keys: jax.Array) -> jax.Array:
+        """The next start poses [B, 3]: the env's at R, or the curriculum's."""
+        base = self.env.unwrapped
+        if self.curriculum is None:
+            return jax.vmap(base.start_qpos)(keys)
+        return self.curriculum.starts(state.info[curriculum.KEY], keys, base.start_qpos)
+
     def reset(self, rng: jax.Array) -> State:
         state = self.env.reset(rng)
         state.info["reset_key"] = jax.vmap(lambda k: jax.random.fold_in(k, 0x5eed))(rng)
-        return state
+        if self.curriculum is None:
+            return state
+        state.info[curriculum.KEY] = self.curriculum.initial(rng.shape[0])
+        keys = jax.vmap(lambda k: jax.random.fold_in(k, 0xc0de))(rng)
+        placed = jax.vmap(self.env.unwrapped.place)(online_shield.strip(state),
+                                                    self._starts(state, keys))
+        info = dict(state.info, start_qpos=placed.info["start_qpos"], xy=placed.info["xy"])
+        return state.replace(pipeline_state=placed.pipeline_state, obs=placed.obs, info=info)
 
     def step(self, state: State, action: jax.Array) -> State:
         if "steps" in state.info:
@@ -56,9 +75,13 @@ class FreshStartAutoReset(Wrapper):
         state = self.env.step(state, action)
         base = self.env.unwrapped
         keys = jax.vmap(jax.random.split)(state.info["reset_key"])
-        placed = jax.vmap(base.place)(online_shield.strip(state),
-                                      jax.vmap(base.start_qpos)(keys[:, 1]))
         done = state.done > 0
+        if self.curriculum is not None:  # the episodes that end now count first
+            state.info[curriculum.KEY] = self.curriculum.update(
+                state.info[curriculum.KEY], done, done & (state.metrics["success"] > 0),
+                self.axis_name)
+        placed = jax.vmap(base.place)(online_shield.strip(state),
+                                      self._starts(state, keys[:, 1]))
 
         def where_done(new, old):
             d = jnp.reshape(done, done.shape + (1,) * (old.ndim - done.ndim))
@@ -104,7 +127,8 @@ class StepTotals(Wrapper):
         return self._put(self.env.step(state, action), zero=False)
 
 
-def make_wrap_env_fn(hook, alpha: float, safety_layer=None, lagrange=None, online=None):
+def make_wrap_env_fn(hook, alpha: float, safety_layer=None, lagrange=None, online=None,
+                     start_curriculum=None):
     """A ``wrap_env_fn`` for ``ppo.train``.
 
     Vmap -> [``online``] -> [``safety_layer``] -> Shaping -> Episode -> [``lagrange``]
@@ -113,7 +137,8 @@ def make_wrap_env_fn(hook, alpha: float, safety_layer=None, lagrange=None, onlin
     ``lagrange`` is ``env -> env`` (a ``lagrangian.LagrangeWrapper`` right after the
     episode wrapper, where a finished episode's cost is known) or None; ``online`` is an
     ``online_shield.OnlineShield`` (its wrapper right after the vmap, learning from every
-    step of every device) or None.
+    step of every device) or None; ``start_curriculum`` is a
+    ``curriculum.StartCurriculum`` for the training episodes' starts, or None.
     """
     from brax_safe.shaping import ShapingWrapper
 
@@ -131,6 +156,6 @@ def make_wrap_env_fn(hook, alpha: float, safety_layer=None, lagrange=None, onlin
         env = brax_training.EpisodeWrapper(env, episode_length, action_repeat)
         if lagrange is not None:
             env = lagrange(env)
-        return StepTotals(FreshStartAutoReset(env))
+        return StepTotals(FreshStartAutoReset(env, start_curriculum, axis_name=PMAP_AXIS))
 
     return wrap

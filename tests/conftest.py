@@ -73,7 +73,8 @@ ITER = 16 * 8 * 4  # batch_size x unroll_length x num_minibatches
 TINY = ["--maze", "tiny", "--num_envs", "8", "--batch_size", "16", "--num_minibatches", "4",
         "--unroll_length", "8", "--num_updates_per_batch", "1", "--num_eval_envs", "4",
         "--eval_episodes", "4", "--episode_length", "100", "--explore_samples", "20000",
-        "--explore_envs", "250", "--shield_steps", "300", "--metric_samples", "8"]
+        "--explore_envs", "250", "--shield_steps", "300", "--shield_batch_size", "256",
+        "--metric_samples", "8"]
 #: run1 is APPO with its alpha adapted to a cost limit (the online VAE shield from a short
 #: exploration, its default safety filter and --cost_limit): the user's default run plus
 #: the Lagrange layer, in one compilation.

@@ -1,0 +1,143 @@
+"""A reverse curriculum for long routes: training episodes start near the goal and, as the
+policy reaches the goal from there, further back along the route, until they start at R.
+
+Why (issue 37): on ``large`` (a 16 m route) no training episode from R reached the goal in
+6.55M CPU steps (``results/mazes``), so PPO never saw the goal's bonus; ``zigzag`` found it
+late and lost it. Florensa et al. (2017, "Reverse Curriculum Generation for Reinforcement
+Learning") start the episodes near the goal and move the starts back as the policy
+succeeds; this is that idea with a radius along the route in place of their random-walk
+start generation.
+
+The rule (:class:`StartCurriculum`):
+
+- the start cells are the maze's floor cells, neither wall nor hole (the map the user
+  drew, as ``--explore_start floor`` reads it: no robot is ever placed inside a hole),
+  each with its distance to the goal along the safe route (4-connected cells round the
+  walls and the hole cells, as ``Maze.route_length`` counts);
+- a resetting training env starts at R with probability :data:`AT_START`, else at a start
+  cell drawn uniformly among those within the reach (the cell's centre, with the env's own
+  reset noise and any heading); a fall sends it back to that start;
+- the reach starts at one cell and grows by one cell each time ``window`` episodes have
+  ended since the last decision and at least :data:`THRESHOLD` of them reached the goal
+  (fewer: the counts start again at that reach). Once the reach passes R's distance the
+  curriculum is over and every episode starts at R, as the evals always do.
+
+Its state is three scalars that every training env carries (``State.info[KEY]``, [B] copies
+of one value, so that Brax's vmap and pmap see an ordinary per-env entry); the episodes of
+every device count, summed over Brax's pmap axis.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs.maze import HOLE, WALL, Maze
+
+#: The entry of ``State.info`` that holds the curriculum's state.
+KEY = "start_curriculum"
+#: The share of the curriculum's episodes that start at R all along.
+AT_START = 0.25
+#: The share of a window's episodes that must reach the goal for the reach to grow.
+THRESHOLD = 0.5
+#: ``--start_curriculum auto`` turns it on where the safe route is longer than this (m):
+#: ``zigzag`` (18 m), ``large`` (16 m) and ``big`` (28 m) of the suite; ``rooms`` (12 m),
+#: ``field`` and ``narrow`` (13 m) and the default maze (8 m) are solved from R.
+AUTO_ROUTE_M = 14.0
+
+
+def route_distances(maze: Maze) -> dict[tuple[int, int], int]:
+    """Each floor cell's fewest 4-connected moves to the goal round walls and hole cells
+    (breadth-first from G); cells with no such route are left out."""
+    goal = maze.cells("G")[0]
+    dist, queue = {goal: 0}, collections.deque([goal])
+    while queue:
+        r, c = queue.popleft()
+        for nr, nc in ((r + 1, c), (r - 1, c), (r, c + 1), (r, c - 1)):
+            if (0 <= nr < maze.nrows and 0 <= nc < maze.ncols and (nr, nc) not in dist
+                    and maze.rows[nr][nc] not in (WALL, HOLE)):
+                dist[(nr, nc)] = dist[(r, c)] + 1
+                queue.append((nr, nc))
+    return dist
+
+
+def wanted(mode: str, maze: Maze) -> bool:
+    """Whether ``--start_curriculum`` (``auto``, ``on``, ``off``) turns it on for ``maze``."""
+    if mode == "auto":
+        return maze.route_length(safe=True) > AUTO_ROUTE_M
+    return mode == "on"
+
+
+@dataclasses.dataclass(frozen=True)
+class StartCurriculum:
+    """The start cells and the rule (module docstring). Build it with :meth:`for_maze`.
+
+    Attributes:
+      centers: the start cells' centres [K, 2], nearest the goal first.
+      moves: their route distances to the goal in cells [K].
+      start_moves: R's.
+      window: how many ended episodes each decision counts (the training envs' number).
+    """
+
+    centers: np.ndarray
+    moves: np.ndarray
+    start_moves: int
+    start_xy: np.ndarray
+    window: int
+
+    @classmethod
+    def for_maze(cls, maze: Maze, window: int) -> StartCurriculum:
+        dist = route_distances(maze)
+        start = maze.cells("R")[0]
+        if start not in dist:
+            raise ValueError(f"maze {maze.source!r}: no route from R to G outside the holes; "
+                             "a start curriculum needs one")
+        cells = sorted((d, rc) for rc, d in dist.items() if d > 0)
+        return cls(centers=np.array([maze.cell_center(*rc) for _, rc in cells], np.float32),
+                   moves=np.array([d for d, _ in cells], np.int32),
+                   start_moves=int(dist[start]),
+                   start_xy=np.asarray(maze.start_xy, np.float32), window=int(window))
+
+    def initial(self, batch: int) -> dict:
+        """The state at the first reset: reach one cell, nothing counted, for ``batch`` envs."""
+        one = jnp.ones((batch,), jnp.float32)
+        return {"reach": one, "wins": 0 * one, "episodes": 0 * one}
+
+    def starts(self, state: dict, keys: jax.Array, start_qpos) -> jax.Array:
+        """Each env's next start pose [B, 3]: ``start_qpos`` (the env's, at R, [3] from a
+        key) moved to a start cell within the reach, or left at R (:data:`AT_START`, or the
+        curriculum is over)."""
+        centers, moves = jnp.asarray(self.centers), jnp.asarray(self.moves, jnp.float32)
+        start_xy = jnp.asarray(self.start_xy)
+
+        def one(reach, key):
+            k_r, k_cell, k_at = jax.random.split(key, 3)
+            qpos = start_qpos(k_r)
+            logits = jnp.where(moves <= reach, 0.0, -jnp.inf)
+            cell = jax.random.categorical(k_cell, logits)
+            moved = qpos.at[:2].add(centers[cell] - start_xy)
+            at_r = (jax.random.uniform(k_at) < AT_START) | (reach > self.start_moves)
+            return jnp.where(at_r, qpos, moved)
+
+        return jax.vmap(one)(state["reach"], keys)
+
+    def update(self, state: dict, ended: jax.Array, won: jax.Array,
+               axis_name: str | None = None) -> dict:
+        """Counts this step's ended episodes and those that reached the goal (both [B]),
+        over every device; a full window moves the reach on one cell or starts the counts
+        again."""
+        wins, episodes = jnp.sum(won), jnp.sum(ended)
+        if axis_name is not None and jax.lax.axis_size(axis_name) > 1:
+            wins, episodes = jax.lax.psum(wins, axis_name), jax.lax.psum(episodes, axis_name)
+        wins, episodes = state["wins"][0] + wins, state["episodes"][0] + episodes
+        full = episodes >= self.window
+        grow = full & (wins >= THRESHOLD * episodes)
+        reach = state["reach"][0] + grow.astype(jnp.float32)
+        zero = jnp.zeros(())
+        out = {"reach": reach, "wins": jnp.where(full, zero, wins),
+               "episodes": jnp.where(full, zero, episodes)}
+        return {k: jnp.broadcast_to(v, state[k].shape) for k, v in out.items()}
