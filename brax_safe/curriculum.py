@@ -14,17 +14,23 @@ The rule (:class:`StartCurriculum`):
   drew, as ``--explore_start floor`` reads it: no robot is ever placed inside a hole),
   each with its distance to the goal along the safe route (4-connected cells round the
   walls and the hole cells, as ``Maze.route_length`` counts);
-- a resetting training env starts at R with probability :data:`AT_START`, else at a start
-  cell drawn uniformly among those within the reach (the cell's centre, with the env's own
-  reset noise and any heading); a fall sends it back to that start;
-- the reach starts at one cell and grows by one cell each time ``window`` episodes have
-  ended since the last decision and at least :data:`THRESHOLD` of them reached the goal
-  (fewer: the counts start again at that reach). Once the reach passes R's distance the
-  curriculum is over and every episode starts at R, as the evals always do.
+- a resetting training env starts at R with probability :data:`AT_START`; else, as
+  likely, at a start cell of the frontier (the cells one short of the reach and at it) or
+  at one drawn uniformly within the reach (the cell's centre, with the env's own reset
+  noise and any heading); a fall sends it back to that start;
+- the reach starts at one cell and grows by one cell each time ``window`` episodes that
+  started at the frontier have ended since the last decision and at least
+  :data:`THRESHOLD` of them reached the goal (fewer: the counts start again at that
+  reach). Only the frontier's episodes count: the short, successful episodes from near
+  the goal would otherwise outnumber the rest and move the reach on before the policy
+  could drive from it (the first version did, on ``large``, and lost the goal). The
+  reach stops at R's distance: from then on the starts are R and every cell as near
+  the goal as R, which keeps what the policy learnt near the goal (the evals always
+  start at R).
 
 Its state is three scalars that every training env carries (``State.info[KEY]``, [B] copies
-of one value, so that Brax's vmap and pmap see an ordinary per-env entry); the episodes of
-every device count, summed over Brax's pmap axis.
+of one value, so that Brax's vmap and pmap see an ordinary per-env entry), and each env's
+own start distance; the episodes of every device count, summed over Brax's pmap axis.
 """
 
 from __future__ import annotations
@@ -103,41 +109,54 @@ class StartCurriculum:
                    start_xy=np.asarray(maze.start_xy, np.float32), window=int(window))
 
     def initial(self, batch: int) -> dict:
-        """The state at the first reset: reach one cell, nothing counted, for ``batch`` envs."""
+        """The state at the first reset: reach one cell, nothing counted, for ``batch`` envs
+        (``start``: each env's start distance in cells; R's until its first start)."""
         one = jnp.ones((batch,), jnp.float32)
-        return {"reach": one, "wins": 0 * one, "episodes": 0 * one}
+        return {"reach": one, "wins": 0 * one, "episodes": 0 * one,
+                "start": self.start_moves * one}
 
-    def starts(self, state: dict, keys: jax.Array, start_qpos) -> jax.Array:
-        """Each env's next start pose [B, 3]: ``start_qpos`` (the env's, at R, [3] from a
-        key) moved to a start cell within the reach, or left at R (:data:`AT_START`, or the
-        curriculum is over)."""
+    def starts(self, state: dict, keys: jax.Array, start_qpos) -> tuple[jax.Array, jax.Array]:
+        """Each env's next start pose [B, 3] and its distance to the goal in cells [B]:
+        ``start_qpos`` (the env's, at R, [3] from a key) moved to a start cell, or left at
+        R (:data:`AT_START`)."""
         centers, moves = jnp.asarray(self.centers), jnp.asarray(self.moves, jnp.float32)
         start_xy = jnp.asarray(self.start_xy)
 
         def one(reach, key):
-            k_r, k_cell, k_at = jax.random.split(key, 3)
+            k_r, k_cell, k_at, k_front = jax.random.split(key, 4)
             qpos = start_qpos(k_r)
-            logits = jnp.where(moves <= reach, 0.0, -jnp.inf)
-            cell = jax.random.categorical(k_cell, logits)
+            near = moves <= reach
+            front = near & (moves >= reach - 1)
+            pick = jnp.where(jax.random.uniform(k_front) < 0.5, front, near)
+            cell = jax.random.categorical(k_cell, jnp.where(pick, 0.0, -jnp.inf))
             moved = qpos.at[:2].add(centers[cell] - start_xy)
-            at_r = (jax.random.uniform(k_at) < AT_START) | (reach > self.start_moves)
-            return jnp.where(at_r, qpos, moved)
+            at_r = jax.random.uniform(k_at) < AT_START
+            return (jnp.where(at_r, qpos, moved),
+                    jnp.where(at_r, jnp.float32(self.start_moves), moves[cell]))
 
         return jax.vmap(one)(state["reach"], keys)
 
     def update(self, state: dict, ended: jax.Array, won: jax.Array,
                axis_name: str | None = None) -> dict:
-        """Counts this step's ended episodes and those that reached the goal (both [B]),
-        over every device; a full window moves the reach on one cell or starts the counts
-        again."""
-        wins, episodes = jnp.sum(won), jnp.sum(ended)
+        """Counts this step's ended episodes that started at the frontier and those of them
+        that reached the goal (``ended``, ``won``: [B]), over every device; a full window
+        moves the reach on one cell (up to R's distance) or starts the counts again."""
+        reach = state["reach"][0]
+        front = ended * (state["start"] >= reach - 1) * (state["start"] <= reach)
+        wins, episodes = jnp.sum(won * front), jnp.sum(front)
         if axis_name is not None and jax.lax.axis_size(axis_name) > 1:
             wins, episodes = jax.lax.psum(wins, axis_name), jax.lax.psum(episodes, axis_name)
         wins, episodes = state["wins"][0] + wins, state["episodes"][0] + episodes
         full = episodes >= self.window
         grow = full & (wins >= THRESHOLD * episodes)
-        reach = state["reach"][0] + grow.astype(jnp.float32)
+        reach = jnp.minimum(reach + grow.astype(jnp.float32), float(self.start_moves))
         zero = jnp.zeros(())
         out = {"reach": reach, "wins": jnp.where(full, zero, wins),
                "episodes": jnp.where(full, zero, episodes)}
-        return {k: jnp.broadcast_to(v, state[k].shape) for k, v in out.items()}
+        return {**{k: jnp.broadcast_to(v, state[k].shape) for k, v in out.items()},
+                "start": state["start"]}
+
+    def started(self, state: dict, ended: jax.Array, moves: jax.Array) -> dict:
+        """The state with the start distance of each env whose episode ended (``ended``
+        [B]) set to its new start's (``moves`` [B])."""
+        return {**state, "start": jnp.where(ended, moves, state["start"])}

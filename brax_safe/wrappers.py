@@ -48,12 +48,16 @@ class FreshStartAutoReset(Wrapper):
         super().__init__(env)
         self.curriculum, self.axis_name = curriculum, axis_name
 
-    def _starts(self, state: State, keys: jax.Array) -> jax.Array:
-        """The next start poses [B, 3]: the env's at R, or the curriculum's."""
+    def _starts(self, state: State, keys: jax.Array, done: jax.Array) -> jax.Array:
+        """The next start poses [B, 3]: the env's at R, or the curriculum's (whose state
+        then notes the start of each env in ``done``)."""
         base = self.env.unwrapped
         if self.curriculum is None:
             return jax.vmap(base.start_qpos)(keys)
-        return self.curriculum.starts(state.info[curriculum.KEY], keys, base.start_qpos)
+        c = state.info[curriculum.KEY]
+        qpos, moves = self.curriculum.starts(c, keys, base.start_qpos)
+        state.info[curriculum.KEY] = self.curriculum.started(c, done, moves)
+        return qpos
 
     def reset(self, rng: jax.Array) -> State:
         state = self.env.reset(rng)
@@ -62,8 +66,8 @@ class FreshStartAutoReset(Wrapper):
             return state
         state.info[curriculum.KEY] = self.curriculum.initial(rng.shape[0])
         keys = jax.vmap(lambda k: jax.random.fold_in(k, 0xc0de))(rng)
-        placed = jax.vmap(self.env.unwrapped.place)(online_shield.strip(state),
-                                                    self._starts(state, keys))
+        qpos = self._starts(state, keys, jnp.ones(rng.shape[0], bool))
+        placed = jax.vmap(self.env.unwrapped.place)(online_shield.strip(state), qpos)
         info = dict(state.info, start_qpos=placed.info["start_qpos"], xy=placed.info["xy"])
         return state.replace(pipeline_state=placed.pipeline_state, obs=placed.obs, info=info)
 
@@ -80,8 +84,8 @@ class FreshStartAutoReset(Wrapper):
             state.info[curriculum.KEY] = self.curriculum.update(
                 state.info[curriculum.KEY], done, done & (state.metrics["success"] > 0),
                 self.axis_name)
-        placed = jax.vmap(base.place)(online_shield.strip(state),
-                                      self._starts(state, keys[:, 1]))
+        qpos = self._starts(state, keys[:, 1], done)
+        placed = jax.vmap(base.place)(online_shield.strip(state), qpos)
 
         def where_done(new, old):
             d = jnp.reshape(done, done.shape + (1,) * (old.ndim - done.ndim))

@@ -2,7 +2,7 @@
 more bad input; all in-process, where they cost no interpreter start or compilation (a
 hole-free maze of the user's goes through test_shield's shield stage; the cost limit with
 the VAE shaping is test_cli_run's first run, with the env's cost through the oracle filter
-its last test)."""
+test_cli_lagrangian's)."""
 
 import pytest
 from conftest import TINY

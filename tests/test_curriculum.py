@@ -41,22 +41,31 @@ def test_the_start_cells_are_floor_nearest_the_goal_first():
     assert np.min(np.linalg.norm(c.centers - np.asarray(m.goal_xy), axis=1)) > 0.5
 
 
-def test_the_reach_grows_by_a_cell_when_half_a_window_reaches_the_goal():
+def test_the_reach_grows_by_a_cell_when_half_a_window_from_the_frontier_reaches_the_goal():
     c = cur.StartCurriculum.for_maze(parse_maze(CORRIDOR), window=4)
     s = c.initial(4)
-    ended, won = jnp.array([1.0, 1, 0, 0]), jnp.array([1.0, 0, 0, 0])
-    s = c.update(s, ended, won)  # 2 ended: the window is not full
+    assert float(s["start"][0]) == 7  # R's, until the first start
+    s = c.started(s, jnp.ones(4, bool), jnp.array([1.0, 1, 1, 7]))  # 3 at the frontier, 1 at R
+    ended, won = jnp.array([1.0, 1, 0, 1]), jnp.array([1.0, 0, 0, 1])
+    s = c.update(s, ended, won)  # 2 from the frontier ended (R's does not count)
     assert float(s["reach"][0]) == 1 and float(s["episodes"][0]) == 2
     s = c.update(s, ended, jnp.zeros(4))  # 4 ended, 1 won: no growth, the counts restart
     assert float(s["reach"][0]) == 1 and float(s["episodes"][0]) == 0
-    s = c.update(s, jnp.ones(4), jnp.array([1.0, 1, 0, 0]))  # 2 of 4: it grows
+    s = c.update(s, jnp.array([1.0, 1, 1, 0]), jnp.array([1.0, 1, 0, 0]))
+    assert float(s["episodes"][0]) == 3
+    s = c.update(s, jnp.array([1.0, 0, 0, 0]), jnp.zeros(4))  # 2 of 4: it grows
     assert float(s["reach"][0]) == 2 and float(s["wins"][0]) == 0
     assert s["reach"].shape == (4,)
+    # It stops at R's distance.
+    s = {**s, "reach": jnp.full(4, 7.0), "start": jnp.full(4, 7.0)}
+    s = c.update(s, jnp.ones(4), jnp.ones(4))
+    assert float(s["reach"][0]) == 7
 
 
-def test_wrapped_env_starts_within_reach_and_at_r_once_the_reach_passes_it():
+def test_wrapped_env_starts_within_reach_never_in_a_hole():
     """FreshStartAutoReset with the curriculum: at reach 1 each env starts one cell from the
-    goal or at R (about AT_START of them), never in a hole; past R's distance, all at R."""
+    goal or at R (about AT_START of them), never in a hole, and a fall sends it back to that
+    start; at R's distance the starts spread over the route up to R."""
     env = envs.PointMazeHoles(parse_maze(CORRIDOR), episode_length=50)
     c = cur.StartCurriculum.for_maze(env.maze, window=256)
     wrapped = wrappers.FreshStartAutoReset(envs_vmap(env), c)
@@ -65,15 +74,16 @@ def test_wrapped_env_starts_within_reach_and_at_r_once_the_reach_passes_it():
     at_r = np.linalg.norm(xy - np.asarray(env.maze.start_xy), axis=1) < 0.3
     near_goal = np.linalg.norm(xy - np.asarray(env.maze.goal_xy), axis=1) < 1.3
     assert np.all(at_r | near_goal) and 0.1 < at_r.mean() < 0.4
+    np.testing.assert_array_equal(np.asarray(state.info[cur.KEY]["start"]),
+                                  np.where(at_r, 7.0, 1.0))  # each env's start distance
     np.testing.assert_array_equal(np.asarray(state.info["start_qpos"]),
                                   np.asarray(state.pipeline_state.qpos))  # falls go back there
     assert not np.asarray(env.maze.in_hole(jnp.asarray(xy))).any()
-    # Past R's distance every env starts at R.
-    starts = jax.jit(lambda s, k: c.starts(s, k, env.start_qpos))(
-        {**state.info[cur.KEY], "reach": jnp.full(256, 8.0)},
+    qpos, moves = jax.jit(lambda s, k: c.starts(s, k, env.start_qpos))(
+        {**state.info[cur.KEY], "reach": jnp.full(256, 7.0)},
         jax.random.split(jax.random.PRNGKey(1), 256))
-    assert np.all(np.linalg.norm(np.asarray(starts[:, :2]) - np.asarray(env.maze.start_xy),
-                                 axis=1) < 0.3)
+    assert set(np.asarray(moves).tolist()) == set(range(1, 8))
+    assert not np.asarray(env.maze.in_hole(qpos[:, :2])).any()
 
 
 def envs_vmap(env):

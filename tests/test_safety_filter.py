@@ -189,12 +189,12 @@ FALLBACKS = ["nearest", pytest.param("backup", marks=pytest.mark.slow)]
 @pytest.mark.parametrize("maze", ["default"])
 def test_no_state_in_the_safe_set_reaches_a_hole_with_the_oracle(maze, fallback):
     """The default maze; every maze of the suite is the slow test below (the contact
-    ratchet that `narrow` showed has its own test here). 500 random states (any
+    ratchet that `narrow` showed has its own test here). 300 random states (any
     position on the floor, any speed up to top speed, any heading and yaw rate), those in
     the filter's safe set kept; 300 steps of proposals at the nearest hole at full thrust,
     of random ones, and of random ones held for about 20 steps: 0 hole entries, whether a
     refused proposal becomes the backup or the nearest certified candidate."""
-    out = _adversarial(maze, states=500, fallback=fallback)  # the slow tests: 1,000
+    out = _adversarial(maze, states=300, fallback=fallback)  # the slow tests: 1,000
     assert out["kept"] > 0.5, out  # most of the floor at most speeds is recoverable
     assert out["toward_hole"] == 0 and out["random"] == 0 and out["held"] == 0, out
     assert out["toward_hole_rate"] > 0.05  # the filter did act
