@@ -66,7 +66,7 @@ from brax.training.agents.ppo import checkpoint as ppo_ckpt
 from brax.training.agents.ppo import networks as ppo_networks
 from brax.training.agents.ppo import train as ppo_train
 
-from brax_safe import _compat, episode_sums, evaluate, lagrangian, online_shield, runs
+from brax_safe import _compat, curriculum, episode_sums, evaluate, lagrangian, online_shield, runs
 from brax_safe import tensorboard as tb
 from brax_safe.config import PPOConfig
 from brax_safe.timing import CLOCK
@@ -408,6 +408,8 @@ def train(
     def report(g: int, metrics: dict) -> None:
         row = {"step": g, "wall_s": round(time.time() - t_start, 2),
                **tb.row_from_brax({**metrics, **clock["eval"]}, alpha, totals)}
+        if start_curriculum is not None:
+            row[tb.CURRICULUM_REACH] = clock.get("reach", 1.0)
         if on_eval is not None:
             on_eval(g, row, totals)
 
@@ -430,6 +432,9 @@ def train(
             clock["setup"] = time.time() - t_start
         if online is not None and step > 0:
             online.store.set(online_state_of(brax_env_state()))
+        if start_curriculum is not None and step > 0:
+            clock["reach"] = float(np.asarray(
+                brax_env_state().info[curriculum.KEY]["reach"]).ravel()[0])
         if step > 0 and on_params is not None:
             on_params(g, params)
         if step == 0 and skip_initial_eval:

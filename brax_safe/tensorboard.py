@@ -30,6 +30,7 @@ TRAIN_COST_TOTAL = "training/total_hole_entries"
 TRAIN_FILTER_RATE = "training/filter_rate"
 TRAIN_INTERVENTIONS = "training/total_interventions"
 TRAIN_COST_RATE = "training/cost_rate"
+CURRICULUM_REACH = "training/curriculum_reach"
 EVAL_FILTER_RATE = "eval/filter_rate"
 ALPHA = "charts/alpha"
 COST_ERROR = "charts/cost_error"
@@ -103,6 +104,8 @@ SCALAR_KEYS = {
     SHIELD_RECORDS: "--shield online: records in D (falls plus the safe reservoir)",
     SHIELD_UNSAFE_RECORDS: ("--shield online: unsafe records so far, the exploration's and "
                             "training's falls"),
+    CURRICULUM_REACH: ("--start_curriculum: the reach of the training starts, cells of "
+                       "route from the goal (brax_safe.curriculum)"),
     SHIELD_REFITS: "--shield online: VAE refits so far",
     SHIELD_BELIEF_IN_HOLES: ("--shield online: mean belief inside the holes (ground truth, a "
                              "diagnostic never used in training)"),
