@@ -42,6 +42,10 @@ class FreshStartAutoReset(Wrapper):
     ``place(state, qpos)``. Each env carries its own key in
     ``info["reset_key"]``, split at each of its resets, inside the jitted step,
     as MuJoCo Playground's envs do with their own auto-reset.
+
+    With ``curriculum`` (a ``brax_safe.curriculum.StartCurriculum``), the starts are the
+    curriculum's, and its state (``info[curriculum.KEY]``) counts the episodes that end,
+    over ``axis_name``'s devices.
     """
 
     def __init__(self, env, curriculum=None, axis_name: str | None = None):
