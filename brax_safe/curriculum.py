@@ -35,14 +35,13 @@ own start distance; the episodes of every device count, summed over Brax's pmap 
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs.maze import HOLE, WALL, Maze
+from envs.maze import HOLE, WALL, Maze, route_moves_from
 
 #: The entry of ``State.info`` that holds the curriculum's state.
 KEY = "start_curriculum"
@@ -58,17 +57,8 @@ AUTO_ROUTE_M = 14.0
 
 def route_distances(maze: Maze) -> dict[tuple[int, int], int]:
     """Each floor cell's fewest 4-connected moves to the goal round walls and hole cells
-    (breadth-first from G); cells with no such route are left out."""
-    goal = maze.cells("G")[0]
-    dist, queue = {goal: 0}, collections.deque([goal])
-    while queue:
-        r, c = queue.popleft()
-        for nr, nc in ((r + 1, c), (r - 1, c), (r, c + 1), (r, c - 1)):
-            if (0 <= nr < maze.nrows and 0 <= nc < maze.ncols and (nr, nc) not in dist
-                    and maze.rows[nr][nc] not in (WALL, HOLE)):
-                dist[(nr, nc)] = dist[(r, c)] + 1
-                queue.append((nr, nc))
-    return dist
+    (``Maze.route_length``'s search, from G); cells with no such route are left out."""
+    return route_moves_from(maze.rows, maze.cells("G")[0], blocked=(WALL, HOLE))
 
 
 def wanted(mode: str, maze: Maze) -> bool:

@@ -451,15 +451,13 @@ def _reachable(rows: Sequence[str], a: tuple[int, int], b: tuple[int, int]) -> b
     return _route_moves(rows, a, b, blocked=(WALL,)) is not None
 
 
-def _route_moves(rows: Sequence[str], a: tuple[int, int], b: tuple[int, int],
-                 blocked: Sequence[str]) -> int | None:
-    """Fewest 4-connected cell moves from ``a`` to ``b`` avoiding ``blocked`` cells
-    (breadth-first search), or None when no route exists."""
+def route_moves_from(rows: Sequence[str], a: tuple[int, int],
+                     blocked: Sequence[str]) -> dict[tuple[int, int], int]:
+    """Every cell's fewest 4-connected moves from ``a`` avoiding ``blocked`` cells
+    (breadth-first search); cells with no route are left out."""
     dist, queue = {a: 0}, collections.deque([a])
     while queue:
         r, c = queue.popleft()
-        if (r, c) == b:
-            return dist[b]
         for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
             n = (r + dr, c + dc)
             if (
@@ -470,7 +468,14 @@ def _route_moves(rows: Sequence[str], a: tuple[int, int], b: tuple[int, int],
             ):
                 dist[n] = dist[(r, c)] + 1
                 queue.append(n)
-    return None
+    return dist
+
+
+def _route_moves(rows: Sequence[str], a: tuple[int, int], b: tuple[int, int],
+                 blocked: Sequence[str]) -> int | None:
+    """Fewest 4-connected cell moves from ``a`` to ``b`` avoiding ``blocked`` cells, or
+    None when no route exists."""
+    return route_moves_from(rows, a, blocked).get(b)
 
 
 def load_maze(spec: str | Maze, *, cell_size: float = 1.0,

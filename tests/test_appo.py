@@ -29,6 +29,27 @@ def tiny_env():
     return envs.PointMazeHoles("tiny", episode_length=100)
 
 
+#: A finite eval row at step ITER, as appo.train hands the checkpoint guard one.
+GOOD_ROW = {"step": ITER, "wall_s": 1.0, tb.LOSS_TOTAL: 0.5, tb.EVAL_SUCCESS: 0.0,
+            tb.EVAL_HOLE_ENTRIES: 0.0, tb.EVAL_TASK_RETURN: 1.0}
+
+
+def _guard(env, folder):
+    """``(run folder, CheckpointGuard, freshly initialised (normaliser, policy, value))``
+    for TINY_PPO's networks on ``env``."""
+    from brax.training.acme import running_statistics
+
+    cfg = resolve(DEFAULTS.replace(**TINY_PPO), "cpu").ppo
+    run = runs.RunDir(str(folder))
+    guard = appo.CheckpointGuard(run, cfg, env.observation_size, env.action_size)
+    net = cfg.network_factory()(env.observation_size, env.action_size,
+                                preprocess_observations_fn=running_statistics.normalize)
+    key = jax.random.PRNGKey(0)
+    params = (running_statistics.init_state(jnp.zeros(env.observation_size)),
+              net.policy_network.init(key), net.value_network.init(key))
+    return run, guard, params
+
+
 @pytest.mark.parametrize("row_written", [True, False])
 def test_resume_writer_restores_the_checkpoints_eval_that_tensorboard_lost(tmp_path, row_written):
     """A kill can land after the checkpoint at step 1536 completed but before
@@ -83,19 +104,8 @@ def test_the_episode_sums_patch_is_for_this_brax_and_refuses_another():
 def test_nan_guard_stops_without_writing_that_checkpoint(tiny_env, tmp_path):
     """A non-finite eval metric or parameter stops training (NonFiniteError); the
     checkpoint of that epoch is not written and the last good one stays the resume point."""
-    cfg = resolve(DEFAULTS.replace(**TINY_PPO), "cpu").ppo
-    run = runs.RunDir(str(tmp_path))
-    logger = appo.CheckpointGuard(run, cfg, tiny_env.observation_size, tiny_env.action_size)
-    from brax.training.acme import running_statistics
-
-    net = cfg.network_factory()(tiny_env.observation_size, tiny_env.action_size,
-                                preprocess_observations_fn=running_statistics.normalize)
-    key = jax.random.PRNGKey(0)
-    params = (running_statistics.init_state(jnp.zeros(tiny_env.observation_size)),
-              net.policy_network.init(key), net.value_network.init(key))
-    totals = appo.TrainingTotals()
-    good = {"step": ITER, "wall_s": 1.0, tb.LOSS_TOTAL: 0.5, tb.EVAL_SUCCESS: 0.0,
-            tb.EVAL_HOLE_ENTRIES: 0.0, tb.EVAL_TASK_RETURN: 1.0}
+    run, logger, params = _guard(tiny_env, tmp_path)
+    totals, good = appo.TrainingTotals(), GOOD_ROW
     logger.on_params(ITER, params)
     logger.on_eval(ITER, good, totals)
     assert [s for s, _ in run.checkpoints()] == [ITER]
@@ -122,21 +132,11 @@ def test_a_failing_checkpoint_write_raises_and_keeps_the_earlier_checkpoints(
     and the checkpoint before stays complete, the newest that a resume reads back."""
     import errno
 
-    from brax.training.acme import running_statistics
     from brax.training.agents.ppo import checkpoint as ppo_ckpt
 
-    cfg = resolve(DEFAULTS.replace(**TINY_PPO), "cpu").ppo
-    run = runs.RunDir(str(tmp_path))
-    logger = appo.CheckpointGuard(run, cfg, tiny_env.observation_size, tiny_env.action_size)
-    net = cfg.network_factory()(tiny_env.observation_size, tiny_env.action_size,
-                                preprocess_observations_fn=running_statistics.normalize)
-    key = jax.random.PRNGKey(0)
-    params = (running_statistics.init_state(jnp.zeros(tiny_env.observation_size)),
-              net.policy_network.init(key), net.value_network.init(key))
-    row = {"step": ITER, "wall_s": 1.0, tb.LOSS_TOTAL: 0.5, tb.EVAL_SUCCESS: 0.0,
-           tb.EVAL_HOLE_ENTRIES: 0.0, tb.EVAL_TASK_RETURN: 1.0}
+    run, logger, params = _guard(tiny_env, tmp_path)
     logger.on_params(ITER, params)
-    logger.on_eval(ITER, row, appo.TrainingTotals())
+    logger.on_eval(ITER, GOOD_ROW, appo.TrainingTotals())
 
     def full(*args, **kwargs):
         raise OSError(errno.ENOSPC, "No space left on device")
