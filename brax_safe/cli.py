@@ -152,14 +152,19 @@ def _init_distributed(cfg: C.RunConfig) -> None:
 
 
 def enable_compilation_cache() -> None:
-    """JAX's persistent compilation cache, so a second run starts in seconds."""
+    """JAX's persistent compilation cache, so a second run starts in seconds.
+
+    Every program is written, however quickly it compiled (a threshold of 0 s, not JAX's 1 s):
+    with a threshold, a program that compiles in about that time is written by one run and not
+    by the next, so "the same command with another seed compiles nothing new" would hold only
+    on some machines."""
     cache = os.environ.get("BRAX_SAFE_TEST_CACHE") or os.environ.get(
         "JAX_COMPILATION_CACHE_DIR") or os.path.join(
         os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "brax-safe", "jax")
     try:
         os.makedirs(cache, exist_ok=True)
         jax.config.update("jax_compilation_cache_dir", cache)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     except OSError:
         pass  # a read-only home: run without the cache
 
