@@ -100,10 +100,12 @@ class EnvConfig:
                             "progress toward the goal along the maze's shortest free path, "
                             "holes counted as floor, or in a straight line (euclidean: "
                             "Safety Gym's)")
-    reward_around_filter: bool = _field(
-        False, "with a safety filter, the geodesic progress goes round the filter's unsafe "
-               "set instead of through the holes (results/mazes: it solved narrow's seed 0 "
-               "and cost the default maze two seeds' eval success)")
+    reward_around_filter: bool | None = _field(
+        None, "with a safety filter, the geodesic progress goes round the filter's unsafe "
+              "set instead of through the holes; with --shield online round its U as it "
+              "grows (default: on with --shield online where the safe route is longer than "
+              "14 m: zigzag, large, big; off elsewhere, where results/mazes found it cost "
+              "the default maze two seeds' eval success)")
     timestep: float = _field(TIMESTEP, "MJX substep, s; a 0.02 s env step takes 0.02 / timestep "
                                     "substeps", gt=0, le=0.02)
     start_curriculum: StartCurriculumMode = _field(

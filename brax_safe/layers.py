@@ -21,11 +21,6 @@ from brax_safe.config import ConfigError, RunConfig
 from brax_safe.wrappers import make_wrap_env_fn
 from envs.maze import MazeError
 
-#: m/s: the speed at which the reward's route around the filter's unsafe set can be driven
-#: (half the trained robot's cruising speed, ``Maze.default_episode_length``'s 0.5 m/s).
-PASS_SPEED = 0.25
-
-
 @dataclasses.dataclass(frozen=True)
 class Layers:
     """What a run's policy acts through.
@@ -135,27 +130,32 @@ def route_check(lay: Layers, online_state=None) -> tuple[dict, np.ndarray] | Non
 
 def reward_around_filter(env, layer, cfg: RunConfig):
     """With a safety filter, the geodesic progress reward measured around the filter's
-    unsafe set U (``envs.geodesic.route_around``; ``--reward_around_filter``, off by
-    default: see results/mazes/README.md), so that the reward never leads the
+    unsafe set U (``envs.geodesic.route_around``; ``--reward_around_filter``, by default
+    only on the online shield's long routes: ``safety_filter.reward_around``), so that the
+    reward never leads the
     policy into the set the filter stops it at; ``env`` itself without a filter, with the
     straight-line reward, or where the detour leaves no way from the start to the goal.
 
     Why (results/mazes/README.md): with holes counted as floor, the shortest path
     through a gap between two holes, or past a hole beside a wall, runs through a hole,
-    so the policy drives to the hole's edge and the filter holds it there. ``--shield
-    online`` measures around the U of its starting belief (none from an empty D).
+    so the policy drives to the hole's edge and the filter holds it there. With ``--shield
+    online`` U grows as robots fall, and the training steps' reward is measured around
+    the U of the shield's state, made again with each of its fields
+    (``OnlineShield.route_values``); this env keeps its own field, the evals' reward.
     """
-    if not cfg.env.reward_around_filter:
+    if not safety_filter.reward_around(cfg, env.maze):
         return env
     if layer is None or getattr(env, "reward_kind", None) != "geodesic":
+        if cfg.env.reward_around_filter is None:  # the default asks nothing of this run
+            return env
         print("reward: --reward_around_filter needs a safety filter and --reward "
               "geodesic; the progress reward is unchanged")
         return env
+    if layer.online is not None and layer.online.routed:
+        return env.with_distance_field(env.maze.distance_field(),
+                                       route="around the online shield's U, made anew with it")
     field = layer.field
-    # A passage counts where the robot can cross it at PASS_SPEED and still stop clear of
-    # U: its centre keeps the filter's clearance plus that stop from U.
-    width = layer.clearance + float(layer.model.worst_stop(np.float32(PASS_SPEED)))
-    blocked = field.grid.values < width
+    blocked = field.grid.values < safety_filter.route_width(env, cfg.filter)
     from envs import geodesic
 
     around = geodesic.route_around(env.maze, blocked, field.grid.resolution)

@@ -95,6 +95,8 @@ class OnlineState:
       params: the VAE's weights.
       refit_t, refit_unsafe: the step and ``n_unsafe`` of the last refit (-1 before one).
       refits: refits so far.
+      route: the progress reward's geodesic distance to the goal around U on the grid's
+        nodes, m, made with the field (``--reward_around_filter``; [1, 1] zeros without).
       safe, unsafe: D's records [capacity, 2] (a reservoir of safe steps, a ring of falls).
       seen: the grid nodes beside a fall, always in U.
       t: the training steps the state has learnt from.
@@ -113,6 +115,7 @@ class OnlineState:
     refit_t: jax.Array
     refit_unsafe: jax.Array
     refits: jax.Array
+    route: jax.Array
     safe: jax.Array
     seen: jax.Array
     t: jax.Array
@@ -141,6 +144,9 @@ class OnlineShield:
       threshold: U = {b > threshold} for the safety filter; None: no field.
       support: the belief counts only this close to a fall, m (``--filter_support``).
       seed: the refits' and the reservoir's random stream.
+      route_width: with ``--reward_around_filter``, the clearance from U that the progress
+        reward's route keeps (``safety_filter.route_width``), its distances made again
+        with each field; None: the env's own route.
     """
 
     shield: sh.Shield
@@ -153,6 +159,7 @@ class OnlineShield:
     seed: int = 0
     refit_idle: int = 1
     support: float = DEFAULTS.filter.filter_support
+    route_width: float | None = None
     store: OnlineStore = dataclasses.field(default=None)
 
     def __post_init__(self):
@@ -216,7 +223,8 @@ class OnlineShield:
             # The reservoir's and the refits' random stream: state, not a constant of the
             # program, so that another seed runs the same compiled program.
             key=np.asarray(jax.random.PRNGKey(self.seed)), explored_unsafe=np.int32(n_bad),
-            values=np.zeros((1, 1), np.float32), corners=np.zeros((1, 4, 2), np.float32))
+            values=np.zeros((1, 1), np.float32), corners=np.zeros((1, 4, 2), np.float32),
+            route=np.zeros((1, 1), np.float32))
         if self.with_field:
             state = jax.tree_util.tree_map(np.asarray, jax.jit(self.with_new_field)(
                 jax.tree_util.tree_map(jnp.asarray, state)))
@@ -252,9 +260,55 @@ class OnlineShield:
 
     def with_new_field(self, s: OnlineState) -> OnlineState:
         """``s`` with the field of its belief: its node values and, laid out once here
-        rather than at every step, the cell corners the filter reads."""
+        rather than at every step, the cell corners the filter reads; with
+        :attr:`route_width`, the reward's route around the new U."""
         values = self.field_values(s)
-        return s.replace(values=values, corners=self.corners_of(values))
+        s = s.replace(values=values, corners=self.corners_of(values))
+        return s.replace(route=self.route_values(values)) if self.routed else s
+
+    # -- the progress reward's route around U (jittable) -----------------------------------
+
+    @property
+    def routed(self) -> bool:
+        """Whether the progress reward measures its way around U (``--reward_around_filter``)."""
+        return self.with_field and self.route_width is not None
+
+    @functools.cached_property
+    def _route_grid(self):
+        """``(own field, goal node, start node)`` on the filter's grid."""
+        maze = self.shield.maze
+        own = maze.distance_field(RESOLUTION)
+
+        def node(xy):
+            return (int(round((own.y0 - xy[1]) / RESOLUTION)),
+                    int(round((xy[0] - own.x0) / RESOLUTION)))
+
+        return own, node(maze.goal_xy), node(maze.start_xy)
+
+    def route_values(self, values: jax.Array) -> jax.Array:
+        """The geodesic distance to the goal over the nodes at least :attr:`route_width`
+        from U (the clearance ``values``), as ``layers.reward_around_filter`` measures it
+        around a fixed U (``envs.geodesic.geodesic_values``); the maze's own distance (holes
+        as floor) where that leaves no way from the start."""
+        own, goal, start = self._route_grid
+        free = jnp.asarray(self.grid[3]) & (values >= self.route_width)
+        route, reached = geodesic.geodesic_values(free, goal, RESOLUTION)
+        return jnp.where(reached[start], route, jnp.asarray(own.values))
+
+    def route_field(self, s: OnlineState) -> geodesic.DistanceField:
+        """The state's route as a field (jittable lookups)."""
+        own = self._route_grid[0]
+        return dataclasses.replace(own, values=s.route)
+
+    def reroute(self, env, state: State, next_state: State, s: OnlineState) -> State:
+        """``next_state`` with its progress reward measured along the state's route
+        instead of the env's own (both ends of the step on the same route: a new U changes
+        no step's reward by itself). ``env``: the unwrapped maze env (batched states)."""
+        prev, now = state.pipeline_state.qpos[..., :2], next_state.pipeline_state.qpos[..., :2]
+        field = self.route_field(s)
+        own = env.distance_to_goal(prev) - env.distance_to_goal(now)
+        return next_state.replace(
+            reward=next_state.reward - own + field.lookup(prev) - field.lookup(now))
 
     def corners(self, s: OnlineState) -> jax.Array:
         """The filter's cell corners of the state's field (see :meth:`corners_of`)."""
@@ -442,11 +496,19 @@ class OnlineShield:
         shapes are not this config's."""
         template = self.store.template
         leaves, treedef = jax.tree_util.tree_flatten(template)
+        before_route = len(saved) == len(leaves) - 1  # saved before the state had a route
+        if before_route:
+            at = sum(len(jax.tree_util.tree_leaves(getattr(template, f.name)))
+                     for f in dataclasses.fields(OnlineState) if f.name < "route")
+            saved = [*saved[:at], leaves[at], *saved[at:]]
         if len(saved) != len(leaves) or any(
                 a.shape != b.shape for a, b in zip(saved, leaves, strict=True)):
             raise OnlineError(f"{path}: the saved online shield does not match this run's "
                               "settings (--shield_reservoir or the VAE's size changed)")
-        return jax.tree_util.tree_unflatten(treedef, saved)
+        state = jax.tree_util.tree_unflatten(treedef, saved)
+        if before_route and self.routed:
+            state = state.replace(route=np.asarray(jax.jit(self.route_values)(state.values)))
+        return state
 
 
 def make_online(env, cfg, run: runs.RunDir, shield: sh.Shield, restored=None):
@@ -467,7 +529,8 @@ def make_online(env, cfg, run: runs.RunDir, shield: sh.Shield, restored=None):
         refit_steps=sc.shield_refit_steps, batch_size=sc.shield_refit_batch,
         learning_rate=sc.shield_refit_lr,
         threshold=(cfg.filter.filter_threshold if cfg.filter.safety_filter == "vae" else None),
-        seed=cfg.run.seed, refit_idle=sc.shield_refit_idle, support=cfg.filter.filter_support)
+        seed=cfg.run.seed, refit_idle=sc.shield_refit_idle, support=cfg.filter.filter_support,
+        route_width=_route_width(env, cfg))
     online.store.set(online.initial_state())  # the layout every saved state must have
     if restored is not None:
         try:
@@ -480,6 +543,19 @@ def make_online(env, cfg, run: runs.RunDir, shield: sh.Shield, restored=None):
             else None)
     online.store.set(online.initial_state(*(() if data is None else (data.xy, data.unsafe))))
     return online
+
+
+def _route_width(env, cfg) -> float | None:
+    """:attr:`OnlineShield.route_width` of ``cfg``: with ``--reward_around_filter``
+    (``safety_filter.reward_around``), the vae filter and the geodesic reward,
+    ``safety_filter.route_width``; else None."""
+    from brax_safe import safety_filter
+
+    if not (cfg.filter.safety_filter == "vae" and getattr(env, "reward_kind", None) == "geodesic"
+            and safety_filter.reward_around(cfg, env.maze)):
+        return None
+
+    return safety_filter.route_width(env, cfg.filter)
 
 
 class OnlineStore:
@@ -509,7 +585,9 @@ class OnlineShieldWrapper(Wrapper):
     program is traced (a constant, hoisted into an argument): training's first reset.
     :meth:`reset_with` takes it as an argument instead (the evals). In training
     (``training=True``) each step's locations and falls feed D (``OnlineShield.learn``,
-    gathered over ``axis_name``); the evals' env only reads the state.
+    gathered over ``axis_name``), and with the shield's route (``--reward_around_filter``)
+    their progress reward is measured along it; the evals' env only reads the state (its
+    reward stays the env's own, comparable from run to run).
     """
 
     def __init__(self, env, online: OnlineShield, training: bool,
@@ -533,6 +611,8 @@ class OnlineShieldWrapper(Wrapper):
         info = dict(state.info)
         s = info.pop(KEY)
         ns = self.env.step(state.replace(info=info), action)
+        if self.training and self.online.routed:
+            ns = self.online.reroute(self.env.unwrapped, state, ns, s)
         if self.training:
             s = self.online.learn(s, ns.info["xy"], ns.metrics["hole_entries"], self.axis_name)
         ns.info[KEY] = s

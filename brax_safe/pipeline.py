@@ -118,7 +118,8 @@ def train_stage(lay: layers.Layers, cfg: RunConfig, run: runs.RunDir, rep: Repor
     if start >= p.total_steps():
         rep.already_complete(start)
         return restore, start, totals, None
-    rep.training(cfg, start, lay.start_curriculum)
+    rep.training(cfg, start, lay.start_curriculum,
+                 routed=lay.online is not None and lay.online.routed)
     log, also_save = (rep.eval_row, None) if online is None else online.checkpoint_hooks(
         run, rep.eval_row)
     guard = appo.CheckpointGuard(run, p, env.observation_size, env.action_size, log=log,

@@ -158,7 +158,8 @@ class Reporter:
     def already_complete(self, step: int) -> None:
         print(f"training already complete at step {step:,}")
 
-    def training(self, cfg: RunConfig, start: int, start_curriculum=None) -> None:
+    def training(self, cfg: RunConfig, start: int, start_curriculum=None,
+                 routed: bool = False) -> None:
         p = cfg.ppo
         print(f"training {p.total_steps() - start:,} env steps with {p.num_envs} envs on "
               f"{jax.devices()[0].device_kind} (checkpoint every {p.steps_per_epoch():,} "
@@ -167,6 +168,9 @@ class Reporter:
             print(f"start curriculum: the training episodes start within 1 cell of the goal, "
                   f"then further back as they reach it, until R ({start_curriculum.start_moves}"
                   " cells away; --start_curriculum off: always at R)")
+        if routed:
+            print("reward: the training steps' progress goes round the online shield's "
+                  "unsafe set U as it grows (--no-reward_around_filter: through the holes)")
         self.progress(p.total_steps(), method_name(cfg), start=start).update(start)
 
     def eval_row(self, step: int, row: dict) -> None:

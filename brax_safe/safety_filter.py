@@ -613,6 +613,35 @@ class SafetyFilterWrapper(Wrapper):
         return nstate.replace(reward=nstate.reward - self.safety.intervention_penalty * hit)
 
 
+#: m/s: the speed at which the reward's route around the filter's unsafe set can be driven
+#: (half the trained robot's cruising speed, ``Maze.default_episode_length``'s 0.5 m/s).
+PASS_SPEED = 0.25
+
+
+def reward_around(cfg, maze) -> bool:
+    """Whether the progress reward goes round the filter's unsafe set
+    (``--reward_around_filter``; ``cfg`` a ``RunConfig``): as given; by default on with
+    ``--shield online`` where the safe route is longer than
+    ``curriculum.AUTO_ROUTE_M`` (the long routes, whose doors flanked by holes the online
+    shield's U closes while the reward through the holes still leads there:
+    results/mazes), off elsewhere."""
+    if cfg.env.reward_around_filter is not None:
+        return bool(cfg.env.reward_around_filter)
+    from brax_safe import curriculum
+
+    return cfg.shield.shield == "online" and curriculum.wanted("auto", maze)
+
+
+def route_width(env, f: FilterConfig) -> float:
+    """How far from U the progress reward's route keeps (``--reward_around_filter``): a
+    passage counts where the robot can cross it at :data:`PASS_SPEED` and still stop clear
+    of U, its centre the filter's clearance (:attr:`SafetyFilter.clearance`) plus that
+    stop from U."""
+    model = PointModel.from_mj_model(env.mj_model)
+    return (f.filter_margin + RESOLUTION / math.sqrt(2.0)
+            + float(model.worst_stop(np.float32(PASS_SPEED))))
+
+
 def build(env, kind: str, threshold: float, margin: float, points: int,
           intervention_penalty: float, fallback: str, shield=None,
           online=None, support: float = DEFAULTS.filter.filter_support) -> SafetyFilter:

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -289,3 +290,80 @@ def route_check(maze, blocked: np.ndarray, resolution: float = RESOLUTION) -> di
             "length_m": round(float(around.values[start]), 2) if is_open else None,
             "maze_route_m": round(float(own.values[start]), 2), "closed_at": closed_at,
             "route": xy}
+
+
+#: The 8-connected grid moves ``(d_row, d_col)``: the four axes, then the four diagonals.
+_MOVES = ((0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
+
+
+def _shift(a, dr: int, dc: int, fill):
+    """``b[r, c] = a[r + dr, c + dc]``, ``fill`` outside the grid. Jittable."""
+    h, w = a.shape
+    p = jnp.pad(a, 1, constant_values=fill)
+    return p[1 + dr:1 + dr + h, 1 + dc:1 + dc + w]
+
+
+def _relax(d, allowed, resolution: float, max_sweeps: int):
+    """Bellman-Ford on the grid: ``d`` lowered along the ``allowed`` moves ([8, H, W], one
+    per :data:`_MOVES`) until no node changes (or ``max_sweeps`` sweeps). Jittable."""
+    big = jnp.float32(1e9)
+    costs = [resolution * float(np.hypot(dr, dc)) for dr, dc in _MOVES]
+
+    def sweep(d):
+        best = d
+        for k, (dr, dc) in enumerate(_MOVES):
+            best = jnp.minimum(best, jnp.where(allowed[k], _shift(d, dr, dc, big) + costs[k],
+                                               big))
+        return best
+
+    def body(carry):
+        d, _, i = carry
+        new = sweep(sweep(sweep(sweep(d))))
+        return new, jnp.any(new < d), i + 4
+
+    def cond(carry):
+        return carry[1] & (carry[2] < max_sweeps)
+
+    return jax.lax.while_loop(cond, body, (d, jnp.bool_(True), 0))[0]
+
+
+def geodesic_values(free, goal_node: tuple[int, int], resolution: float = RESOLUTION):
+    """``(values [H, W], reached [H, W])``: :func:`compute`'s field, jittable. The shortest 8-connected path to ``goal_node``
+    over the ``free`` [H, W] nodes (a diagonal move only where both orthogonal neighbours
+    are free); a node off that set takes the value of its nearest reached node plus the
+    way to it, both in 8-connected steps (:func:`compute` measures that way straight).
+    ``reached``: the nodes the path over ``free`` reaches.
+
+    Where the free set changes during training (the online shield's U grows), the field
+    is made again inside the compiled program (``brax_safe.online_shield``), as the
+    clearance field is; :func:`compute` is the host-side one, with scipy's Dijkstra.
+    """
+    h, w = free.shape
+    big = jnp.float32(1e9)
+    allowed = []
+    for dr, dc in _MOVES:
+        ok = free & _shift(free, dr, dc, False)
+        if dr and dc:
+            ok = ok & _shift(free, dr, 0, False) & _shift(free, 0, dc, False)
+        allowed.append(ok)
+    d = jnp.full((h, w), big).at[goal_node].set(0.0)
+    d = _relax(d, jnp.stack(allowed), resolution, 4 * h * w)
+    # The nodes the free set does not reach: the value of the nearest reached node (in
+    # 8-connected steps) plus the way to it, as in :func:`compute`, never a cheaper reached
+    # node further off (across a wall, the next corridor's).
+    reached = d < big / 2
+    costs = [resolution * float(np.hypot(dr, dc)) for dr, dc in _MOVES]
+
+    def sweep(carry):
+        near, value, _ = carry
+        old = near
+        for k, (dr, dc) in enumerate(_MOVES):
+            cand = _shift(near, dr, dc, big) + costs[k]
+            better = cand < near
+            near = jnp.where(better, cand, near)
+            value = jnp.where(better, _shift(value, dr, dc, big) + costs[k], value)
+        return near, value, jnp.any(near < old)
+
+    near = jnp.where(reached, 0.0, big)
+    _, d, _ = jax.lax.while_loop(lambda c: c[2], sweep, (near, d, jnp.bool_(True)))
+    return d, reached

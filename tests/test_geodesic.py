@@ -245,6 +245,54 @@ def test_with_a_filter_the_reward_goes_round_the_unsafe_set_and_without_it_throu
     np.testing.assert_array_equal(s0.obs, s1.obs)
 
 
+def test_by_default_only_the_online_shields_long_routes_go_round_the_unsafe_set():
+    """``--reward_around_filter`` unset: on with the online shield where the safe route is
+    longer than 14 m (large, zigzag, big), off on the shorter ones and with the pretrained
+    shield; given, as given."""
+    from brax_safe import safety_filter
+    from brax_safe.config import DEFAULTS
+
+    def on(maze, **kw):
+        return safety_filter.reward_around(DEFAULTS.replace(**kw), load_maze(maze))
+
+    assert DEFAULTS.env.reward_around_filter is None
+    assert on("large") and on("zigzag") and on("big")
+    assert not on("default") and not on("corridor") and not on("rooms")
+    assert not on("large", shield="pretrained")
+    assert not on("large", reward_around_filter=False)
+    assert on("default", reward_around_filter=True)
+
+
+def test_the_jitted_field_is_dijkstras_on_the_reached_nodes_and_the_nearest_beside_them():
+    """``geodesic_values`` (inside the online shield's programs) against ``compute``
+    (scipy's Dijkstra, host-side), with and without a blocked set: equal on every node the
+    free set reaches, the same nodes reached, and beside them (where a robot pressed into a
+    wall reads the field) the nearest reached node's value plus the way to it, never the
+    next corridor's across the wall."""
+    from brax_safe import safety_filter
+    from scipy import ndimage
+
+    gap = parse_maze(GAP, source="gap")
+    layer = safety_filter.build(envs.PointMazeHoles(gap), "oracle", 0.5, 0.05, 16, 0.0, "backup")
+    cases = [(load_maze("zigzag"), None), (gap, layer.field.grid.values < 0.3)]
+    for maze, blocked in cases:
+        ref = geodesic.compute(maze, blocked=blocked)
+        x0, y0, _, _, d_wall = geodesic.node_grid(maze)
+        free = d_wall >= geodesic.ROBOT_RADIUS - 1e-9
+        if blocked is not None:
+            free &= ~blocked
+        goal = (int(round((y0 - maze.goal_xy[1]) / geodesic.RESOLUTION)),
+                int(round((maze.goal_xy[0] - x0) / geodesic.RESOLUTION)))
+        values, reached = jax.jit(geodesic.geodesic_values, static_argnums=1)(
+            jnp.asarray(free), goal)
+        values, reached = np.asarray(values), np.asarray(reached)
+        np.testing.assert_array_equal(reached, ref.free)
+        np.testing.assert_allclose(values[reached], ref.values[reached], atol=1e-3)
+        beside = ndimage.binary_dilation(reached, iterations=2) & ~reached
+        assert np.abs(values[beside] - ref.values[beside]).max() < 0.25, maze.source
+    assert float(ref.lookup(gap.start_xy)) > 7.0  # the blocked case went round the wall
+
+
 def test_a_filter_that_closes_every_way_leaves_the_reward_through_the_holes():
     closed = parse_maze(GAP.replace("1 0 0 0 0 0 1", "1 0 0 H 0 0 1"), source="closed")
     env = envs.PointMazeHoles(closed)

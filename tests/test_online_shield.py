@@ -174,3 +174,57 @@ def test_the_filter_reads_its_unsafe_set_from_the_online_state(default_maze):
 
     assert intervened(jnp.full_like(s.values, osh.FAR)) == 0.0
     assert intervened(jnp.full_like(s.values, -1.0)) == 1.0
+
+
+def test_the_training_reward_goes_round_the_unsafe_set_as_it_grows(default_maze):
+    """``--reward_around_filter`` with the online shield: before any fall U is empty and the
+    training reward's route is the maze's own (holes as floor); once robots have fallen all
+    over the 2x2 block of holes between R and G, the route goes round it, and a training
+    step's progress is measured along that route (the evals' env keeps its own)."""
+    import types
+
+    from brax.envs.base import State
+
+    env = envs.PointMazeHoles("default")
+    online = osh.OnlineShield(shield=sh.prior_shield(default_maze), capacity=4096,
+                              refit_every=10**6, refit_steps=1, batch_size=2,
+                              learning_rate=1e-3, threshold=0.5, route_width=0.3)
+    assert online.routed
+    online.store.set(online.initial_state())
+    s = jax.tree_util.tree_map(jnp.asarray, online.store.state)
+    own = default_maze.distance_field()
+    r = jnp.asarray(default_maze.start_xy)[None]
+    assert float(online.route_field(s).lookup(r)[0]) == pytest.approx(
+        float(own.lookup(r)[0]), abs=1e-3)
+    # Falls over every hole of the block (points within 0.35 m of each centre).
+    ring = np.stack(np.meshgrid(np.linspace(-0.35, 0.35, 8), np.linspace(-0.35, 0.35, 8)),
+                    -1).reshape(-1, 2)
+    ring = ring[np.hypot(*ring.T) <= 0.35]
+    falls = np.concatenate([c + ring for c in np.asarray(default_maze.hole_centers)])
+    s = jax.jit(online.learn)(s, jnp.asarray(falls, jnp.float32), jnp.ones(len(falls)))
+    around = float(online.route_field(s).lookup(r)[0])
+    assert around > float(own.lookup(r)[0]) + 0.5
+
+    # A training step into the block, from its left: its reward is
+    # the route's progress plus the rest of the env's reward (here a bonus of 2); an eval
+    # step keeps the env's own.
+    def state(xy, reward=0.0):
+        qpos = jnp.concatenate([jnp.asarray(xy, jnp.float32), jnp.zeros((1, 1))], -1)
+        return State(types.SimpleNamespace(qpos=qpos), jnp.zeros((1, 1)), jnp.asarray(
+            [reward]), jnp.zeros(1), {"hole_entries": jnp.zeros(1)}, {"xy": qpos[:, :2]})
+
+    prev = jnp.asarray([[-1.05, 0.0]])
+    now = prev + jnp.asarray([[0.1, 0.0]])
+    own_step = float(env.distance_to_goal(prev)[0] - env.distance_to_goal(now)[0])
+    nxt = state(now, own_step + 2.0)
+    stub = types.SimpleNamespace(step=lambda st, a: nxt, unwrapped=env)
+    field = online.route_field(s)
+    want = float(field.lookup(prev)[0] - field.lookup(now)[0]) + 2.0
+    for training, expected in ((True, want), (False, own_step + 2.0)):
+        wrapper = osh.OnlineShieldWrapper(env, online, training=training)
+        wrapper.env = stub
+        before = state(prev)
+        before.info[osh.KEY] = s
+        got = wrapper.step(before, jnp.zeros((1, 2)))
+        assert float(got.reward[0]) == pytest.approx(expected, abs=1e-4), training
+    assert own_step > 0.05 and want < 2.0, (want, own_step)  # on the way / off it
