@@ -337,6 +337,12 @@ class RunSection:
                                  "explore, train and measure the VAE, draw Fig. 2")
     run_dir: str | None = _field(None, "the run folder (default: runs/<name>)")
     seed: int = _field(0, "PRNG seed of every stage")
+    figures: bool = _field(True, "the run's figures: the shield's heat map, the trajectories, "
+                                 "the animation and the learning curves, as files and "
+                                 "TensorBoard images; --no-figures: none of them, for a "
+                                 "sweep of many runs (a few seconds each; summary.json, "
+                                 "metrics.jsonl, TensorBoard's scalars, route_check.png and "
+                                 "the checkpoints as ever)")
     num_devices: int | None = _field(None, "use at most this many local GPUs (default: all); "
                                            "--num_envs is split evenly over them", ge=1)
     coordinator_address: str | None = _field(None, "multi-host: host:port of process 0, for "
@@ -556,9 +562,9 @@ def resolve(cfg: RunConfig, platform: str) -> RunConfig:
 EXPLORE_SAMPLES = {"online": 0, "pretrained": 1_000_000}
 
 #: What a resumed run may change; every other setting comes from its config.json.
-RESUME_MAY_CHANGE = ("num_timesteps",)
+RESUME_MAY_CHANGE = ("num_timesteps", "figures")
 #: What --eval_only may change.
-EVAL_MAY_CHANGE = ("eval_episodes", "seed", "filter_fallback", "deterministic_eval")
+EVAL_MAY_CHANGE = ("eval_episodes", "seed", "filter_fallback", "deterministic_eval", "figures")
 
 #: The defaults of a run, as the library's functions use them.
 DEFAULTS = RunConfig()

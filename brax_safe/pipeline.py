@@ -174,7 +174,8 @@ def _run(cfg: RunConfig, env, folder: runs.RunDir, resume: bool, command: str):
     else:
         cfg = cfg.replace(run_dir=folder.path)
         folder.write_config(cfg, command, env.maze)
-    rep = Reporter(folder, resume_step=restored.step if restored else None)
+    rep = Reporter(folder, resume_step=restored.step if restored else None,
+                   figures=cfg.run.figures)
     rep.started()
     marks = {"setup": since_start()}
     try:
@@ -198,7 +199,8 @@ def _run(cfg: RunConfig, env, folder: runs.RunDir, resume: bool, command: str):
             belief.save(folder.online_shield_dir)
             route = rep.route_checked(layers.route_check(lay, online.store.state), env.maze,
                                       RESOLUTION, "after training") or route
-        background = render.belief_grid(belief)  # the figures' (the final eval compiles none)
+        # The figures' background (the final eval compiles none).
+        background = render.belief_grid(belief) if cfg.run.figures else None
         marks["train"] = since_start()
         CLOCK.stage = "final_eval"
         ev = evaluate_stage(final_eval, params, cfg, rep, env.maze, step, online, background)
@@ -233,11 +235,13 @@ def _eval_only(cfg: RunConfig, env, folder: runs.RunDir, command: str | None) ->
     lay = layers.build(cfg, env, shield, online)  # online: the state at that checkpoint
     path = folder.eval_only(step)  # a new file: an earlier evaluation stays
     name = os.path.splitext(os.path.basename(path))[0]
-    rep = Reporter(folder, events_dir=os.path.join(folder.path, "eval_only"))
+    rep = Reporter(folder, events_dir=os.path.join(folder.path, "eval_only"),
+                   figures=cfg.run.figures)
     try:
         belief = shield if online is None else online.to_shield(online.store.state)
         ev = evaluate_stage(lay.evaluator_for(cfg, cfg.eval.eval_episodes), restored.params,
-                            cfg, rep, env.maze, step, online, render.belief_grid(belief),
+                            cfg, rep, env.maze, step, online,
+                            render.belief_grid(belief) if cfg.run.figures else None,
                             tag=f"_{name}")
     finally:
         rep.close()

@@ -66,8 +66,8 @@ class Reporter:
     write that row either, the resumed run's first eval logs it."""
 
     def __init__(self, run: runs.RunDir, resume_step: int | None = None,
-                 events_dir: str | None = None):
-        self.run = run
+                 events_dir: str | None = None, figures: bool = True):
+        self.run, self.figures = run, figures
         purge, relog = resume_step, None
         if resume_step is not None:
             relog = next((r for r in run.history() if r["step"] == purge), None)
@@ -132,12 +132,13 @@ class Reporter:
         self.writer.scalars(step, {tb.SHIELD_AUROC: metrics["auroc"],
                                    tb.SHIELD_BRIER: metrics["brier"],
                                    tb.SHIELD_ECE: metrics["ece"]})
-        cost = np.asarray(sh.cost_from_belief(grid["belief"], sc.cost_form, sc.clip))
-        img = plots.plot_shield(
-            shield.maze, grid, cost, self.run.shield_heatmap,
-            title=f"maze {shield.maze.source}: AUROC {_fmt(metrics['auroc'], '.3f')}, "
-                  f"cost = {sc.cost_form}, clip {sc.clip:g}", max_cost=sc.clip)
-        self.writer.image(tb.IMG_HEATMAP, img, step)
+        if self.figures:
+            cost = np.asarray(sh.cost_from_belief(grid["belief"], sc.cost_form, sc.clip))
+            img = plots.plot_shield(
+                shield.maze, grid, cost, self.run.shield_heatmap,
+                title=f"maze {shield.maze.source}: AUROC {_fmt(metrics['auroc'], '.3f')}, "
+                      f"cost = {sc.cost_form}, clip {sc.clip:g}", max_cost=sc.clip)
+            self.writer.image(tb.IMG_HEATMAP, img, step)
         self.writer.flush()
         print(table([
             (f"AUROC (MC, K={cfg.shield.metric_samples})", _fmt(metrics["auroc"], ".4f")),
@@ -214,8 +215,11 @@ class Reporter:
                   background=None) -> dict:
         """The trajectory figure (Fig. 1 with a shield, Fig. 3 without) and the episodes'
         animation (``brax_safe.render``, over ``background``: ``render.belief_grid``'s),
-        in the run folder and TensorBoard; returns ``res`` without its paths."""
+        in the run folder and TensorBoard (none with ``--no-figures``); returns ``res``
+        without its paths."""
         paths, hits = res.pop("paths"), res.pop("hole_hits")
+        if not self.figures:
+            return res
         img = plots.plot_trajectories(maze, paths, self.run.trajectories(tag),
                                       figure_title(cfg, res, step), hole_hits=hits)
         self.writer.image(tb.IMG_TRAJ, img, step)
@@ -233,7 +237,7 @@ class Reporter:
         label = f"{summary['maze']}, {shaping}"
         for what, key, ylabel in (("success", tb.EVAL_SUCCESS, "eval success rate"),
                                   ("holes", tb.EVAL_HOLE_ENTRIES,
-                                   "eval hole entries / episode")):
+                                   "eval hole entries / episode"))[:2 if self.figures else 0]:
             plots.plot_curves({shaping: [(steps, [r.get(key) or 0.0 for r in history])]},
                               self.run.curve(what), "env steps", ylabel, title=label)
         runs.write_json(self.run.summary, summary)

@@ -28,7 +28,8 @@ def test_ppo_lagrangian_through_the_oracle_filter_enters_no_hole(tmp_path):
     run = tmp_path / "lag"
     out = cli([*TINY, "--shaping", "cost", "--cost_limit", "0.1", "--lagrangian_ki", "0.5",
                "--safety_filter", "oracle", "--learning_rate_schedule", "none",
-               "--num_timesteps", str(2 * ITER), "--num_evals", "3", "--run_dir", str(run)])
+               "--num_timesteps", str(2 * ITER), "--num_evals", "3", "--no-figures",
+               "--run_dir", str(run)])
     assert out.returncode == 0, out.stderr[-3000:]
     assert "PPO/cost-Lagrangian (d = 0.1) + oracle filter" in out.stdout
     summary = json.loads((run / "summary.json").read_text())

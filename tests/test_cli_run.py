@@ -128,11 +128,15 @@ def test_a_second_run_with_another_seed_compiles_nothing_new(run1, tmp_path):
     program holds a host callback, so the same command with another seed (another
     exploration, another VAE) finds every program of every stage in the persistent
     compilation cache that the first run filled. The final eval runs the periodic evals'
-    program: it compiles nothing at all."""
+    program: it compiles nothing at all. With --no-figures the folder holds no figure but
+    the route check, and the rest as ever."""
     run = tmp_path / "seed1"
     out = cli([*TINY, *LAGRANGE, "--num_timesteps", str(2 * ITER), "--num_evals", "3",
-               "--seed", "1", "--run_dir", str(run)])
+               "--seed", "1", "--no-figures", "--run_dir", str(run)])
     assert out.returncode == 0, out.stderr[-3000:]
+    assert sorted(p.name for p in run.glob("*.png")) == ["route_check.png"]
+    assert not list(run.glob("*.gif")) and (run / "metrics.jsonl").exists()
+    assert list(run.glob("events.out.tfevents.*")) and runs.RunDir(str(run)).checkpoints()
     stages = json.loads((run / "summary.json").read_text())["timeline"]["compile"]["by_stage"]
     assert stages["shield"]["cache_hits"] > 0 and stages["train"]["cache_hits"] > 0, stages
     assert {k: s["cache_misses"] for k, s in stages.items()} == dict.fromkeys(stages, 0)

@@ -28,8 +28,9 @@ from brax_safe import tensorboard as tb
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TOTAL = 6 * ITER
 # run1's settings (conftest.py), so that these runs find its compiled programs in the
-# cache: both files run on one worker, test_cli_run first (conftest.py).
-ARGS = [*TINY, *LAGRANGE, "--num_timesteps", str(TOTAL), "--num_evals", "7"]
+# cache: both files run on one worker, test_cli_run first (conftest.py). No figures: run1's
+# are tested, and each resume would draw them again.
+ARGS = [*TINY, *LAGRANGE, "--num_timesteps", str(TOTAL), "--num_evals", "7", "--no-figures"]
 
 
 def _incomplete(run) -> list[int]:
