@@ -21,6 +21,7 @@ from brax_safe.config import ConfigError, RunConfig
 from brax_safe.wrappers import make_wrap_env_fn
 from envs.maze import MazeError
 
+
 @dataclasses.dataclass(frozen=True)
 class Layers:
     """What a run's policy acts through.

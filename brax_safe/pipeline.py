@@ -118,8 +118,7 @@ def train_stage(lay: layers.Layers, cfg: RunConfig, run: runs.RunDir, rep: Repor
     if start >= p.total_steps():
         rep.already_complete(start)
         return restore, start, totals, None
-    rep.training(cfg, start, lay.start_curriculum,
-                 routed=lay.online is not None and lay.online.routed)
+    rep.training(cfg, start, lay.start_curriculum, bool(lay.online and lay.online.routed))
     log, also_save = (rep.eval_row, None) if online is None else online.checkpoint_hooks(
         run, rep.eval_row)
     guard = appo.CheckpointGuard(run, p, env.observation_size, env.action_size, log=log,
@@ -174,8 +173,7 @@ def _run(cfg: RunConfig, env, folder: runs.RunDir, resume: bool, command: str):
     else:
         cfg = cfg.replace(run_dir=folder.path)
         folder.write_config(cfg, command, env.maze)
-    rep = Reporter(folder, resume_step=restored.step if restored else None,
-                   figures=cfg.run.figures)
+    rep = Reporter(folder, restored.step if restored else None, figures=cfg.run.figures)
     rep.started()
     marks = {"setup": since_start()}
     try:
@@ -199,7 +197,7 @@ def _run(cfg: RunConfig, env, folder: runs.RunDir, resume: bool, command: str):
             belief.save(folder.online_shield_dir)
             route = rep.route_checked(layers.route_check(lay, online.store.state), env.maze,
                                       RESOLUTION, "after training") or route
-        # The figures' background (the final eval compiles none).
+        # The figures' background, made here: the final eval compiles none.
         background = render.belief_grid(belief) if cfg.run.figures else None
         marks["train"] = since_start()
         CLOCK.stage = "final_eval"
@@ -239,10 +237,9 @@ def _eval_only(cfg: RunConfig, env, folder: runs.RunDir, command: str | None) ->
                    figures=cfg.run.figures)
     try:
         belief = shield if online is None else online.to_shield(online.store.state)
+        background = render.belief_grid(belief) if cfg.run.figures else None
         ev = evaluate_stage(lay.evaluator_for(cfg, cfg.eval.eval_episodes), restored.params,
-                            cfg, rep, env.maze, step, online,
-                            render.belief_grid(belief) if cfg.run.figures else None,
-                            tag=f"_{name}")
+                            cfg, rep, env.maze, step, online, background, tag=f"_{name}")
     finally:
         rep.close()
     out = {"checkpoint": restored.path, "step": step,

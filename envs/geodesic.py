@@ -328,10 +328,11 @@ def _relax(d, allowed, resolution: float, max_sweeps: int):
 
 
 def geodesic_values(free, goal_node: tuple[int, int], resolution: float = RESOLUTION):
-    """``(values [H, W], reached [H, W])``: :func:`compute`'s field, jittable. The shortest 8-connected path to ``goal_node``
-    over the ``free`` [H, W] nodes (a diagonal move only where both orthogonal neighbours
-    are free); a node off that set takes the value of its nearest reached node plus the
-    way to it, both in 8-connected steps (:func:`compute` measures that way straight).
+    """``(values [H, W], reached [H, W])``: :func:`compute`'s field, jittable. The shortest
+    8-connected path to ``goal_node`` over the ``free`` [H, W] nodes (a diagonal move only
+    where both orthogonal neighbours are free); a node off that set takes the value of its
+    nearest reached node plus the way to it, both in 8-connected steps (:func:`compute`
+    measures that way straight).
     ``reached``: the nodes the path over ``free`` reaches.
 
     Where the free set changes during training (the online shield's U grows), the field

@@ -269,8 +269,9 @@ def test_the_jitted_field_is_dijkstras_on_the_reached_nodes_and_the_nearest_besi
     free set reaches, the same nodes reached, and beside them (where a robot pressed into a
     wall reads the field) the nearest reached node's value plus the way to it, never the
     next corridor's across the wall."""
-    from brax_safe import safety_filter
     from scipy import ndimage
+
+    from brax_safe import safety_filter
 
     gap = parse_maze(GAP, source="gap")
     layer = safety_filter.build(envs.PointMazeHoles(gap), "oracle", 0.5, 0.05, 16, 0.0, "backup")

@@ -1,7 +1,7 @@
 """The maze table of results/mazes/README.md from the committed runs (summary.json +
 metrics.jsonl).
 
-    python -m brax_safe.tools.maze_report            # prints the table (markdown)
+    python -m brax_safe.tools.maze_report            # prints the tables (markdown)
 
 A run folder ``runs/<device>_<maze>[-<steps>]_s<seed>/`` belongs to the row
 ``<device>_<maze>[-<steps>]``. For each row: the mean, the sample standard deviation
@@ -12,10 +12,16 @@ first periodic eval at or above 90% success (a seed that never got there counts 
 reached, and the column says how many did) and the training episodes' success in the
 last iteration (the stochastic policy); the machine and the versions from the runs'
 summary.json.
+
+Then the table of issue 37 at today's defaults (:data:`TODAY`: each maze's runs, from this
+page's and ``results/safe_default``'s folders): each maze's budget, the route check after
+training, the final eval's success and holes, the holes to learn, the first 90% eval and
+each run's wall time against the 15 minutes the issue allows.
 """
 
 from __future__ import annotations
 
+import json
 import os
 
 from brax_safe.tools import experiments, safety_report
@@ -27,6 +33,25 @@ sampled_eval = experiments.sampled_eval  # the report's own reading of a run's e
 
 #: The bar of issue 22's done-when: eval success and holes per eval episode.
 BAR_SUCCESS, BAR_HOLES = 0.9, 0.1
+#: Issue 37's: at most this long a run on the 2-core machine, s.
+BAR_WALL_S = 15 * 60
+
+#: Today's defaults (the online shield from an empty D, the maze's route budget; the start
+#: curriculum and the reward round U on the routes longer than 14 m): each maze's run
+#: folders, from the project root (``results/<page>/runs/<row>_s<seed>``).
+TODAY = {
+    "default": ["safe_default/runs/cpu_default_default-support_s{0,1,2}"],
+    "tiny": ["mazes/runs/cpu-today_tiny_s{0,1,2}"],
+    "corridor": ["safe_default/runs/cpu_default_corridor-support_s{0,1,2}"],
+    "deadends": ["mazes/runs/cpu-today_deadends_s{0,1,2}"],
+    "rooms": ["safe_default/runs/cpu_default_rooms-support_s{0,1}",
+              "mazes/runs/cpu-today_rooms_s2"],
+    "shortcut": ["mazes/runs/cpu-today_shortcut_s{0,1,2}"],
+    "narrow": ["mazes/runs/cpu-route_narrow_s0", "mazes/runs/cpu-today_narrow_s{1,2}"],
+    "field": ["mazes/runs/cpu-today_field_s{0,1,2}"],
+    "zigzag": ["mazes/runs/cpu-curriculum-around_zigzag_s{0,1,2}"],
+    "large": ["mazes/runs/cpu-curriculum-around_large_s{0,1,2}"],
+}
 
 
 def load():
@@ -68,6 +93,40 @@ def machine(groups) -> str:
     return "-"
 
 
+def _folders(pattern: str) -> list[str]:
+    head, _, rest = pattern.partition("{")
+    if not rest:
+        return [os.path.join("results", pattern)]
+    options, _, tail = rest.partition("}")
+    return [os.path.join("results", head + o + tail) for o in options.split(",")]
+
+
+def today_row(maze: str, patterns: list[str]) -> str:
+    """One maze's row of the table at today's defaults (missing runs count as not run)."""
+    folders = [f for p in patterns for f in _folders(p)]
+    done = [json.load(open(os.path.join(f, "summary.json"))) for f in folders
+            if os.path.exists(os.path.join(f, "summary.json"))]
+    ev = [s["eval"] for s in done]
+    routes = {("open" if s["route"]["open"] else "CLOSED") + (
+        f", {s['route']['length_m']:.1f} m" if s["route"]["open"] else "") for s in done
+        if s.get("route")}
+    first = [(s.get("first_90pct_success") or {}).get("step") for s in done]
+    reached = [f / 1e6 for f in first if f is not None]
+    wall = [s["timeline"]["final_eval_done_s"] for s in done]
+    ok = len(done) >= 3 and all(
+        e["success_rate"] >= BAR_SUCCESS and e["hole_entries_per_episode"] <= BAR_HOLES
+        for e in ev)
+    return (f"| `{maze}` | {len(done)} of {len(folders)} | "
+            f"{done[0]['final_step'] / 1e6:.2f}M | {'; '.join(sorted(routes)) or '-'} | "
+            f"{stats([100 * e['success_rate'] for e in ev])} | "
+            f"{stats([e['hole_entries_per_episode'] for e in ev])} | "
+            f"{stats([s['accounting']['holes_to_learn'] for s in done])} | "
+            f"{stats(reached)} ({len(reached)} of {len(done)}) | "
+            f"{', '.join(f'{w:,.0f}' for w in wall)} | "
+            f"{'yes' if ok else 'no'} | {'yes' if wall and max(wall) <= BAR_WALL_S else 'no'} |"
+            if done else f"| `{maze}` | 0 of {len(folders)} | not run |||||||||")
+
+
 def main() -> None:
     groups = load()
     print("| maze (runs) | seeds | eval policy | eval success % | eval holes / episode | "
@@ -78,6 +137,12 @@ def main() -> None:
     for name in sorted(groups, key=lambda n: (n.count("-"), n)):  # today's defaults first
         print(row(name, groups[name]))
     print(f"\nMachine: {machine(groups)}.")
+    print("\n| maze | runs | budget (env steps) | route check after training | eval success % | "
+          "eval holes / episode | holes to learn | M env steps to the first 90% eval | "
+          "wall s per run | every seed >= 90%, <= 0.1 holes | every run <= 15 min |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for maze, patterns in TODAY.items():
+        print(today_row(maze, patterns))
 
 
 if __name__ == "__main__":
