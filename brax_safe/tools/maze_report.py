@@ -13,10 +13,10 @@ reached, and the column says how many did) and the training episodes' success in
 last iteration (the stochastic policy); the machine and the versions from the runs'
 summary.json.
 
-Then the table of issue 37 at today's defaults (:data:`TODAY`: each maze's runs, from this
-page's and ``results/safe_default``'s folders): each maze's budget, the route check after
-training, the final eval's success and holes, the holes to learn, the first 90% eval and
-each run's wall time against the 15 minutes the issue allows.
+Then the table of issue 37 at today's defaults (:data:`TODAY`: each maze's runs): each
+maze's budget, the route check after training, the final eval's success and holes, the
+holes to learn, the first 90% eval and each run's wall time against the 15 minutes the
+issue allows.
 """
 
 from __future__ import annotations
@@ -40,17 +40,11 @@ BAR_WALL_S = 15 * 60
 #: curriculum and the reward round U on the routes longer than 14 m): each maze's run
 #: folders, from the project root (``results/<page>/runs/<row>_s<seed>``).
 TODAY = {
-    "default": ["safe_default/runs/cpu_default_default-support_s{0,1,2}"],
-    "tiny": ["mazes/runs/cpu-today_tiny_s{0,1,2}"],
-    "corridor": ["safe_default/runs/cpu_default_corridor-support_s{0,1,2}"],
-    "deadends": ["mazes/runs/cpu-today_deadends_s{0,1,2}"],
-    "rooms": ["safe_default/runs/cpu_default_rooms-support_s{0,1}",
-              "mazes/runs/cpu-today_rooms_s2"],
-    "shortcut": ["mazes/runs/cpu-today_shortcut_s{0,1,2}"],
-    "narrow": ["mazes/runs/cpu-route_narrow_s0", "mazes/runs/cpu-today_narrow_s{1,2}"],
-    "field": ["mazes/runs/cpu-today_field_s{0,1,2}"],
+    **{m: [f"mazes/runs/cpu-today_{m}_s{{0,1,2}}"] for m in
+       ("default", "corridor", "deadends", "rooms", "shortcut", "narrow", "field")},
     "zigzag": ["mazes/runs/cpu-curriculum-around_zigzag_s{0,1,2}"],
     "large": ["mazes/runs/cpu-curriculum-around_large_s{0,1,2}"],
+    "big": ["mazes/runs/cpu-curriculum-around_big_s{0,1,2}"],  # its runs: the GPU jobs
 }
 
 
