@@ -228,3 +228,11 @@ def test_the_training_reward_goes_round_the_unsafe_set_as_it_grows(default_maze)
         got = wrapper.step(before, jnp.zeros((1, 2)))
         assert float(got.reward[0]) == pytest.approx(expected, abs=1e-4), training
     assert own_step > 0.05 and want < 2.0, (want, own_step)  # on the way / off it
+
+    # A checkpoint saved before the state had a route reads back, its route made from its
+    # field (a resume of an older run folder).
+    leaves = jax.tree_util.tree_leaves(jax.tree_util.tree_map(np.asarray, s))
+    at = next(i for i, x in enumerate(leaves)
+              if x.shape == s.route.shape and np.array_equal(x, np.asarray(s.route)))
+    old = online.from_leaves(leaves[:at] + leaves[at + 1:], "old.npz")
+    np.testing.assert_allclose(np.asarray(old.route), np.asarray(s.route), atol=1e-5)
