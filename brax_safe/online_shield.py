@@ -440,16 +440,24 @@ class OnlineShield:
                 "belief_on_floor": float(b[floor & ~hole].mean())}
 
     def row(self, s: OnlineState) -> dict:
-        """The TensorBoard values at an eval: D's size, its unsafe records, the refits, and
-        the belief's quality against the ground truth (a diagnostic)."""
+        """The TensorBoard values at an eval: D's size, its unsafe records, the refits, the
+        belief's quality against the ground truth (a diagnostic) and, with the reward's
+        route round U, its length from R."""
         c, q = self.counts(s), self.quality(s)
         return {tb.SHIELD_AUROC: q["auroc"], tb.SHIELD_BELIEF_IN_HOLES: q["belief_in_holes"],
                 tb.SHIELD_RECORDS: c["records"], tb.SHIELD_UNSAFE_RECORDS: c["unsafe_records"],
-                tb.SHIELD_REFITS: c["refits"]}
+                tb.SHIELD_REFITS: c["refits"],
+                **({tb.SHIELD_ROUTE: self.route_from_start(s)} if self.routed else {})}
+
+    def route_from_start(self, s: OnlineState) -> float:
+        """The training reward's route from R round the state's U, m."""
+        r, c = self._route_grid[2]
+        return round(float(np.asarray(s.route)[r, c]), 3)
 
     def summary(self, s: OnlineState) -> dict:
         """``summary.json``'s ``accounting.online_shield``."""
         return {**self.counts(s), **self.quality(s),
+                **({"reward_route_m": self.route_from_start(s)} if self.routed else {}),
                 "refit_every_env_steps_per_env": self.refit_every,
                 "refit_idle": self.refit_idle, "refit_steps": self.refit_steps,
                 "reservoir": self.capacity}

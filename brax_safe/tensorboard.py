@@ -53,6 +53,7 @@ SHIELD_RECORDS = "shield/records"
 SHIELD_UNSAFE_RECORDS = "shield/unsafe_records"
 SHIELD_REFITS = "shield/refits"
 SHIELD_BELIEF_IN_HOLES = "shield/belief_in_holes"
+SHIELD_ROUTE = "shield/route_m"
 # Images and text.
 IMG_HEATMAP = "figures/shield_heatmap"
 IMG_TRAJ = "figures/trajectories"
@@ -109,6 +110,8 @@ SCALAR_KEYS = {
     SHIELD_REFITS: "--shield online: VAE refits so far",
     SHIELD_BELIEF_IN_HOLES: ("--shield online: mean belief inside the holes (ground truth, a "
                              "diagnostic never used in training)"),
+    SHIELD_ROUTE: ("--reward_around_filter with --shield online: the training reward's "
+                   "route from R round U, m (the maze's own where U closes it)"),
 }
 
 

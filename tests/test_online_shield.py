@@ -204,6 +204,7 @@ def test_the_training_reward_goes_round_the_unsafe_set_as_it_grows(default_maze)
     s = jax.jit(online.learn)(s, jnp.asarray(falls, jnp.float32), jnp.ones(len(falls)))
     around = float(online.route_field(s).lookup(r)[0])
     assert around > float(own.lookup(r)[0]) + 0.5
+    assert online.route_from_start(s) == pytest.approx(around, abs=0.01)  # TensorBoard's
 
     # A training step into the block, from its left: its reward is
     # the route's progress plus the rest of the env's reward (here a bonus of 2); an eval
