@@ -15,6 +15,7 @@ def test_the_jobs_runner_runs_every_line_a_few_at_a_time_and_archives_the_result
                      f"summary.json && echo junk > runs/batch/r{i}/big.bin")
     lines.append("exit 3")
     lines.append("sleep 0.2 && sleep 31.25 && touch late")  # past --limit: stopped whole
+    lines.append("echo named --run_dir runs/batch/n_s0")  # its log is named after its run
     (tmp_path / "jobs.txt").write_text("\n".join(lines) + "\n")
     assert jobs.read_jobs("jobs.txt") == lines[2:]
     out = tmp_path / "out"
@@ -27,13 +28,14 @@ def test_the_jobs_runner_runs_every_line_a_few_at_a_time_and_archives_the_result
     machine = (tmp_path / "runs/batch/_logs/machine.txt").read_text()
     assert "CPUs" in machine and "jax" in machine
     status = (tmp_path / "runs/batch/_logs/status.txt").read_text().splitlines()
-    assert len(status) == 6 and sum("rc=3" in s for s in status) == 1
+    assert len(status) == 7 and sum("rc=3" in s for s in status) == 1
     assert sum("rc=124" in s for s in status) == 1
     import subprocess
 
     # The shell's child went with it (a shell alone stopped would leave it running).
     assert subprocess.run(["pgrep", "-f", "sleep 31.25"], capture_output=True).returncode == 1
     assert os.path.isfile(tmp_path / "runs/batch/_logs/job5.log")
+    assert "named" in (tmp_path / "runs/batch/_logs/n_s0.log").read_text()
 
 
 def test_the_jobs_runner_refuses_a_missing_jobs_file_in_one_line(tmp_path, capsys):

@@ -13,7 +13,7 @@ defaults to 3.
 
 It writes ``$OUT/batch.tar.gz`` (``--out``): the machine (``_logs/machine.txt``: the GPU's
 name and driver where there is one, Python's and the libraries' versions, the commit),
-every command's log (``runs/batch/_logs``)
+every command's log (``runs/batch/_logs/<run>.log``)
 and, from ``runs/batch``, each run's ``summary.json``, ``metrics.jsonl``, ``config.json``,
 ``shield_metrics.json`` and figures; the archive is rewritten after each command ends, so
 a call cut short still brings back what finished. A machine can be taken back mid-call:
@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -38,6 +39,13 @@ KEEP = ("summary.json", "metrics.jsonl", "config.json", "shield_metrics.json")
 def read_jobs(path: str) -> list[str]:
     with open(path) as f:
         return [line.strip() for line in f if line.strip() and not line.lstrip().startswith("#")]
+
+
+def log_name(i: int, cmd: str) -> str:
+    """A job's log: ``<name>.log`` for a command that makes ``--run_dir runs/batch/<name>``
+    (two jobs files run at once keep apart), else ``job<i>.log``."""
+    m = re.search(r"--run_dir\s+runs/batch/([\w.+-]+)", cmd)
+    return f"{m.group(1)}.log" if m else f"job{i}.log"
 
 
 def archive(out: str, batch: str = os.path.join("runs", "batch")) -> str:
@@ -93,7 +101,7 @@ def run_jobs(jobs: list[str], parallel: int, limit: float, out: str, append: str
     def one(i: int, cmd: str) -> None:
         full = f"{cmd} {append}".strip()
         t0 = time.time()
-        with open(os.path.join(logs, f"job{i}.log"), "w") as log:
+        with open(os.path.join(logs, log_name(i, cmd)), "w") as log:
             # Its own process group, so that a command past its limit is stopped whole
             # (the shell and the train.py it started).
             proc = subprocess.Popen(full, shell=True, stdout=log, stderr=subprocess.STDOUT,
