@@ -40,8 +40,10 @@ BAR_WALL_S = 15 * 60
 #: curriculum and the reward round U on the routes longer than 14 m): each maze's run
 #: folders, from the project root (``results/<page>/runs/<row>_s<seed>``).
 TODAY = {
+    "default": ["safe_default/runs/cpu_default_default-support_s{0,1,2}"],
+    "corridor": ["safe_default/runs/cpu_default_corridor-support_s{0,1,2}"],
     **{m: [f"mazes/runs/cpu-today_{m}_s{{0,1,2}}"] for m in
-       ("default", "corridor", "deadends", "rooms", "shortcut", "narrow", "field")},
+       ("deadends", "rooms", "shortcut", "narrow", "field")},
     "zigzag": ["mazes/runs/cpu-curriculum-around_zigzag_s{0,1,2}"],
     "large": ["mazes/runs/cpu-curriculum-around_large_s{0,1,2}"],
     "big": ["mazes/runs/cpu-curriculum-around_big_s{0,1,2}"],  # its runs: the GPU jobs
