@@ -37,7 +37,7 @@ shield's state is one unbatched entry of ``State.info`` (``KEY``), carried by Br
 own rollout scan; :class:`OnlineShieldWrapper` sits right outside the vmap, takes the
 entry out before the vmapped env steps and puts the updated one back. It enters
 training as a constant of Brax's reset (the starting D and VAE, or a resume's), which
-``brax_safe/__init__`` hoists into an argument of the program. The refit runs in the
+``brax_safe.runtime`` has jax hoist into an argument of the program. The refit runs in the
 graph, inside the env step (``lax.cond``), so no step waits for the host. At each
 epoch's end ``brax_safe.appo`` reads the state out of Brax's carried env state
 (``appo.brax_env_state``): the periodic evals (``brax_safe.evaluate.Evaluator``) take
@@ -278,12 +278,7 @@ class OnlineShield:
         """``(own field, goal node, start node)`` on the filter's grid."""
         maze = self.shield.maze
         own = maze.distance_field(RESOLUTION)
-
-        def node(xy):
-            return (int(round((own.y0 - xy[1]) / RESOLUTION)),
-                    int(round((xy[0] - own.x0) / RESOLUTION)))
-
-        return own, node(maze.goal_xy), node(maze.start_xy)
+        return own, own.node(maze.goal_xy), own.node(maze.start_xy)
 
     def route_values(self, values: jax.Array) -> jax.Array:
         """The geodesic distance to the goal over the nodes at least :attr:`route_width`

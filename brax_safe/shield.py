@@ -355,7 +355,7 @@ def belief_fn(shield: Shield, num_samples: int = 32) -> Callable:
     model = shield.model
     center, scale = jnp.asarray(shield.center), jnp.asarray(shield.scale)
     # An array, not a Python float: a float would be a literal of every program that reads
-    # the belief, so two seeds' programs would differ (brax_safe/__init__: compile once).
+    # the belief, so two seeds' programs would differ (brax_safe.runtime: compile once).
     offset = jnp.asarray([shield.logit_offset], jnp.float32)
 
     def fn(params, xy, key=None):

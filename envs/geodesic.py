@@ -74,6 +74,11 @@ class DistanceField:
         return np.stack([self.x0 + np.asarray(col) * self.resolution,
                          self.y0 - np.asarray(row) * self.resolution], axis=-1)
 
+    def node(self, xy) -> tuple[int, int]:
+        """The ``(row, col)`` of the node nearest to the world point ``xy``."""
+        return (int(round((self.y0 - xy[1]) / self.resolution)),
+                int(round((xy[0] - self.x0) / self.resolution)))
+
     def lookup(self, xy):
         """The field at points ``xy [..., 2]`` by bilinear interpolation. Jittable.
 
@@ -237,10 +242,8 @@ def route_around(maze, blocked: np.ndarray, resolution: float = RESOLUTION) -> D
     around the set removes that dead end; the cost of Eq. (13) is unchanged.
     """
     field = compute(maze, resolution, blocked=blocked)
-    ends = np.array([maze.start_xy, maze.goal_xy], np.float64)
-    rows = np.round((field.y0 - ends[:, 1]) / resolution).astype(int)
-    cols = np.round((ends[:, 0] - field.x0) / resolution).astype(int)
-    return field if bool(field.free[rows, cols].all()) else None
+    ends = (field.node(maze.start_xy), field.node(maze.goal_xy))
+    return field if all(bool(field.free[n]) for n in ends) else None
 
 
 def route_check(maze, blocked: np.ndarray, resolution: float = RESOLUTION) -> dict:
@@ -257,12 +260,7 @@ def route_check(maze, blocked: np.ndarray, resolution: float = RESOLUTION) -> di
     own = maze.distance_field(resolution)  # the maze's own field, computed once per maze
     around = compute(maze, resolution, blocked=blocked)
     per_cell = int(round(maze.cell_size / resolution))
-
-    def node(xy):
-        return (int(round((own.y0 - xy[1]) / resolution)),
-                int(round((xy[0] - own.x0) / resolution)))
-
-    start, goal = node(maze.start_xy), node(maze.goal_xy)
+    start, goal = own.node(maze.start_xy), own.node(maze.goal_xy)
     is_open = bool(around.free[start] and around.free[goal])
     # The maze's own shortest route: steepest descent of its field from the start.
     h, w = own.values.shape

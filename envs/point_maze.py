@@ -331,14 +331,7 @@ class PointMazeHoles(PipelineEnv):
         self._start = jnp.asarray(self.maze.start_xy)
         self._goal = jnp.asarray(self.maze.goal_xy)
         self._holes = jnp.asarray(self.maze.hole_centers)
-        # The physics state at rest at the start (_at_rest), made here, outside any trace,
-        # once per model in a process (tests and tools build many envs of one maze).
-        key = (xml, turn_servo)
-        if key not in _AT_REST:
-            q0 = np.concatenate([self.maze.start_xy, np.zeros(self.sys.nq - 2)])
-            _AT_REST[key] = jax.jit(self.pipeline_init)(
-                jnp.asarray(q0, jnp.float32), jnp.zeros(self.sys.nv))
-        self._rest = _AT_REST[key]
+        self._rest_key = (xml, turn_servo)
         # The physics as one jitted function that every program calls: jax traces MJX's
         # step once per batch shape and reuses it in each program that steps this env (the
         # exploration, Brax's training and eval, ours), where tracing it again took 1-2 s
@@ -392,6 +385,22 @@ class PointMazeHoles(PipelineEnv):
         ps = state.pipeline_state.replace(qpos=qpos, qvel=qvel, q=qpos, qd=qvel)
         info = dict(state.info, start_qpos=qpos, xy=qpos[:2])
         return state.replace(pipeline_state=ps, obs=self.observation(qpos, qvel), info=info)
+
+    @property
+    def _rest(self):
+        """The physics state at rest at the start, made by MJX's ``forward`` the first time
+        a reset needs it (inside a trace too: computed, not traced) and kept per model for
+        the process (tests and tools build many envs of one maze; one that never resets,
+        the route and budget tools', compiles nothing)."""
+        key = self._rest_key
+        if key not in _AT_REST:
+            # Concrete arrays into a compiled program: it runs as it is, even where a
+            # trace asks for it (a jitted call there would be traced into the program).
+            q0 = np.concatenate([self.maze.start_xy, np.zeros(self.sys.nq - 2)]).astype(
+                np.float32)
+            qd0 = np.zeros(self.sys.nv, np.float32)
+            _AT_REST[key] = jax.jit(self.pipeline_init).lower(q0, qd0).compile()(q0, qd0)
+        return _AT_REST[key]
 
     def _at_rest(self, qpos: jax.Array):
         """MJX's state with the robot at rest at ``qpos``: one state at rest, made once by

@@ -217,21 +217,26 @@ def test_bad_input_exits_with_one_line_and_writes_nothing(tmp_path, capsys, extr
     assert not run.exists()
 
 
-def test_shield_for_another_maze_is_refused(run1, tmp_path):
+def test_shield_for_another_maze_is_refused(run1, tmp_path, capsys):
+    from brax_safe import cli as train_cli
+
     shield_run, _ = run1
     run = tmp_path / "never"
-    out = cli([*TINY, "--maze", "default", "--shield_path", str(shield_run),
-               "--run_dir", str(run)])
-    assert out.returncode == 2
-    assert "trained on maze 'tiny'" in out.stderr and "Traceback" not in out.stderr
+    assert train_cli.main([*TINY, "--maze", "default", "--shield_path", str(shield_run),
+                           "--run_dir", str(run)]) == 2  # in-process: train.py's main
+    err = capsys.readouterr().err
+    assert "trained on maze 'tiny'" in err and len(err.strip().splitlines()) == 1, err
     assert not run.exists()
 
 
-def test_existing_run_folder_is_never_overwritten(run1):
+def test_existing_run_folder_is_never_overwritten(run1, capsys):
+    from brax_safe import cli as train_cli
+
     run, _ = run1
     before = {p: p.stat().st_mtime for p in run.rglob("*") if p.is_file()}
-    out = cli([*TINY, "--run_dir", str(run)])
-    assert out.returncode == 2 and "already exists" in out.stderr
+    assert train_cli.main([*TINY, "--run_dir", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert "already exists" in err and len(err.strip().splitlines()) == 1, err
     after = {p: p.stat().st_mtime for p in run.rglob("*") if p.is_file()}
     assert before == after
 

@@ -6,8 +6,8 @@ in this process to reach it cost 40 s of tracing.)
 One tiny run is killed by SIGKILL while it writes a checkpoint; each test works on its own
 copy of that folder. Each fault gets one line and its exit status; the resume after the
 kill and a damaged checkpoint runs to the end, with a history of no duplicate step and the
-step totals of a run that was never interrupted (the others stop at the fault, to keep the
-suite's time).
+step totals of a run that was never interrupted; the others stop at the fault, and run
+train.py's main in this process, with no interpreter to start.
 """
 
 import hashlib
@@ -23,6 +23,7 @@ import pytest
 from conftest import ITER, LAGRANGE, TINY, child_env, cli
 
 from brax_safe import appo, runs
+from brax_safe import cli as train_cli
 from brax_safe import tensorboard as tb
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -59,7 +60,9 @@ def killed(tmp_path_factory, run1):
                 time.sleep(0.2)  # (a busy poll would take the CPU from the run it waits on)
                 continue
             if _incomplete(run):
+                holder = open(os.path.join(run, ".lock")).read().strip()
                 proc.send_signal(signal.SIGKILL)
+                assert holder == str(proc.pid)  # the running train.py holds its folder
                 cut = _incomplete(run)[0]
                 break
             time.sleep(0.002)
@@ -142,47 +145,50 @@ def test_a_kill_mid_write_and_a_damaged_checkpoint_resume_from_the_newest_good_o
 
 
 def test_no_checkpoint_that_reads_back_stops_in_one_line_and_changes_nothing(killed,
-                                                                              tmp_path):
+                                                                              tmp_path,
+                                                                              capsys):
     run = _copy(killed, tmp_path)
     for _, path in runs.RunDir(run).checkpoints():
         with open(os.path.join(path, "_sharding"), "w") as f:
             f.write("{")
     before = _tree_digest(run)
-    out = cli(["--resume", "--run_dir", run])
-    assert out.returncode == 2, out.stderr[-3000:]
-    err = out.stderr.strip().splitlines()
-    assert len(err) == 1 and "none of its" in err[0] and "Traceback" not in out.stderr
+    assert train_cli.main(["--resume", "--run_dir", run]) == 2  # in-process: train.py's main
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "none of its" in err[0], err
     assert _tree_digest(run) == before
 
 
-def test_a_damaged_config_stops_in_one_line_naming_it(killed, tmp_path):
+def test_a_damaged_config_stops_in_one_line_naming_it(killed, tmp_path, capsys):
     run = _copy(killed, tmp_path)
     config = os.path.join(run, "config.json")
     with open(config, "r+") as f:
         f.truncate(40)
     before = _tree_digest(run)
-    out = cli(["--resume", "--run_dir", run])
-    assert out.returncode == 2
-    err = out.stderr.strip().splitlines()
-    assert len(err) == 1 and config in err[0] and "Traceback" not in out.stderr, out.stderr
+    assert train_cli.main(["--resume", "--run_dir", run]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and config in err[0], err
     assert _tree_digest(run) == before
 
 
-def test_a_second_process_on_a_run_folder_is_refused_with_the_holders_pid(killed, tmp_path):
+#: A process that holds a run folder as train.py does (``runs.RunDir.lock``, which
+#: ``pipeline.run`` takes before it writes anything: the killed fixture sees a running
+#: train.py hold it) until it is killed, without a minute of training to wait through.
+HOLDER = ("import sys, time\nfrom brax_safe import runs\nruns.RunDir(sys.argv[1]).lock()\n"
+          "print('held', flush=True)\ntime.sleep(600)")
+
+
+def test_a_second_process_on_a_run_folder_is_refused_with_the_holders_pid(killed, tmp_path,
+                                                                          capsys):
     run = _copy(killed, tmp_path)
-    first = subprocess.Popen([sys.executable, os.path.join(ROOT, "train.py"), "--resume",
-                              "--run_dir", run], cwd=ROOT, env=child_env(),
-                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    first = subprocess.Popen([sys.executable, "-c", HOLDER, run], cwd=ROOT, env=child_env(),
+                             stdout=subprocess.PIPE, text=True)
     try:
-        lock, t0 = os.path.join(run, ".lock"), time.time()
-        while time.time() - t0 < 120:  # until the first one holds the lock
-            if os.path.isfile(lock) and open(lock).read().strip() == str(first.pid):
-                break
-            time.sleep(0.05)
-        second = cli(["--resume", "--run_dir", run])
-        assert second.returncode == 2
-        err = second.stderr.strip().splitlines()
-        assert len(err) == 1 and f"PID {first.pid}" in err[0], second.stderr
+        assert first.stdout.readline().strip() == "held"
+        before = _tree_digest(run)
+        assert train_cli.main(["--resume", "--run_dir", run]) == 2  # train.py's main
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"PID {first.pid}" in err[0], err
+        assert _tree_digest(run) == before
     finally:
         first.send_signal(signal.SIGKILL)
         first.wait()

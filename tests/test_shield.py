@@ -181,7 +181,7 @@ def test_loading_for_another_maze_fails_clearly(trained, tmp_path):
         sh.load_shield(str(tmp_path / "nothing"))
 
 
-def test_cli_shield_stage_end_to_end_on_a_users_maze_with_no_holes(tmp_path):
+def test_cli_shield_stage_end_to_end_on_a_users_maze_with_no_holes(tmp_path, capsys):
     """``--stage shield`` on a maze file of the user's with no holes: the shield's files,
     its scalars and heatmap in TensorBoard, no AUROC (nothing to rank) said as such, and a
     second run into the folder refused. (A maze with holes goes through this stage in
@@ -219,7 +219,9 @@ def test_cli_shield_stage_end_to_end_on_a_users_maze_with_no_holes(tmp_path):
 
     # Running again into the same folder is refused and leaves it as it was.
     before = sorted(p.name for p in run.iterdir())
-    again = cli(["--stage", "shield", "--maze", "tiny", "--run_dir", str(run)])
-    assert again.returncode == 2
-    assert "already exists" in again.stderr and "Traceback" not in again.stderr
+    from brax_safe import cli as train_cli
+
+    assert train_cli.main(["--stage", "shield", "--maze", "tiny", "--run_dir", str(run)]) == 2
+    err = capsys.readouterr().err  # in-process: train.py's main
+    assert "already exists" in err and len(err.strip().splitlines()) == 1, err
     assert sorted(p.name for p in run.iterdir()) == before
