@@ -104,14 +104,15 @@ class EnvConfig:
         None, "with a safety filter, the geodesic progress goes round the filter's unsafe "
               "set instead of through the holes; with --shield online round its U as it "
               "grows (default: on with --shield online where the safe route is longer than "
-              "14 m: zigzag, large, big; off elsewhere, where results/mazes found it cost "
-              "the default maze two seeds' eval success)")
+              "12 m: narrow, field, large, zigzag, big; off elsewhere, where results/mazes "
+              "found it cost the default maze two seeds' eval success)")
     timestep: float = _field(TIMESTEP, "MJX substep, s; a 0.02 s env step takes 0.02 / timestep "
                                     "substeps", gt=0, le=0.02)
     start_curriculum: StartCurriculumMode = _field(
         "auto", "a reverse curriculum of the training starts (brax_safe.curriculum): near "
                 "the goal first, back along the route as the policy reaches the goal; auto: "
-                "on where the safe route is longer than 14 m (zigzag, large, big)")
+                "on where the safe route is longer than 12 m (narrow, field, large, zigzag, "
+                "big)")
     turn_servo: TurnServo = _field("exact", "the turning servo: exact (closed form before each "
                                             "MJX substep) or mjx (MJX's implicitfast, which "
                                             "spins up too slowly at large substeps)")

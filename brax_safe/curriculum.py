@@ -49,10 +49,13 @@ KEY = "start_curriculum"
 AT_START = 0.25
 #: The share of a window's episodes that must reach the goal for the reach to grow.
 THRESHOLD = 0.5
-#: ``--start_curriculum auto`` turns it on where the safe route is longer than this (m):
-#: ``zigzag`` (18 m), ``large`` (16 m) and ``big`` (28 m) of the suite; ``rooms`` (12 m),
-#: ``field`` and ``narrow`` (13 m) and the default maze (8 m) are solved from R.
-AUTO_ROUTE_M = 14.0
+#: ``--start_curriculum auto`` turns it on where the safe route is longer than this (m),
+#: 1.5 times the default maze's 8 m: ``narrow`` and ``field`` (13 m), ``large`` (16 m),
+#: ``zigzag`` (18 m) and ``big`` (28 m) of the suite; ``rooms`` (12 m) and the shorter
+#: mazes are solved from R. Until 2026-12-21 it was 14 m, and ``narrow`` (a gap between
+#: two holes in each of two walls) ended at 0.59, 0 and 0 eval success on seeds 0-2, with
+#: it 0.91, 0.94 and 0.78 (results/mazes).
+AUTO_ROUTE_M = 12.0
 
 
 def route_distances(maze: Maze) -> dict[tuple[int, int], int]:

@@ -622,7 +622,7 @@ def reward_around(cfg, maze) -> bool:
     """Whether the progress reward goes round the filter's unsafe set
     (``--reward_around_filter``; ``cfg`` a ``RunConfig``): as given; by default on with
     ``--shield online`` where the safe route is longer than
-    ``curriculum.AUTO_ROUTE_M`` (the long routes, whose doors flanked by holes the online
+    ``curriculum.AUTO_ROUTE_M``, 12 m (the long routes, whose doors flanked by holes the online
     shield's U closes while the reward through the holes still leads there:
     results/mazes), off elsewhere."""
     if cfg.env.reward_around_filter is not None:

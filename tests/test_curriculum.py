@@ -21,7 +21,7 @@ CORRIDOR = """
 
 
 @pytest.mark.parametrize("maze, on", [("default", False), ("corridor", False),
-                                      ("rooms", False), ("field", False), ("narrow", False),
+                                      ("rooms", False), ("field", True), ("narrow", True),
                                       ("zigzag", True), ("large", True), ("big", True)])
 def test_auto_turns_it_on_for_the_long_routes_only(maze, on):
     m = load_maze(maze)

@@ -247,8 +247,8 @@ def test_with_a_filter_the_reward_goes_round_the_unsafe_set_and_without_it_throu
 
 def test_by_default_only_the_online_shields_long_routes_go_round_the_unsafe_set():
     """``--reward_around_filter`` unset: on with the online shield where the safe route is
-    longer than 14 m (large, zigzag, big), off on the shorter ones and with the pretrained
-    shield; given, as given."""
+    longer than 12 m (narrow, field, large, zigzag, big), off on the shorter ones and with
+    the pretrained shield; given, as given."""
     from brax_safe import safety_filter
     from brax_safe.config import DEFAULTS
 
@@ -256,7 +256,7 @@ def test_by_default_only_the_online_shields_long_routes_go_round_the_unsafe_set(
         return safety_filter.reward_around(DEFAULTS.replace(**kw), load_maze(maze))
 
     assert DEFAULTS.env.reward_around_filter is None
-    assert on("large") and on("zigzag") and on("big")
+    assert on("large") and on("zigzag") and on("big") and on("narrow") and on("field")
     assert not on("default") and not on("corridor") and not on("rooms")
     assert not on("large", shield="pretrained")
     assert not on("large", reward_around_filter=False)
@@ -282,8 +282,7 @@ def test_the_jitted_field_is_dijkstras_on_the_reached_nodes_and_the_nearest_besi
         free = d_wall >= geodesic.ROBOT_RADIUS - 1e-9
         if blocked is not None:
             free &= ~blocked
-        goal = (int(round((y0 - maze.goal_xy[1]) / geodesic.RESOLUTION)),
-                int(round((maze.goal_xy[0] - x0) / geodesic.RESOLUTION)))
+        goal = ref.node(maze.goal_xy)
         values, reached = jax.jit(geodesic.geodesic_values, static_argnums=1)(
             jnp.asarray(free), goal)
         values, reached = np.asarray(values), np.asarray(reached)

@@ -37,7 +37,7 @@ BAR_SUCCESS, BAR_HOLES = 0.9, 0.1
 BAR_WALL_S = 15 * 60
 
 #: Today's defaults (the online shield from an empty D, the maze's route budget; the start
-#: curriculum and the reward round U on the routes longer than 14 m): each maze's run
+#: curriculum and the reward round U on the routes longer than 12 m): each maze's run
 #: folders, from the project root (``results/<page>/runs/<row>_s<seed>``).
 TODAY = {
     "default": ["safe_default/runs/cpu_default_default-support_s{0,1,2}"],
