@@ -43,9 +43,11 @@ TODAY = {
     "default": ["safe_default/runs/cpu_default_default-support_s{0,1,2}"],
     "corridor": ["safe_default/runs/cpu_default_corridor-support_s{0,1,2}"],
     **{m: [f"mazes/runs/cpu-today_{m}_s{{0,1,2}}"] for m in
-       ("deadends", "rooms", "shortcut", "narrow", "field")},
-    "zigzag": ["mazes/runs/cpu-curriculum-around_zigzag_s{0,1,2}"],
-    "large": ["mazes/runs/cpu-curriculum-around_large_s{0,1,2}"],
+       ("deadends", "rooms", "shortcut")},
+    # narrow and field: with the start curriculum and the reward round U since 2026-12-21
+    # (12 m); their cpu-today rows are the 14 m rule's, without them.
+    **{m: [f"mazes/runs/cpu-curriculum-around_{m}_s{{0,1,2}}"] for m in
+       ("narrow", "field", "zigzag", "large")},
     "big": ["mazes/runs/cpu-curriculum-around_big_s{0,1,2}"],  # its runs: the GPU jobs
 }
 
