@@ -1,6 +1,7 @@
 """results/ holds data and pages; what made them is in ``brax_safe/tools``, and what is
 committed to run next still runs against this code."""
 
+import json
 import pathlib
 import re
 import shlex
@@ -60,3 +61,22 @@ def test_the_maze_tables_are_what_their_tools_make_of_the_committed_runs(
     readme = (ROOT / "results/mazes/README.md").read_text().splitlines()
     missing = [line for line in printed if line not in readme]
     assert len(printed) > 3 and not missing, missing[:3]
+
+
+@pytest.mark.parametrize("maze", sorted(maze_report.LONE))
+def test_each_lone_rerun_repeats_its_twins_evals_step_for_step(maze):
+    """The table's lone wall times stand for the runs they repeat: the same command, alone
+    on the machine, gave the same periodic evals, final eval and holes to learn."""
+    lone, twin = (ROOT / "results" / p for p in maze_report.LONE[maze])
+
+    def evals(run):
+        rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+        s = json.loads((run / "summary.json").read_text())
+        return ([(r["step"], r["eval/episode_task_return"], r["eval/success_rate"])
+                 for r in rows],
+                s["eval"]["success_rate"], s["eval"]["task_return"],
+                s["accounting"]["holes_to_learn"])
+
+    assert evals(lone) == evals(twin)
+    cfg = [json.loads((run / "config.json").read_text())["config"] for run in (lone, twin)]
+    assert len({(c["env"]["maze"], c["run"]["seed"]) for c in cfg}) == 1

@@ -16,7 +16,10 @@ summary.json.
 Then the table of issue 37 at today's defaults (:data:`TODAY`: each maze's runs): each
 maze's budget, the route check after training, the final eval's success and holes, the
 holes to learn, the first 90% eval and each run's wall time against the 15 minutes the
-issue allows.
+issue allows: as measured, side by side with other runs, and alone for the mazes in
+:data:`LONE` (a run whose wall time side by side was the longest, made again with nothing
+else on the machine; its evals are its twin's, step for step: tests/test_results_scripts).
+The bar reads the lone time where there is one.
 """
 
 from __future__ import annotations
@@ -49,6 +52,18 @@ TODAY = {
     **{m: [f"mazes/runs/cpu-curriculum-around_{m}_s{{0,1,2}}"] for m in
        ("narrow", "field", "zigzag", "large")},
     "big": ["mazes/runs/cpu-curriculum-around_big_s{0,1,2}"],  # its runs: the GPU jobs
+}
+
+
+#: The lone reruns (``results/mazes/lone/<maze>_s<seed>``, jobs file
+#: ``results/mazes/cpu_jobs/lone.txt``) and the run of :data:`TODAY` each repeats.
+LONE = {
+    "default": ("mazes/lone/default_s0", "safe_default/runs/cpu_default_default-support_s0"),
+    "corridor": ("mazes/lone/corridor_s0", "safe_default/runs/cpu_default_corridor-support_s0"),
+    "deadends": ("mazes/lone/deadends_s0", "mazes/runs/cpu-today_deadends_s0"),
+    "rooms": ("mazes/lone/rooms_s2", "mazes/runs/cpu-today_rooms_s2"),
+    "narrow": ("mazes/lone/narrow_s1", "mazes/runs/cpu-curriculum-around_narrow_s1"),
+    "zigzag": ("mazes/lone/zigzag_s0", "mazes/runs/cpu-curriculum-around_zigzag_s0"),
 }
 
 
@@ -111,6 +126,14 @@ def today_row(maze: str, patterns: list[str]) -> str:
     first = [(s.get("first_90pct_success") or {}).get("step") for s in done]
     reached = [f / 1e6 for f in first if f is not None]
     wall = [s["timeline"]["final_eval_done_s"] for s in done]
+    lone = LONE.get(maze)
+    alone = "-"
+    if lone and os.path.exists(os.path.join("results", lone[0], "summary.json")):
+        t = json.load(open(os.path.join("results", lone[0], "summary.json")))["timeline"]
+        alone = f"{t['final_eval_done_s']:,.0f} (seed {lone[0].rsplit('_s', 1)[1]})"
+        wall_bar = t["final_eval_done_s"]
+    else:
+        wall_bar = max(wall) if wall else None
     ok = len(done) >= 3 and all(
         e["success_rate"] >= BAR_SUCCESS and e["hole_entries_per_episode"] <= BAR_HOLES
         for e in ev)
@@ -120,9 +143,10 @@ def today_row(maze: str, patterns: list[str]) -> str:
             f"{stats([e['hole_entries_per_episode'] for e in ev])} | "
             f"{stats([s['accounting']['holes_to_learn'] for s in done])} | "
             f"{stats(reached)} ({len(reached)} of {len(done)}) | "
-            f"{', '.join(f'{w:,.0f}' for w in wall)} | "
-            f"{'yes' if ok else 'no'} | {'yes' if wall and max(wall) <= BAR_WALL_S else 'no'} |"
-            if done else f"| `{maze}` | 0 of {len(folders)} | not run |||||||||")
+            f"{', '.join(f'{w:,.0f}' for w in wall)} | {alone} | "
+            f"{'yes' if ok else 'no'} | "
+            f"{'yes' if wall_bar is not None and wall_bar <= BAR_WALL_S else 'no'} |"
+            if done else f"| `{maze}` | 0 of {len(folders)} | not run ||||||||||")
 
 
 def main() -> None:
@@ -137,8 +161,9 @@ def main() -> None:
     print(f"\nMachine: {machine(groups)}.")
     print("\n| maze | runs | budget (env steps) | route check after training | eval success % | "
           "eval holes / episode | holes to learn | M env steps to the first 90% eval | "
-          "wall s per run | every seed >= 90%, <= 0.1 holes | every run <= 15 min |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "wall s per run, as measured | wall s alone | every seed >= 90%, <= 0.1 holes | "
+          "every run <= 15 min |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for maze, patterns in TODAY.items():
         print(today_row(maze, patterns))
 
