@@ -278,7 +278,7 @@ def test_the_jitted_field_is_dijkstras_on_the_reached_nodes_and_the_nearest_besi
     cases = [(load_maze("zigzag"), None), (gap, layer.field.grid.values < 0.3)]
     for maze, blocked in cases:
         ref = geodesic.compute(maze, blocked=blocked)
-        x0, y0, _, _, d_wall = geodesic.node_grid(maze)
+        d_wall = geodesic.node_grid(maze)[4]
         free = d_wall >= geodesic.ROBOT_RADIUS - 1e-9
         if blocked is not None:
             free &= ~blocked

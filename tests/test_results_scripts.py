@@ -67,7 +67,7 @@ def test_the_maze_tables_are_what_their_tools_make_of_the_committed_runs(
 def test_each_lone_rerun_repeats_its_twins_evals_step_for_step(maze):
     """The table's lone wall times stand for the runs they repeat: the same command, alone
     on the machine, gave the same periodic evals, final eval and holes to learn."""
-    lone, twin = (ROOT / "results" / p for p in maze_report.LONE[maze])
+    lone, twin = (ROOT / p for p in maze_report.lone_pair(maze))
 
     def evals(run):
         rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]

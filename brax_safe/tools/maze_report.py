@@ -55,16 +55,16 @@ TODAY = {
 }
 
 
-#: The lone reruns (``results/mazes/lone/<maze>_s<seed>``, jobs file
-#: ``results/mazes/cpu_jobs/lone.txt``) and the run of :data:`TODAY` each repeats.
-LONE = {
-    "default": ("mazes/lone/default_s0", "safe_default/runs/cpu_default_default-support_s0"),
-    "corridor": ("mazes/lone/corridor_s0", "safe_default/runs/cpu_default_corridor-support_s0"),
-    "deadends": ("mazes/lone/deadends_s0", "mazes/runs/cpu-today_deadends_s0"),
-    "rooms": ("mazes/lone/rooms_s2", "mazes/runs/cpu-today_rooms_s2"),
-    "narrow": ("mazes/lone/narrow_s1", "mazes/runs/cpu-curriculum-around_narrow_s1"),
-    "zigzag": ("mazes/lone/zigzag_s0", "mazes/runs/cpu-curriculum-around_zigzag_s0"),
-}
+#: The lone reruns (jobs file ``results/mazes/cpu_jobs/lone.txt``): by maze, the seed of
+#: :data:`TODAY`'s run made again alone, into ``results/mazes/lone/<maze>_s<seed>``.
+LONE = {"default": 0, "corridor": 0, "deadends": 0, "rooms": 2, "narrow": 1, "zigzag": 0}
+
+
+def lone_pair(maze: str) -> tuple[str, str]:
+    """``(the lone rerun's folder, the TODAY run it repeats)``, from the project root."""
+    seed = LONE[maze]
+    twin, = [f for p in TODAY[maze] for f in _folders(p) if f.endswith(f"_s{seed}")]
+    return os.path.join("results", "mazes", "lone", f"{maze}_s{seed}"), twin
 
 
 def load():
@@ -126,11 +126,11 @@ def today_row(maze: str, patterns: list[str]) -> str:
     first = [(s.get("first_90pct_success") or {}).get("step") for s in done]
     reached = [f / 1e6 for f in first if f is not None]
     wall = [s["timeline"]["final_eval_done_s"] for s in done]
-    lone = LONE.get(maze)
+    lone = lone_pair(maze)[0] if maze in LONE else None
     alone = "-"
-    if lone and os.path.exists(os.path.join("results", lone[0], "summary.json")):
-        t = json.load(open(os.path.join("results", lone[0], "summary.json")))["timeline"]
-        alone = f"{t['final_eval_done_s']:,.0f} (seed {lone[0].rsplit('_s', 1)[1]})"
+    if lone and os.path.exists(os.path.join(lone, "summary.json")):
+        t = json.load(open(os.path.join(lone, "summary.json")))["timeline"]
+        alone = f"{t['final_eval_done_s']:,.0f} (seed {LONE[maze]})"
         wall_bar = t["final_eval_done_s"]
     else:
         wall_bar = max(wall) if wall else None
