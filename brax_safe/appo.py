@@ -92,6 +92,8 @@ class TrainingTotals:
         self.recent: dict[str, float] = {}
         #: With --cost_limit: the multiplier's PID state at the last epoch's end.
         self.lagrange: dict[str, float] | None = None
+        #: With --start_curriculum: its reach (cells) at the last epoch's end.
+        self.curriculum_reach: float | None = None
 
     @classmethod
     def from_meta(cls, meta: dict) -> TrainingTotals:
@@ -100,6 +102,7 @@ class TrainingTotals:
                      round(meta.get("train_successes", 0)), round(meta.get("train_steps", 0)),
                      round(meta.get("train_interventions", 0)), meta.get("train_cost", 0.0))
         totals.lagrange = meta.get("lagrange")
+        totals.curriculum_reach = meta.get("curriculum_reach")
         return totals
 
     def as_meta(self) -> dict:
@@ -108,6 +111,8 @@ class TrainingTotals:
                 "train_interventions": self.interventions, "train_cost": self.cost}
         if self.lagrange is not None:
             meta["lagrange"] = dict(self.lagrange)
+        if self.curriculum_reach is not None:
+            meta["curriculum_reach"] = self.curriculum_reach
         return meta
 
     def add_epoch(self, sums: dict, env_steps: int) -> None:
@@ -382,10 +387,14 @@ def train(
       online: ``online_shield.OnlineShield`` (``--shield online``), its store set to the
         state to start from; or None.
       start_curriculum: ``curriculum.StartCurriculum`` for the training episodes' starts
-        (``--start_curriculum``), or None: every episode starts at R.
+        (``--start_curriculum``), or None: every episode starts at R. A resumed run's
+        reach goes on from the checkpoint's (``totals.curriculum_reach``), not from one
+        cell; the reach at each epoch's end is ``totals.curriculum_reach``.
     """
     _compat.patch()  # brax 0.14.2 on jax >= 0.10 (a no-op where jax needs nothing)
     totals = totals or TrainingTotals()
+    if start_curriculum is not None:
+        start_curriculum = start_curriculum.from_reach(totals.curriculum_reach or 1.0)
     epoch = cfg.steps_per_epoch()
     remaining = cfg.total_steps() - start_step
     t_start = time.time()
@@ -409,7 +418,7 @@ def train(
         row = {"step": g, "wall_s": round(time.time() - t_start, 2),
                **tb.row_from_brax({**metrics, **clock["eval"]}, alpha, totals)}
         if start_curriculum is not None:
-            row[tb.CURRICULUM_REACH] = clock.get("reach", 1.0)
+            row[tb.CURRICULUM_REACH] = clock.get("reach", start_curriculum.first_reach)
         if on_eval is not None:
             on_eval(g, row, totals)
 
@@ -433,7 +442,7 @@ def train(
         if online is not None and step > 0:
             online.store.set(online_state_of(brax_env_state()))
         if start_curriculum is not None and step > 0:
-            clock["reach"] = float(np.asarray(
+            clock["reach"] = totals.curriculum_reach = float(np.asarray(
                 brax_env_state().info[curriculum.KEY]["reach"]).ravel()[0])
         if step > 0 and on_params is not None:
             on_params(g, params)

@@ -506,10 +506,15 @@ def _default_route() -> float:
 def budget_for_maze(cfg: RunConfig, maze, given: bool) -> RunConfig:
     """``--num_timesteps``' default follows the maze: the machine's default (the default
     maze's budget) times the maze's safe route over the default maze's (``Maze.
-    route_length``; never less than 1), in whole PPO iterations. Unchanged where
-    ``given`` (the flag, or a resumed run's config) and on the default maze. The time limit
-    grows with the route the same way (``Maze.default_episode_length``)."""
+    route_length``; never less than 1), and at least ``curriculum.MIN_BUDGET`` times it
+    where the start curriculum is on, in whole PPO iterations. Unchanged where ``given``
+    (the flag, or a resumed run's config) and on the default maze. The time limit grows
+    with the route the same way (``Maze.default_episode_length``)."""
+    from brax_safe import curriculum
+
     scale = maze.route_length(safe=True) / _default_route()
+    if curriculum.wanted(cfg.env.start_curriculum, maze):
+        scale = max(scale, curriculum.MIN_BUDGET)
     if given or scale <= 1.0:
         return cfg
     it = cfg.ppo.steps_per_iteration

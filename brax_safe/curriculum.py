@@ -56,6 +56,12 @@ THRESHOLD = 0.5
 #: two holes in each of two walls) ended at 0.59, 0 and 0 eval success on seeds 0-2, with
 #: it 0.91, 0.94 and 0.78 (results/mazes).
 AUTO_ROUTE_M = 12.0
+#: A run with the curriculum gets at least this many times the default maze's budget
+#: (``config.budget_for_maze``): the walk back to R took 2.1M-3.7M CPU steps on every maze
+#: of 13-18 m, and the policy 1-2M more from R to 90% eval success; ``narrow`` and
+#: ``field`` (13 m), at 1.6 times (5.32M), ended at 78-88% on one seed each (2026-12-21,
+#: results/mazes). ``large`` (16 m) gets 2.0 times by its route anyway, ``zigzag`` more.
+MIN_BUDGET = 2.0
 
 
 def route_distances(maze: Maze) -> dict[tuple[int, int], int]:
@@ -80,6 +86,8 @@ class StartCurriculum:
       moves: their route distances to the goal in cells [K].
       start_moves: R's.
       window: how many ended episodes each decision counts (the training envs' number).
+      first_reach: the reach at the first reset: one cell, or a resumed run's reach at
+        its checkpoint (:meth:`from_reach`).
     """
 
     centers: np.ndarray
@@ -87,6 +95,7 @@ class StartCurriculum:
     start_moves: int
     start_xy: np.ndarray
     window: int
+    first_reach: float = 1.0
 
     @classmethod
     def for_maze(cls, maze: Maze, window: int) -> StartCurriculum:
@@ -101,11 +110,19 @@ class StartCurriculum:
                    start_moves=int(dist[start]),
                    start_xy=np.asarray(maze.start_xy, np.float32), window=int(window))
 
+    def from_reach(self, reach: float) -> StartCurriculum:
+        """The same curriculum from ``reach`` cells (a resumed run goes on from its
+        checkpoint's reach: a restart from one cell would walk back along the route again);
+        kept within one cell and R's distance."""
+        return dataclasses.replace(
+            self, first_reach=float(min(max(reach, 1.0), self.start_moves)))
+
     def initial(self, batch: int) -> dict:
-        """The state at the first reset: reach one cell, nothing counted, for ``batch`` envs
-        (``start``: each env's start distance in cells; R's until its first start)."""
+        """The state at the first reset: reach :attr:`first_reach`, nothing counted, for
+        ``batch`` envs (``start``: each env's start distance in cells; R's until its first
+        start)."""
         one = jnp.ones((batch,), jnp.float32)
-        return {"reach": one, "wins": 0 * one, "episodes": 0 * one,
+        return {"reach": self.first_reach * one, "wins": 0 * one, "episodes": 0 * one,
                 "start": self.start_moves * one}
 
     def starts(self, state: dict, keys: jax.Array, start_qpos) -> tuple[jax.Array, jax.Array]:

@@ -118,7 +118,9 @@ def train_stage(lay: layers.Layers, cfg: RunConfig, run: runs.RunDir, rep: Repor
     if start >= p.total_steps():
         rep.already_complete(start)
         return restore, start, totals, None
-    rep.training(cfg, start, lay.start_curriculum, bool(lay.online and lay.online.routed))
+    starts = lay.start_curriculum and lay.start_curriculum.from_reach(  # a resume's reach
+        totals.curriculum_reach or 1.0)  # goes on from its checkpoint's
+    rep.training(cfg, start, starts, bool(lay.online and lay.online.routed))
     log, also_save = (rep.eval_row, None) if online is None else online.checkpoint_hooks(
         run, rep.eval_row)
     guard = appo.CheckpointGuard(run, p, env.observation_size, env.action_size, log=log,
@@ -132,7 +134,7 @@ def train_stage(lay: layers.Layers, cfg: RunConfig, run: runs.RunDir, rep: Repor
                         on_params=guard.on_params, on_eval=guard.on_eval,
                         safety_layer=lay.filter, evaluator=evaluator,
                         lagrange=lagrangian.from_config(cfg.shaping, totals.lagrange),
-                        online=online, start_curriculum=lay.start_curriculum)
+                        online=online, start_curriculum=starts)
     rep.close_bar()
     return result.params, result.final_step, result.totals, result
 

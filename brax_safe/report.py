@@ -165,7 +165,11 @@ class Reporter:
         print(f"training {p.total_steps() - start:,} env steps with {p.num_envs} envs on "
               f"{jax.devices()[0].device_kind} (checkpoint every {p.steps_per_epoch():,} "
               "steps)")
-        if start_curriculum is not None:
+        if start_curriculum is not None and start_curriculum.first_reach > 1:
+            print(f"start curriculum: goes on from the checkpoint's reach, "
+                  f"{start_curriculum.first_reach:g} of the {start_curriculum.start_moves} "
+                  "cells from the goal to R")
+        elif start_curriculum is not None:
             print(f"start curriculum: the training episodes start within 1 cell of the goal, "
                   f"then further back as they reach it, until R ({start_curriculum.start_moves}"
                   " cells away; --start_curriculum off: always at R)")

@@ -75,10 +75,11 @@ TINY = ["--maze", "tiny", "--num_envs", "8", "--batch_size", "16", "--num_miniba
         "--eval_episodes", "4", "--episode_length", "100", "--explore_samples", "20000",
         "--explore_envs", "250", "--shield_steps", "300", "--shield_batch_size", "256",
         "--metric_samples", "8"]
-#: run1 is APPO with its alpha adapted to a cost limit (the online VAE shield from a short
-#: exploration, its default safety filter and --cost_limit): the user's default run plus
-#: the Lagrange layer, in one compilation.
-LAGRANGE = ["--cost_limit", "0.1"]
+#: run1 is APPO with its alpha adapted to a cost limit and its training starts on the
+#: reverse curriculum (the online VAE shield from a short exploration, its default safety
+#: filter, --cost_limit and --start_curriculum on): the user's default run plus the Lagrange
+#: layer and the long mazes' curriculum, in one compilation.
+LAYERS = ["--cost_limit", "0.1", "--start_curriculum", "on"]
 
 
 @pytest.fixture(scope="session")
@@ -87,7 +88,7 @@ def run1(tmp_path_factory):
     it, and test_run_faults' killed run starts from its shield (one worker runs both files:
     ``SHARED_RUNS``), so the later runs find its programs in the compilation cache."""
     run = tmp_path_factory.mktemp("appo") / "run1"
-    out = cli([*TINY, *LAGRANGE, "--num_timesteps", str(2 * ITER), "--num_evals", "3",
+    out = cli([*TINY, *LAYERS, "--num_timesteps", str(2 * ITER), "--num_evals", "3",
                "--run_dir", str(run)])
     assert out.returncode == 0, out.stderr[-3000:]
     return run, out

@@ -14,7 +14,7 @@ import sys
 import time
 
 import pytest
-from conftest import ITER, LAGRANGE, TINY, cli
+from conftest import ITER, LAYERS, TINY, cli
 
 from brax_safe import appo, runs
 from brax_safe import tensorboard as tb
@@ -131,7 +131,7 @@ def test_a_second_run_with_another_seed_compiles_nothing_new(run1, tmp_path):
     program: it compiles nothing at all. With --no-figures the folder holds no figure but
     the route check, and the rest as ever."""
     run = tmp_path / "seed1"
-    out = cli([*TINY, *LAGRANGE, "--num_timesteps", str(2 * ITER), "--num_evals", "3",
+    out = cli([*TINY, *LAYERS, "--num_timesteps", str(2 * ITER), "--num_evals", "3",
                "--seed", "1", "--no-figures", "--run_dir", str(run)])
     assert out.returncode == 0, out.stderr[-3000:]
     assert sorted(p.name for p in run.glob("*.png")) == ["route_check.png"]

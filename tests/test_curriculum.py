@@ -62,6 +62,21 @@ def test_the_reach_grows_by_a_cell_when_half_a_window_from_the_frontier_reaches_
     assert float(s["reach"][0]) == 7
 
 
+def test_a_resumed_curriculum_starts_at_its_checkpoints_reach():
+    """The reach is saved with each checkpoint (appo.TrainingTotals) and a resume starts
+    there, within one cell and R's distance (test_run_faults resumes a run from it)."""
+    from brax_safe import appo
+
+    totals = appo.TrainingTotals()
+    totals.curriculum_reach = 5.0
+    assert appo.TrainingTotals.from_meta(totals.as_meta()).curriculum_reach == 5.0
+    assert "curriculum_reach" not in appo.TrainingTotals().as_meta()  # no curriculum, no key
+    c = cur.StartCurriculum.for_maze(parse_maze(CORRIDOR), window=4)
+    assert float(c.initial(4)["reach"][0]) == 1
+    assert c.from_reach(5.0).initial(4)["reach"].tolist() == [5.0] * 4
+    assert c.from_reach(0.0).first_reach == 1 and c.from_reach(99.0).first_reach == 7
+
+
 def test_wrapped_env_starts_within_reach_never_in_a_hole():
     """FreshStartAutoReset with the curriculum: at reach 1 each env starts one cell from the
     goal or at R (about AT_START of them), never in a hole, and a fall sends it back to that

@@ -20,7 +20,7 @@ import sys
 import time
 
 import pytest
-from conftest import ITER, LAGRANGE, TINY, child_env, cli
+from conftest import ITER, LAYERS, TINY, child_env, cli
 
 from brax_safe import appo, runs
 from brax_safe import cli as train_cli
@@ -31,7 +31,7 @@ TOTAL = 6 * ITER
 # run1's settings (conftest.py), so that these runs find its compiled programs in the
 # cache: both files run on one worker, test_cli_run first (conftest.py). No figures: run1's
 # are tested, and each resume would draw them again.
-ARGS = [*TINY, *LAGRANGE, "--num_timesteps", str(TOTAL), "--num_evals", "7", "--no-figures"]
+ARGS = [*TINY, *LAYERS, "--num_timesteps", str(TOTAL), "--num_evals", "7", "--no-figures"]
 
 
 def _incomplete(run) -> list[int]:
@@ -124,23 +124,30 @@ def test_a_kill_mid_write_and_a_damaged_checkpoint_resume_from_the_newest_good_o
         killed, tmp_path):
     """The kill left its checkpoint without a marker (it never counted); the newest
     complete one is then damaged too (a torn file). The resume says so in one line, sets
-    the damaged one aside, goes on from the one before and ends whole."""
+    the damaged one aside, goes on from the one before and ends whole; its start
+    curriculum goes on from that checkpoint's reach (set to 4 of tiny's 5 cells here: a
+    restart from one cell would grow by at most a cell an epoch)."""
     run = _copy(killed, tmp_path)
     cut = killed[1]
     before = runs.RunDir(run).checkpoints()
     assert cut not in [s for s, _ in before]  # it never counted
     for s, p in before:  # the complete ones load, each at its step
         params, meta = appo.load_checkpoint(p)
-        assert meta["step"] == s and len(params) == 3
-    (newest, path), = before[-1:]
+        assert meta["step"] == s and len(params) == 3 and meta["curriculum_reach"] >= 1
+    (newest, path), (_, good) = before[-1], before[-2]
     with open(os.path.join(path, "_sharding"), "r+") as f:  # a torn write
         f.truncate(10)
+    marker = os.path.join(good, runs.CHECKPOINT_META)
+    runs.write_json(marker, {**json.load(open(marker)), "curriculum_reach": 4.0})
     out = cli(["--resume", "--run_dir", run])
     assert out.returncode == 0, out.stderr[-3000:]
     said = [line for line in out.stdout.splitlines() if f"checkpoint {newest:,} does not" in line]
     assert len(said) == 1, out.stdout
     assert f"step {newest - ITER:,}" in out.stdout  # where it went on from
     assert os.path.isdir(path + ".unreadable")  # kept for a look, not deleted
+    assert "goes on from the checkpoint's reach, 4 of the 5 cells" in out.stdout
+    rows = [json.loads(line) for line in open(os.path.join(run, "metrics.jsonl"))]
+    assert [r[tb.CURRICULUM_REACH] >= 4 for r in rows] == [r["step"] >= newest for r in rows]
     _assert_continuous(run)
 
 
