@@ -175,6 +175,16 @@ def bench_env(what: str, num_envs: int, steps: int = 1000, maze: str = "default"
         state, total = jax.lax.scan(body, state, jax.random.split(key, steps))
         return state, total.sum()
 
+    if what == "rollout":  # in Brax's pmap axis, one device: the curriculum sums over it
+        from brax_safe import _compat
+
+        scan, one_device = run, lambda tree: jax.tree_util.tree_map(lambda x: x[None], tree)
+
+        def run(state, key):
+            state, total = jax.vmap(scan, axis_name=_compat.PMAP_AXIS)(one_device(state),
+                                                                       key[None])
+            return jax.tree_util.tree_map(lambda x: x[0], state), total[0]
+
     state = jax.jit(wrapped.reset)(jax.random.split(key, num_envs))
     compile_s, run_s = _timed(run, state, key, repeats)
     return {"what": what, "num_envs": num_envs, "timestep": cfg.env.timestep,
