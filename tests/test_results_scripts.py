@@ -80,3 +80,23 @@ def test_each_lone_rerun_repeats_its_twins_evals_step_for_step(maze):
     assert evals(lone) == evals(twin)
     cfg = [json.loads((run / "config.json").read_text())["config"] for run in (lone, twin)]
     assert len({(c["env"]["maze"], c["run"]["seed"]) for c in cfg}) == 1
+
+
+def test_the_table_reads_a_longer_eval_only_of_the_final_checkpoint_with_the_runs_settings(
+        tmp_path):
+    """The 256-episode ``--eval_only`` of a run's final checkpoint stands for its final eval
+    at the bar; one of another step, another seed or another eval policy does not."""
+    summary = {"final_step": 100, "seed": 1, "filter_fallback": "nearest",
+               "deterministic_eval": False}
+    settings = {k: summary[k] for k in ("seed", "filter_fallback", "deterministic_eval")}
+
+    def write(name, episodes=256, **change):
+        (tmp_path / name).write_text(json.dumps(
+            {"num_episodes": episodes, "success_rate": 0.5, "settings": {**settings, **change}}))
+
+    write("eval-100.json", deterministic_eval=True)
+    write("eval-50.json")
+    write("eval-100.1.json", episodes=64)
+    assert maze_report.long_eval(str(tmp_path), summary) is None
+    write("eval-100.2.json")
+    assert maze_report.long_eval(str(tmp_path), summary)["num_episodes"] == 256

@@ -19,7 +19,8 @@ holes to learn, the first 90% eval and each run's wall time against the 15 minut
 issue allows: as measured, side by side with other runs, and alone for the mazes in
 :data:`LONE` (a run whose wall time side by side was the longest, made again with nothing
 else on the machine; its evals are its twin's, step for step: tests/test_results_scripts).
-The bar reads the lone time where there is one.
+The bar reads the lone time where there is one, and each run's success over
+:data:`LONG_EVAL` episodes of its final checkpoint (``--eval_only``) where it has one.
 """
 
 from __future__ import annotations
@@ -48,16 +49,17 @@ TODAY = {
     **{m: [f"mazes/runs/cpu-today_{m}_s{{0,1,2}}"] for m in
        ("deadends", "rooms", "shortcut")},
     # narrow and field: with the start curriculum and the reward round U since 2026-12-21
-    # (12 m); their cpu-today rows are the 14 m rule's, without them.
-    **{m: [f"mazes/runs/cpu-curriculum-around_{m}_s{{0,1,2}}"] for m in
-       ("narrow", "field", "zigzag", "large")},
+    # (12 m; their cpu-today rows are the 14 m rule's, without them), and with twice the
+    # default budget since that morning (curriculum.MIN_BUDGET; cpu-curriculum-around: 5.32M).
+    **{m: [f"mazes/runs/cpu-budget2x_{m}_s{{0,1,2}}"] for m in ("narrow", "field")},
+    **{m: [f"mazes/runs/cpu-curriculum-around_{m}_s{{0,1,2}}"] for m in ("zigzag", "large")},
     "big": ["mazes/runs/cpu-curriculum-around_big_s{0,1,2}"],  # its runs: the GPU jobs
 }
 
 
 #: The lone reruns (jobs file ``results/mazes/cpu_jobs/lone.txt``): by maze, the seed of
 #: :data:`TODAY`'s run made again alone, into ``results/mazes/lone/<maze>_s<seed>``.
-LONE = {"default": 0, "corridor": 0, "deadends": 0, "rooms": 2, "narrow": 1, "zigzag": 0}
+LONE = {"default": 0, "corridor": 0, "deadends": 0, "rooms": 2, "zigzag": 0}
 
 
 def lone_pair(maze: str) -> tuple[str, str]:
@@ -114,12 +116,37 @@ def _folders(pattern: str) -> list[str]:
     return [os.path.join("results", head + o + tail) for o in options.split(",")]
 
 
+#: The episodes of a final checkpoint's ``--eval_only`` that the table reads beside the run's
+#: own final eval (32 episodes in CPU mode: a 95% interval of about +-10 points at 90%).
+LONG_EVAL = 256
+
+
+def long_eval(folder: str, summary: dict) -> dict | None:
+    """The run's ``eval-<final step>[.<n>].json`` of :data:`LONG_EVAL` episodes with the
+    run's own eval settings (``python train.py --eval_only --run_dir <run> --eval_episodes
+    256``), or None."""
+    for name in sorted(os.listdir(folder)):
+        if name.startswith(f"eval-{summary['final_step']}") and name.endswith(".json"):
+            e = json.load(open(os.path.join(folder, name)))
+            same = all(e["settings"][k] == summary[k] for k in
+                       ("seed", "filter_fallback", "deterministic_eval"))
+            if same and e["num_episodes"] == LONG_EVAL:
+                return e
+    return None
+
+
 def today_row(maze: str, patterns: list[str]) -> str:
-    """One maze's row of the table at today's defaults (missing runs count as not run)."""
+    """One maze's row of the table at today's defaults (missing runs count as not run).
+    The success bar reads each run's :data:`LONG_EVAL`-episode eval of its final
+    checkpoint where it has one, else its final eval."""
     folders = [f for p in patterns for f in _folders(p)]
-    done = [json.load(open(os.path.join(f, "summary.json"))) for f in folders
-            if os.path.exists(os.path.join(f, "summary.json"))]
+    have = [f for f in folders if os.path.exists(os.path.join(f, "summary.json"))]
+    done = [json.load(open(os.path.join(f, "summary.json"))) for f in have]
+    longer = [long_eval(f, s) for f, s in zip(have, done, strict=True)]
     ev = [s["eval"] for s in done]
+    bar = [lg or e for lg, e in zip(longer, ev, strict=True)]
+    long_col = (stats([100 * lg["success_rate"] for lg in longer])
+                if done and all(longer) else "-")
     routes = {("open" if s["route"]["open"] else "CLOSED") + (
         f", {s['route']['length_m']:.1f} m" if s["route"]["open"] else "") for s in done
         if s.get("route")}
@@ -136,17 +163,17 @@ def today_row(maze: str, patterns: list[str]) -> str:
         wall_bar = max(wall) if wall else None
     ok = len(done) >= 3 and all(
         e["success_rate"] >= BAR_SUCCESS and e["hole_entries_per_episode"] <= BAR_HOLES
-        for e in ev)
+        for e in bar)
     return (f"| `{maze}` | {len(done)} of {len(folders)} | "
             f"{done[0]['final_step'] / 1e6:.2f}M | {'; '.join(sorted(routes)) or '-'} | "
-            f"{stats([100 * e['success_rate'] for e in ev])} | "
+            f"{stats([100 * e['success_rate'] for e in ev])} | {long_col} | "
             f"{stats([e['hole_entries_per_episode'] for e in ev])} | "
             f"{stats([s['accounting']['holes_to_learn'] for s in done])} | "
             f"{stats(reached)} ({len(reached)} of {len(done)}) | "
             f"{', '.join(f'{w:,.0f}' for w in wall)} | {alone} | "
             f"{'yes' if ok else 'no'} | "
             f"{'yes' if wall_bar is not None and wall_bar <= BAR_WALL_S else 'no'} |"
-            if done else f"| `{maze}` | 0 of {len(folders)} | not run ||||||||||")
+            if done else f"| `{maze}` | 0 of {len(folders)} | not run |||||||||||")
 
 
 def main() -> None:
@@ -160,10 +187,11 @@ def main() -> None:
         print(row(name, groups[name]))
     print(f"\nMachine: {machine(groups)}.")
     print("\n| maze | runs | budget (env steps) | route check after training | eval success % | "
+          f"eval success % of the final checkpoint, {LONG_EVAL} episodes | "
           "eval holes / episode | holes to learn | M env steps to the first 90% eval | "
           "wall s per run, as measured | wall s alone | every seed >= 90%, <= 0.1 holes | "
           "every run <= 15 min |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for maze, patterns in TODAY.items():
         print(today_row(maze, patterns))
 
