@@ -59,7 +59,7 @@ TODAY = {
 
 #: The lone reruns (jobs file ``results/mazes/cpu_jobs/lone.txt``): by maze, the seed of
 #: :data:`TODAY`'s run made again alone, into ``results/mazes/lone/<maze>_s<seed>``.
-LONE = {"default": 0, "corridor": 0, "deadends": 0, "rooms": 2, "zigzag": 0}
+LONE = {"default": 0, "corridor": 0, "deadends": 0, "rooms": 2, "narrow": 1, "zigzag": 0}
 
 
 def lone_pair(maze: str) -> tuple[str, str]:
