@@ -387,14 +387,12 @@ def train(
       online: ``online_shield.OnlineShield`` (``--shield online``), its store set to the
         state to start from; or None.
       start_curriculum: ``curriculum.StartCurriculum`` for the training episodes' starts
-        (``--start_curriculum``), or None: every episode starts at R. A resumed run's
-        reach goes on from the checkpoint's (``totals.curriculum_reach``), not from one
-        cell; the reach at each epoch's end is ``totals.curriculum_reach``.
+        (``--start_curriculum``), at its ``first_reach`` (a resume's: ``from_reach`` of
+        the checkpoint's ``totals.curriculum_reach``), or None: every episode starts at
+        R. The reach at each epoch's end is ``totals.curriculum_reach``.
     """
     _compat.patch()  # brax 0.14.2 on jax >= 0.10 (a no-op where jax needs nothing)
     totals = totals or TrainingTotals()
-    if start_curriculum is not None:
-        start_curriculum = start_curriculum.from_reach(totals.curriculum_reach or 1.0)
     epoch = cfg.steps_per_epoch()
     remaining = cfg.total_steps() - start_step
     t_start = time.time()

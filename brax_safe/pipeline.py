@@ -118,8 +118,9 @@ def train_stage(lay: layers.Layers, cfg: RunConfig, run: runs.RunDir, rep: Repor
     if start >= p.total_steps():
         rep.already_complete(start)
         return restore, start, totals, None
-    starts = lay.start_curriculum and lay.start_curriculum.from_reach(  # a resume's reach
-        totals.curriculum_reach or 1.0)  # goes on from its checkpoint's
+    starts = lay.start_curriculum  # a resume's goes on from its checkpoint's reach
+    if starts is not None:
+        starts = starts.from_reach(totals.curriculum_reach or 1.0)
     rep.training(cfg, start, starts, bool(lay.online and lay.online.routed))
     log, also_save = (rep.eval_row, None) if online is None else online.checkpoint_hooks(
         run, rep.eval_row)

@@ -96,6 +96,7 @@ def test_the_table_reads_a_longer_eval_only_of_the_final_checkpoint_with_the_run
 
     write("eval-100.json", deterministic_eval=True)
     write("eval-50.json")
+    write("eval-1000.json")  # another step that begins with the final one's digits
     write("eval-100.1.json", episodes=64)
     assert maze_report.long_eval(str(tmp_path), summary) is None
     write("eval-100.2.json")

@@ -126,7 +126,7 @@ def long_eval(folder: str, summary: dict) -> dict | None:
     run's own eval settings (``python train.py --eval_only --run_dir <run> --eval_episodes
     256``), or None."""
     for name in sorted(os.listdir(folder)):
-        if name.startswith(f"eval-{summary['final_step']}") and name.endswith(".json"):
+        if name.split(".")[0] == f"eval-{summary['final_step']}" and name.endswith(".json"):
             e = json.load(open(os.path.join(folder, name)))
             same = all(e["settings"][k] == summary[k] for k in
                        ("seed", "filter_fallback", "deterministic_eval"))
