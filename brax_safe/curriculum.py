@@ -18,7 +18,8 @@ The rule (:class:`StartCurriculum`):
   likely, at a start cell of the frontier (the cells one short of the reach and at it) or
   at one drawn uniformly within the reach (the cell's centre, with the env's own reset
   noise and any heading); a fall sends it back to that start;
-- the reach starts at one cell and grows by one cell each time ``window`` episodes that
+- the reach starts at one cell and grows by one cell each time ``window`` episodes (the
+  training envs' number, at most :data:`MAX_WINDOW`) that
   started at the frontier have ended since the last decision and at least
   :data:`THRESHOLD` of them reached the goal (fewer: the counts start again at that
   reach). Only the frontier's episodes count: the short, successful episodes from near
@@ -62,12 +63,24 @@ AUTO_ROUTE_M = 12.0
 #: ``field`` (13 m), at 1.6 times (5.32M), ended at 78-88% on one seed each (2026-12-21,
 #: results/mazes). ``large`` (16 m) gets 2.0 times by its route anyway, ``zigzag`` more.
 MIN_BUDGET = 2.0
+#: The most ended frontier episodes one decision of the reach counts (``window``: the
+#: training envs' number, at most this). CPU mode's 64 envs count 64, as they always did;
+#: a GPU's 2048 counted 2048 until 2026-12-23, and on ``big`` (H200, 106.5M steps, seed 0)
+#: the reach walked back only 14 of R's 28 cells in 96M steps, each step waiting for 2,048
+#: frontier episodes (about 6.8M env steps) where 64 tell 50% from a policy that cannot
+#: drive from the frontier (the standard error of a share near 0.5 over 64 is 0.06).
+MAX_WINDOW = 64
 
 
 def route_distances(maze: Maze) -> dict[tuple[int, int], int]:
     """Each floor cell's fewest 4-connected moves to the goal round walls and hole cells
     (``Maze.route_length``'s search, from G); cells with no such route are left out."""
     return route_moves_from(maze.rows, maze.cells("G")[0], blocked=(WALL, HOLE))
+
+
+def window_for(num_envs: int) -> int:
+    """How many ended frontier episodes each decision of the reach counts."""
+    return min(int(num_envs), MAX_WINDOW)
 
 
 def wanted(mode: str, maze: Maze) -> bool:
@@ -85,7 +98,8 @@ class StartCurriculum:
       centers: the start cells' centres [K, 2], nearest the goal first.
       moves: their route distances to the goal in cells [K].
       start_moves: R's.
-      window: how many ended episodes each decision counts (the training envs' number).
+      window: how many ended frontier episodes each decision counts
+        (:func:`window_for`: the training envs' number, at most :data:`MAX_WINDOW`).
       first_reach: the reach at the first reset: one cell, or a resumed run's reach at
         its checkpoint (:meth:`from_reach`).
     """

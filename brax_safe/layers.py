@@ -101,7 +101,8 @@ def build(cfg: RunConfig, env, shield=None, online=None) -> Layers:
     layer = safety_filter.from_config(cfg.filter, env, shield, online)
     starts = None
     if curriculum.wanted(cfg.env.start_curriculum, env.maze):
-        starts = curriculum.StartCurriculum.for_maze(env.maze, window=cfg.ppo.num_envs)
+        starts = curriculum.StartCurriculum.for_maze(
+            env.maze, window=curriculum.window_for(cfg.ppo.num_envs))
     return Layers(env=reward_around_filter(env, layer, cfg), hook=hook,
                   alpha=cfg.shaping.alpha, filter=layer, online=online,
                   start_curriculum=starts)

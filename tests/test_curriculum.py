@@ -105,3 +105,20 @@ def envs_vmap(env):
     from brax.envs.wrappers import training
 
     return training.EpisodeWrapper(training.VmapWrapper(env), 50, 1)
+
+
+@pytest.mark.parametrize("platform, num_envs, window", [("gpu", None, 64), ("cpu", None, 64),
+                                                          ("cpu", 8, 8)])
+def test_each_decision_counts_at_most_64_frontier_episodes(platform, num_envs, window):
+    """A GPU's 2048 envs count 64 ended frontier episodes a decision, as CPU mode's 64 do (at
+    2048 the reach of ``big`` walked back 14 of its 28 cells in 96M GPU steps, at 64 it
+    reached 25 in 43M); fewer envs count as many as there are."""
+    from brax_safe import config as C
+    from brax_safe import layers
+
+    flat = {"maze": "big", "shaping": "none", "safety_filter": "none"}
+    if num_envs:
+        flat["num_envs"] = num_envs
+    cfg = C.resolve(C.DEFAULTS.replace(**flat), platform)
+    lay = layers.build(cfg, layers.build_env(cfg))
+    assert lay.start_curriculum.window == window
