@@ -213,12 +213,60 @@ class Maze:
         """Wall cells merged into few axis-aligned boxes.
 
         Runs of wall cells along a row are merged, then runs with the same
-        columns on consecutive rows are stacked. Fewer boxes means fewer
-        collision pairs in MJX, whose cost grows with the number of pairs.
+        columns on consecutive rows are stacked; where boxes that may overlap
+        (:meth:`_wall_cover`) need fewer, those are used. Fewer boxes means
+        fewer collision pairs in MJX, whose cost grows with the number of
+        pairs: ``narrow``'s 12 stacked runs became 8 boxes (2026-12-23),
+        ``zigzag``'s 8 became 6, ``big``'s 28 became 20; every other suite
+        maze keeps its boxes, and with them its trajectories. The walls' union
+        is the same either way (the geodesic field reads the distance to it).
 
         Returns:
           A list of ``(center_xy [2], half_size_xy [2])`` in metres.
         """
+        stacked = self._stacked_runs()
+        cover = self._wall_cover()
+        rects = cover if len(cover) < len(stacked) else stacked
+        boxes = []
+        for r0, r1, c0, c1 in sorted(rects):
+            a, b = self.cell_center(r0, c0), self.cell_center(r1, c1)
+            center = (a + b) / 2.0
+            half = np.abs(b - a) / 2.0 + self.cell_size / 2.0
+            boxes.append((center.astype(np.float32), half.astype(np.float32)))
+        return boxes
+
+    def _wall_cover(self) -> list[tuple[int, int, int, int]]:
+        """The wall cells covered by maximal all-wall rectangles, which may overlap,
+        picked greedily (most cells not yet covered, then the largest):
+        ``(row0, row1, col0, col1)``, inclusive."""
+        wall = np.array([[ch == WALL for ch in row] for row in self.rows])
+        total = np.zeros((self.nrows + 1, self.ncols + 1), int)
+        total[1:, 1:] = wall.cumsum(0).cumsum(1)
+
+        def full(r0, r1, c0, c1):
+            if r0 < 0 or c0 < 0 or r1 >= self.nrows or c1 >= self.ncols:
+                return False
+            n = (total[r1 + 1, c1 + 1] - total[r0, c1 + 1] - total[r1 + 1, c0]
+                 + total[r0, c0])
+            return n == (r1 - r0 + 1) * (c1 - c0 + 1)
+
+        rects = [(r0, r1, c0, c1)
+                 for r0 in range(self.nrows) for r1 in range(r0, self.nrows)
+                 for c0 in range(self.ncols) for c1 in range(c0, self.ncols)
+                 if full(r0, r1, c0, c1)
+                 and not (full(r0 - 1, r1, c0, c1) or full(r0, r1 + 1, c0, c1)
+                          or full(r0, r1, c0 - 1, c1) or full(r0, r1, c0, c1 + 1))]
+        left, out = wall.copy(), []
+        while left.any():
+            best = max(rects, key=lambda t: (left[t[0]:t[1] + 1, t[2]:t[3] + 1].sum(),
+                                             (t[1] - t[0] + 1) * (t[3] - t[2] + 1)))
+            out.append(best)
+            left[best[0]:best[1] + 1, best[2]:best[3] + 1] = False
+        return out
+
+    def _stacked_runs(self) -> list[tuple[int, int, int, int]]:
+        """Runs of wall cells along a row, stacked where consecutive rows share their
+        columns: ``(row0, row1, col0, col1)``, inclusive, no two overlapping."""
         runs = []  # (row, c0, c1) inclusive
         for r, row in enumerate(self.rows):
             c = 0
@@ -241,13 +289,7 @@ class Maze:
                     rects.append((open_rects[key][0], open_rects[key][1], c0, c1))
                 open_rects[key] = [r, r]
         rects.extend((r0, r1, c0, c1) for (c0, c1), (r0, r1) in open_rects.items())
-        boxes = []
-        for r0, r1, c0, c1 in sorted(rects):
-            a, b = self.cell_center(r0, c0), self.cell_center(r1, c1)
-            center = (a + b) / 2.0
-            half = np.abs(b - a) / 2.0 + self.cell_size / 2.0
-            boxes.append((center.astype(np.float32), half.astype(np.float32)))
-        return boxes
+        return rects
 
     # -- ground truth (jittable) -------------------------------------------
 

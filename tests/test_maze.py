@@ -59,14 +59,22 @@ def test_ground_truth_in_hole_and_in_wall():
     assert maze.in_hole(np.zeros((3, 4, 2))).shape == (3, 4)
 
 
-def test_wall_boxes_cover_exactly_the_wall_cells():
-    maze = load_maze("large")
+@pytest.mark.parametrize("maze, n", [("large", 6), ("default", 4), ("narrow", 8),
+                                     ("zigzag", 6), ("big", 20)])
+def test_wall_boxes_cover_exactly_the_wall_cells(maze, n):
+    """The boxes' union is the wall cells, in few boxes (MJX's cost grows with them):
+    ``narrow``'s, ``zigzag``'s and ``big``'s may overlap (12, 8 and 28 boxes as stacked
+    runs), the others' are the stacked runs, none overlapping."""
+    maze = load_maze(maze)
     boxes = maze.wall_boxes()
-    assert len(boxes) < len(maze.cells("1")) / 3  # merged, not one per cell
+    assert len(boxes) == n
     cells = [maze.cell_center(r, c) for r in range(maze.nrows) for c in range(maze.ncols)]
     for (r, c), p in zip(np.ndindex(maze.nrows, maze.ncols), cells, strict=True):
         covered = sum(bool(np.all(np.abs(p - ctr) < half)) for ctr, half in boxes)
-        assert covered == (1 if maze.rows[r][c] == "1" else 0), (r, c)
+        if maze.rows[r][c] == "1":
+            assert covered == 1 or (covered > 1 and n < len(maze._stacked_runs())), (r, c)
+        else:
+            assert covered == 0, (r, c)
 
 
 @pytest.mark.parametrize(
