@@ -18,7 +18,8 @@ maze's budget, the route check after training, the final eval's success and hole
 holes to learn, the first 90% eval and each run's wall time against the 15 minutes the
 issue allows: as measured, side by side with other runs, and alone for the mazes in
 :data:`LONE` (a run whose wall time side by side was the longest, made again with nothing
-else on the machine; its evals are its twin's, step for step: tests/test_results_scripts).
+else on the machine; its evals are its twin's, step for step: tests/test_results_scripts)
+and :data:`ALONE` (every run made alone).
 The bar reads the lone time where there is one, and each run's success over
 :data:`LONG_EVAL` episodes of its final checkpoint (``--eval_only``) where it has one.
 """
@@ -51,15 +52,21 @@ TODAY = {
     # narrow and field: with the start curriculum and the reward round U since 2026-12-21
     # (12 m; their cpu-today rows are the 14 m rule's, without them), and with twice the
     # default budget since that morning (curriculum.MIN_BUDGET; cpu-curriculum-around: 5.32M).
-    **{m: [f"mazes/runs/cpu-budget2x_{m}_s{{0,1,2}}"] for m in ("narrow", "field")},
-    **{m: [f"mazes/runs/cpu-curriculum-around_{m}_s{{0,1,2}}"] for m in ("zigzag", "large")},
+    "field": ["mazes/runs/cpu-budget2x_field_s{0,1,2}"],
+    # narrow and zigzag: their walls as overlapping boxes since 2026-12-23 (Maze.wall_boxes:
+    # 12 -> 8 and 8 -> 6; cpu-budget2x_narrow and cpu-curriculum-around_zigzag: before).
+    **{m: [f"mazes/runs/cpu-cover_{m}_s{{0,1,2}}"] for m in ("narrow", "zigzag")},
+    "large": ["mazes/runs/cpu-curriculum-around_large_s{0,1,2}"],
     "big": ["mazes/runs/cpu-curriculum-around_big_s{0,1,2}"],  # its runs: the GPU jobs
 }
 
 
 #: The lone reruns (jobs file ``results/mazes/cpu_jobs/lone.txt``): by maze, the seed of
 #: :data:`TODAY`'s run made again alone, into ``results/mazes/lone/<maze>_s<seed>``.
-LONE = {"default": 0, "corridor": 0, "deadends": 0, "rooms": 2, "narrow": 1, "zigzag": 0}
+LONE = {"default": 0, "corridor": 0, "deadends": 0, "rooms": 2}
+#: The mazes whose :data:`TODAY` runs each ran alone, one after another (jobs files
+#: ``results/mazes/cpu_jobs/wall_cover*.txt``): their wall times as measured are alone.
+ALONE = {"narrow", "zigzag"}
 
 
 def lone_pair(maze: str) -> tuple[str, str]:
@@ -159,6 +166,8 @@ def today_row(maze: str, patterns: list[str]) -> str:
         t = json.load(open(os.path.join(lone, "summary.json")))["timeline"]
         alone = f"{t['final_eval_done_s']:,.0f} (seed {LONE[maze]})"
         wall_bar = t["final_eval_done_s"]
+    elif maze in ALONE and wall:
+        alone, wall_bar = "each seed's, as measured", max(wall)
     else:
         wall_bar = max(wall) if wall else None
     ok = len(done) >= 3 and all(
