@@ -18,16 +18,15 @@ The rule (:class:`StartCurriculum`):
   likely, at a start cell of the frontier (the cells one short of the reach and at it) or
   at one drawn uniformly within the reach (the cell's centre, with the env's own reset
   noise and any heading); a fall sends it back to that start;
-- the reach starts at one cell and grows by one cell each time ``window`` episodes (the
-  training envs' number, at most :data:`MAX_WINDOW`) that
-  started at the frontier have ended since the last decision and at least
-  :data:`THRESHOLD` of them reached the goal (fewer: the counts start again at that
-  reach). Only the frontier's episodes count: the short, successful episodes from near
-  the goal would otherwise outnumber the rest and move the reach on before the policy
-  could drive from it (the first version did, on ``large``, and lost the goal). The
-  reach stops at R's distance: from then on the starts are R and every cell as near
-  the goal as R, which keeps what the policy learnt near the goal (the evals always
-  start at R).
+- the reach starts at one cell and grows by one cell each time ``window`` episodes that
+  started at the frontier (the training envs' number of them, at most :data:`MAX_WINDOW`)
+  have ended since the last decision and at least :data:`THRESHOLD` of them reached the
+  goal (fewer: the counts start again at that reach). Only the frontier's episodes
+  count: the short, successful episodes from near the goal would otherwise outnumber
+  the rest and move the reach on before the policy could drive from it (the first
+  version did, on ``large``, and lost the goal). The reach stops at R's distance: from
+  then on the starts are R and every cell as near the goal as R, which keeps what the
+  policy learnt near the goal (the evals always start at R).
 
 Its state is three scalars that every training env carries (``State.info[KEY]``, [B] copies
 of one value, so that Brax's vmap and pmap see an ordinary per-env entry), and each env's
