@@ -58,10 +58,12 @@ THRESHOLD = 0.5
 AUTO_ROUTE_M = 12.0
 #: A run with the curriculum gets at least this many times the default maze's budget
 #: (``config.budget_for_maze``): the walk back to R took 2.1M-3.7M CPU steps on every maze
-#: of 13-18 m, and the policy 1-2M more from R to 90% eval success; ``narrow`` and
-#: ``field`` (13 m), at 1.6 times (5.32M), ended at 78-88% on one seed each (2026-12-21,
-#: results/mazes). ``large`` (16 m) gets 2.0 times by its route anyway, ``zigzag`` more.
-MIN_BUDGET = 2.0
+#: of 13-18 m, and the policy 1-2M more from R to 90% eval success. At 1.6 times (5.32M)
+#: ``narrow`` and ``field`` ended at 78-88% on one seed each (2026-12-21); at 2.0 times
+#: (6.55M; ``zigzag`` 7.37M by its route) one seed each of ``narrow``, ``field`` and
+#: ``zigzag`` walked back to R last, after 4.4M-5.9M steps, and ended at 0.85-0.86; the two
+#: latest of them at 2.5 times (8.19M) ended at 1.000 and 0.977 (2026-12-23, results/mazes).
+MIN_BUDGET = 2.5
 #: The most ended frontier episodes one decision of the reach counts (``window``: the
 #: training envs' number, at most this). CPU mode's 64 envs count 64, as they always did;
 #: a GPU's 2048 counted 2048 until 2026-12-23, and on ``big`` (H200, 106.5M steps, seed 0)

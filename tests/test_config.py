@@ -207,30 +207,33 @@ def test_the_step_budget_follows_the_mazes_route_unless_given(tmp_path):
     assert large.ppo.num_timesteps >= 2 * base - cpu.ppo.steps_per_iteration
     assert large.ppo.num_timesteps % cpu.ppo.steps_per_iteration == 0
     assert C.budget_for_maze(cpu, load_maze("large"), given=True).ppo.num_timesteps == base
-    # A maze file by path: its own route, twice the default's here.
+    # A maze file by path: its own route, three times the default's here (past the start
+    # curriculum's floor of 2.5).
     long = tmp_path / "long.txt"
-    long.write_text("1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1\n"
-                    "1 R 0 0 0 0 0 0 0 0 0 0 0 0 0 0 0 G 1\n"
-                    "1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1\n")
+    long.write_text(" ".join("1" * 27) + "\n"
+                    + " ".join("1R" + "0" * 23 + "G1") + "\n"
+                    + " ".join("1" * 27) + "\n")
     maze = load_maze(str(long))
     scale = maze.route_length(safe=True) / load_maze("default").route_length(safe=True)
     own = C.budget_for_maze(cpu, maze, given=False).ppo.num_timesteps
-    assert scale > 1.5 and abs(own - scale * base) <= cpu.ppo.steps_per_iteration
+    assert scale > 2.9 and abs(own - scale * base) <= cpu.ppo.steps_per_iteration
 
 
-@pytest.mark.parametrize("maze", ["narrow", "field"])
-def test_a_maze_with_the_start_curriculum_gets_at_least_twice_the_default_budget(maze):
-    """``narrow`` and ``field`` (13 m: 1.6 times the default maze's route) get the start
-    curriculum by default and with it twice the default's steps, ``large``'s (16 m);
-    without the curriculum their route's 1.6 times; ``rooms`` (12 m, no curriculum) 1.5."""
+@pytest.mark.parametrize("maze", ["narrow", "field", "zigzag"])
+def test_a_maze_with_the_start_curriculum_gets_at_least_2_5_times_the_default_budget(maze):
+    """``narrow`` and ``field`` (13 m: 1.6 times the default maze's route) and ``zigzag``
+    (18 m: 2.25 times) get the start curriculum by default and with it 2.5 times the
+    default's steps, ``large``'s (16 m); without the curriculum their route's share;
+    ``rooms`` (12 m, no curriculum) 1.5."""
     from envs.maze import load_maze
 
     cpu = C.resolve(C.DEFAULTS, "cpu")
     base, it = cpu.ppo.num_timesteps, cpu.ppo.steps_per_iteration
     steps = C.budget_for_maze(cpu, load_maze(maze), given=False).ppo.num_timesteps
     assert steps == C.budget_for_maze(cpu, load_maze("large"), given=False).ppo.num_timesteps
-    assert 2 * base <= steps < 2 * base + it
+    assert 2.5 * base <= steps < 2.5 * base + it
+    route = load_maze(maze).route_length(safe=True) / load_maze("default").route_length(safe=True)
     off = C.budget_for_maze(cpu.replace(start_curriculum="off"), load_maze(maze), given=False)
-    assert 1.6 * base <= off.ppo.num_timesteps < 1.63 * base + it
+    assert route * base <= off.ppo.num_timesteps < route * base + it
     rooms = C.budget_for_maze(cpu, load_maze("rooms"), given=False).ppo.num_timesteps
     assert 1.5 * base <= rooms < 1.5 * base + it
