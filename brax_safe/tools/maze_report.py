@@ -49,14 +49,12 @@ TODAY = {
     "corridor": ["safe_default/runs/cpu_default_corridor-support_s{0,1,2}"],
     **{m: [f"mazes/runs/cpu-today_{m}_s{{0,1,2}}"] for m in
        ("deadends", "rooms", "shortcut")},
-    # narrow and field: with the start curriculum and the reward round U since 2026-12-21
-    # (12 m; their cpu-today rows are the 14 m rule's, without them), and with twice the
-    # default budget since that morning (curriculum.MIN_BUDGET; cpu-curriculum-around: 5.32M).
-    "field": ["mazes/runs/cpu-budget2x_field_s{0,1,2}"],
-    # narrow and zigzag: their walls as overlapping boxes since 2026-12-23 (Maze.wall_boxes:
-    # 12 -> 8 and 8 -> 6; cpu-budget2x_narrow and cpu-curriculum-around_zigzag: before).
-    **{m: [f"mazes/runs/cpu-cover_{m}_s{{0,1,2}}"] for m in ("narrow", "zigzag")},
-    "large": ["mazes/runs/cpu-curriculum-around_large_s{0,1,2}"],
+    # The curriculum mazes at 2.5 times the default budget since 2026-12-23's evening
+    # (curriculum.MIN_BUDGET; each run alone). Before: cpu-budget2x_field (twice), and
+    # cpu-cover_narrow, cpu-cover_zigzag (twice, their walls as overlapping boxes) and
+    # cpu-curriculum-around_large (twice by its route).
+    **{m: [f"mazes/runs/cpu-budget2.5x_{m}_s{{0,1,2}}"] for m in
+       ("field", "narrow", "zigzag", "large")},
     "big": ["mazes/runs/cpu-curriculum-around_big_s{0,1,2}"],  # its runs: the GPU jobs
 }
 
@@ -65,8 +63,9 @@ TODAY = {
 #: :data:`TODAY`'s run made again alone, into ``results/mazes/lone/<maze>_s<seed>``.
 LONE = {"default": 0, "corridor": 0, "deadends": 0, "rooms": 2}
 #: The mazes whose :data:`TODAY` runs each ran alone, one after another (jobs files
-#: ``results/mazes/cpu_jobs/wall_cover*.txt``): their wall times as measured are alone.
-ALONE = {"narrow", "zigzag"}
+#: ``results/mazes/cpu_jobs/budget2.5x.txt`` and ``late_seeds_budget2.5x.txt``): their
+#: wall times as measured are alone.
+ALONE = {"field", "narrow", "zigzag", "large"}
 
 
 def lone_pair(maze: str) -> tuple[str, str]:

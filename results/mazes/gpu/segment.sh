@@ -18,8 +18,8 @@ if [ -f "$run/config.json" ]; then
 else
   cmd=(python3 train.py --run_dir "$run" "$@")
 fi
-{ nvidia-smi --query-gpu=name,driver_version --format=csv,noheader 2>/dev/null
-  git rev-parse HEAD 2>/dev/null; echo "${cmd[*]}"; } > "$out/segment.log"
+python3 -c "from brax_safe.tools.jobs import describe_machine as d; d('$out/machine.txt')"
+echo "${cmd[*]}" > "$out/segment.log"
 t0=$(date +%s)
 timeout -s INT -k 60 "$secs" "${cmd[@]}" >> "$out/segment.log" 2>&1
 echo "rc=$? after $(( $(date +%s) - t0 )) s" >> "$out/segment.log"
