@@ -11,8 +11,8 @@ cache as ``cache.tar.gz``; ``segment.log`` (the command, train.py's output, its 
 ``machine.txt`` (:func:`brax_safe.tools.jobs.describe_machine`). Unpack ``run.tar.gz`` in the
 project root and carry ``RUN_DIR`` to the next call::
 
-  python -m brax_safe.tools.segment 300 runs/batch/gpu_maze_big_chain_s0 --num_envs 2048 --maze big --seed 0
-  python -m brax_safe.tools.segment 300 runs/batch/gpu_maze_big_chain_s0   # the next call
+  python -m brax_safe.tools.segment 300 runs/batch/big_s0 --num_envs 2048 --maze big
+  python -m brax_safe.tools.segment 300 runs/batch/big_s0   # the next call
 
 Resume restores the parameters, the normaliser, the reach, D and the VAE; Adam's moments and
 the env states start afresh at each segment (docs/method.md "Resume: what it keeps").
