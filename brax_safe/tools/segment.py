@@ -33,8 +33,8 @@ import time
 from brax_safe.tools.jobs import describe_machine
 
 #: A run folder's entries that the next segment's ``--resume`` reads, or that report it.
-KEEP = ("config.json", "metrics*.jsonl", "events.out.tfevents.*", "*.json", "*.png",
-        "shield", "shield_online")
+KEEP = ("*.json", "metrics*.jsonl", "events.out.tfevents.*", "*.png", "shield",
+        "shield_online")
 
 
 def command(run_dir: str, flags: list[str]) -> list[str]:
