@@ -1,6 +1,8 @@
 """The safety filter: its robot model and backup against MJX, adversarial drives with the
 ground truth, recursive feasibility, and what it must let pass."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -97,6 +99,27 @@ def test_a_robot_driven_straight_at_a_hole_is_stopped_before_it(room):
     assert np.all(np.linalg.norm(xs - hole, axis=-1) > env.maze.hole_radius)
     # The drive is aimed at the hole: it lies on the straight line ahead of the start.
     assert abs(float(hole[1] - start[1])) < 1e-6 and hole[0] > start[0]
+
+
+def test_each_step_the_filter_replaces_costs_the_intervention_penalty(room):
+    """``--intervention_penalty``: the reward of a replaced step is the env's less the
+    penalty, of a step let pass the env's; the robot moves the same either way."""
+    env, safety, fns, _ = room
+    charged = jax.jit(dataclasses.replace(safety, intervention_penalty=0.25)
+                      .wrap(brax_training.VmapWrapper(env)).step)
+    s = fns["start"](jnp.asarray([[*env.maze.start_xy, 0.0]], jnp.float32), jnp.zeros((1, 3)))
+    s.metrics["filter_intervened"] = jnp.zeros(1)
+    action = jnp.asarray([[1.0, 0.0]], jnp.float32)  # straight at the hole
+    hits = []
+    for _ in range(120):
+        free, paid = fns["step"](s, action), charged(s, action)
+        hit = float(free.metrics["filter_intervened"][0])
+        hits.append(hit)
+        np.testing.assert_allclose(float(paid.reward[0]), float(free.reward[0]) - 0.25 * hit,
+                                   atol=1e-6)
+        np.testing.assert_allclose(paid.pipeline_state.qpos, free.pipeline_state.qpos)
+        s = free
+    assert 0 < sum(hits) < len(hits)  # both kinds of step were seen
 
 
 def test_a_robot_driving_past_a_hole_with_0_3_m_clearance_is_not_touched(room):
