@@ -3,7 +3,8 @@
 
 Prints, per maze: its safe route (``Maze.route_length``), the time limit and the env-step
 budget it gets by default on a CPU and on a GPU (``config.budget_for_maze``: the default
-maze's budget times the route over the default maze's), and the route check with the
+maze's budget times the route over the default maze's; in brackets the steps Brax runs,
+rounded up to whole evals, where they differ), and the route check with the
 ground-truth safety filter at the default margin (``envs.geodesic.route_check``): open
 on every maze whose holes leave a way, and the way's length around the filter's unsafe
 set. A run's own check, with its shield's belief, is in its ``summary.json`` (``route``).
@@ -14,6 +15,13 @@ from __future__ import annotations
 import argparse
 
 from brax_safe import config as C
+
+
+def _budget(p: C.PPOConfig) -> str:
+    """``--num_timesteps``' default, and in brackets what Brax runs where it differs (the
+    budget rounded up to whole evals: ``PPOConfig.total_steps``)."""
+    ran = p.total_steps()
+    return f"{p.num_timesteps:,}" if ran == p.num_timesteps else f"{p.num_timesteps:,} ({ran:,})"
 
 
 def rows(mazes) -> list[str]:
@@ -29,12 +37,11 @@ def rows(mazes) -> list[str]:
         layer = sf.build(env, "oracle", f.filter_threshold, f.filter_margin, f.filter_points,
                          0.0, f.filter_fallback)
         check = geodesic.route_check(env.maze, layer.field.grid.values < layer.clearance)
-        steps = [C.budget_for_maze(c, env.maze, given=False).ppo.num_timesteps
-                 for c in (cpu, gpu)]
+        steps = [_budget(C.budget_for_maze(c, env.maze, given=False).ppo) for c in (cpu, gpu)]
         around = f"open, {check['length_m']:.1f} m" if check["open"] else (
             f"closed at {check['closed_at']}")
         out.append(f"| `{name}` | {env.maze.route_length(safe=True):.0f} | "
-                   f"{env.episode_length:,} | {steps[0]:,} | {steps[1]:,} | {around} |")
+                   f"{env.episode_length:,} | {steps[0]} | {steps[1]} | {around} |")
     return out
 
 
