@@ -184,6 +184,52 @@ def today_row(maze: str, patterns: list[str]) -> str:
             if done else f"| `{maze}` | 0 of {len(folders)} | not run |||||||||||")
 
 
+#: The per-seed table of the intervention penalty's default (2026-12-23's night): the
+#: curriculum mazes' runs at 0 (before) and at 0.02 (now), ``results/mazes/runs/<row>_<maze>
+#: _s<seed>``.
+PENALTY_ROWS = ("cpu-budget2.5x", "cpu-penalty")
+PENALTY_MAZES = ("narrow", "field", "zigzag", "large")
+
+
+def at_r_step(folder: str, maze_name: str) -> int | None:
+    """The first eval step whose curriculum reach is R's (the whole route), or None."""
+    from brax_safe import curriculum
+    from envs.maze import load_maze
+
+    moves = curriculum.StartCurriculum.for_maze(load_maze(maze_name), window=64).start_moves
+    rows = [json.loads(line) for line in open(os.path.join(folder, "metrics.jsonl"))]
+    return next((r["step"] for r in rows if (r.get("training/curriculum_reach") or 0) >= moves),
+                None)
+
+
+def penalty_rows() -> list[str]:
+    """Per maze and seed: the 256-episode eval success and the share of its steps the filter
+    replaced at --intervention_penalty 0 and 0.02, and at 0.02 the holes to learn, the first
+    90% eval, the step the curriculum reached R and the wall time (each run alone)."""
+    out = []
+    for maze in PENALTY_MAZES:
+        for seed in range(3):
+            have = []
+            for r in PENALTY_ROWS:
+                f = os.path.join(HERE, "runs", f"{r}_{maze}_s{seed}")
+                s = (json.load(open(os.path.join(f, "summary.json")))
+                     if os.path.exists(os.path.join(f, "summary.json")) else None)
+                have.append((f, s, s and long_eval(f, s)))
+            (_, _, lg0), (f1, s1, lg1) = have
+            if not (s1 and lg0 and lg1):
+                continue
+            first = (s1.get("first_90pct_success") or {}).get("step")
+            at_r = at_r_step(f1, maze)
+            out.append(
+                f"| `{maze}`, {seed} | {lg0['success_rate']:.3f} | {lg1['success_rate']:.3f} | "
+                f"{100 * lg0['filter_rate']:.1f}% | {100 * lg1['filter_rate']:.1f}% | "
+                f"{lg1['hole_entries_per_episode']:g} | {s1['accounting']['holes_to_learn']} | "
+                f"{'-' if first is None else f'{first / 1e6:.2f}M'} | "
+                f"{'-' if at_r is None else f'{at_r / 1e6:.2f}M'} | "
+                f"{s1['timeline']['final_eval_done_s']:,.0f} |")
+    return out
+
+
 def main() -> None:
     groups = load()
     print("| maze (runs) | seeds | eval policy | eval success % | eval holes / episode | "
@@ -202,6 +248,12 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for maze, patterns in TODAY.items():
         print(today_row(maze, patterns))
+    print(f"\n| maze, seed | eval success, penalty 0 ({LONG_EVAL} episodes) | penalty 0.02 | "
+          "eval steps the filter replaced, 0 | 0.02 | eval holes / episode, 0.02 | holes to "
+          "learn, 0.02 | first eval >= 90%, 0.02 | curriculum at R, 0.02 | wall s alone, 0.02 |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for line in penalty_rows():
+        print(line)
 
 
 if __name__ == "__main__":
