@@ -22,6 +22,9 @@ else on the machine; its evals are its twin's, step for step: tests/test_results
 and :data:`ALONE` (every run made alone).
 The bar reads the lone time where there is one, and each run's success over
 :data:`LONG_EVAL` episodes of its final checkpoint (``--eval_only``) where it has one.
+
+Last, per seed, the curriculum mazes at ``--intervention_penalty`` 0 and at its default
+since 2026-12-23's night, 0.02 (:data:`PENALTY_ROWS`).
 """
 
 from __future__ import annotations
