@@ -221,10 +221,8 @@ class FilterConfig:
                                   ge=0, le=0.5)
     filter_points: int = _field(16, "locations checked along the backup's path to rest",
                                 ge=2, le=256)
-    intervention_penalty: float | None = _field(
-        None, "reward subtracted on each step the filter replaces the action (default: "
-              "0.02 where the start curriculum is on: narrow, field, large, zigzag, big; "
-              "else 0, as the default maze always had)", ge=0)
+    intervention_penalty: float = _field(0.0, "reward subtracted on each step the filter "
+                                              "replaces the action", ge=0)
     filter_fallback: FilterFallback = _field(
         "nearest", "what a refused proposal becomes: backup, the backup's braking; nearest, the "
                    "proposal without thrust (its turn kept) where that is certified, else the "

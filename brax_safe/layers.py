@@ -98,9 +98,7 @@ def build(cfg: RunConfig, env, shield=None, online=None) -> Layers:
       safety_filter.FilterError: the env lacks the robot model the filter reads.
     """
     hook = shaping.from_config(cfg.shaping, env.maze, shield, online)
-    f = dataclasses.replace(cfg.filter, intervention_penalty=safety_filter.
-                            intervention_penalty(cfg, env.maze))
-    layer = safety_filter.from_config(f, env, shield, online)
+    layer = safety_filter.from_config(cfg.filter, env, shield, online)
     starts = None
     if curriculum.wanted(cfg.env.start_curriculum, env.maze):
         starts = curriculum.StartCurriculum.for_maze(

@@ -456,7 +456,7 @@ class SafetyFilter:
     field: ClearanceField
     margin: float = DEFAULTS.filter.filter_margin
     points: int = DEFAULTS.filter.filter_points
-    intervention_penalty: float = 0.0
+    intervention_penalty: float = DEFAULTS.filter.intervention_penalty
     #: ``--shield online``: its ``OnlineShield``; the field's values then come from the
     #: state the filter is given (``online_shield.KEY``), ``field`` keeps the grid's layout.
     online: OnlineShield | None = None
@@ -632,27 +632,6 @@ def reward_around(cfg, maze) -> bool:
     return cfg.shield.shield == "online" and curriculum.wanted("auto", maze)
 
 
-#: ``--intervention_penalty``'s default where the start curriculum is on (a reward of 0.02
-#: off each step the filter replaces the proposal). Without it the policy of a long route
-#: may learn to lean on the filter: at 2.5 times the default budget ``narrow`` seed 0 ended
-#: at 0.891 eval success with 25.5% of its eval steps replaced, and ``field`` seed 1 at
-#: 0.945 with 18.0%, against 0-14% on every run at 0.97 or more; with 0.02 the same seeds
-#: ended at 0.996 (2.9%) and 0.980 (9.3%) (results/mazes, 2026-12-23). Elsewhere 0, so the
-#: default maze trains as it did.
-CURRICULUM_PENALTY = 0.02
-
-
-def intervention_penalty(cfg, maze) -> float:
-    """``--intervention_penalty`` (``cfg`` a ``RunConfig``): as given; by default
-    :data:`CURRICULUM_PENALTY` where the start curriculum is on
-    (``curriculum.wanted``), else 0."""
-    if cfg.filter.intervention_penalty is not None:
-        return float(cfg.filter.intervention_penalty)
-    from brax_safe import curriculum
-
-    return CURRICULUM_PENALTY if curriculum.wanted(cfg.env.start_curriculum, maze) else 0.0
-
-
 def route_width(env, f: FilterConfig) -> float:
     """How far from U the progress reward's route keeps (``--reward_around_filter``): a
     passage counts where the robot can cross it at :data:`PASS_SPEED` and still stop clear
@@ -693,9 +672,6 @@ def from_config(f: FilterConfig, env, shield=None, online=None) -> SafetyFilter 
     """
     if f.safety_filter == "auto":
         raise ValueError("--safety_filter auto is resolved by config.resolve first")
-    if f.intervention_penalty is None:
-        raise ValueError("--intervention_penalty's default is the maze's: "
-                         "safety_filter.intervention_penalty resolves it first")
     if f.safety_filter == "none":
         return None
     return build(env, f.safety_filter, f.filter_threshold, f.filter_margin, f.filter_points,

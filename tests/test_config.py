@@ -237,24 +237,3 @@ def test_a_maze_with_the_start_curriculum_gets_at_least_2_5_times_the_default_bu
     assert route * base <= off.ppo.num_timesteps < route * base + it
     rooms = C.budget_for_maze(cpu, load_maze("rooms"), given=False).ppo.num_timesteps
     assert 1.5 * base <= rooms < 1.5 * base + it
-
-
-def test_the_intervention_penalty_is_0_02_where_the_start_curriculum_is_on_unless_given():
-    """``--intervention_penalty``'s default follows the maze (``safety_filter.
-    intervention_penalty``): 0.02 on the curriculum mazes, 0 on the default maze and the
-    short ones, the given value anywhere; a library caller that skips it is told."""
-    from brax_safe import safety_filter as sf
-    from envs.maze import load_maze
-
-    for name in ("narrow", "field", "zigzag", "large", "big"):
-        assert sf.intervention_penalty(C.DEFAULTS, load_maze(name)) == 0.02
-        assert sf.intervention_penalty(C.DEFAULTS.replace(start_curriculum="off"),
-                                       load_maze(name)) == 0.0
-    for name in ("default", "rooms", "corridor"):
-        assert sf.intervention_penalty(C.DEFAULTS, load_maze(name)) == 0.0
-        assert sf.intervention_penalty(C.DEFAULTS.replace(start_curriculum="on"),
-                                       load_maze(name)) == 0.02
-    given = C.DEFAULTS.replace(intervention_penalty=0.0)
-    assert sf.intervention_penalty(given, load_maze("narrow")) == 0.0
-    with pytest.raises(ValueError, match="intervention_penalty"):
-        sf.from_config(C.resolve(C.DEFAULTS, "cpu").filter, object())
