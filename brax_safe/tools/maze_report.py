@@ -23,8 +23,8 @@ and :data:`ALONE` (every run made alone).
 The bar reads the lone time where there is one, and each run's success over
 :data:`LONG_EVAL` episodes of its final checkpoint (``--eval_only``) where it has one.
 
-Last, per seed, the curriculum mazes at ``--intervention_penalty`` 0 and at its default
-since 2026-12-23's night, 0.02 (:data:`PENALTY_ROWS`).
+Last, per seed, the curriculum mazes at ``--intervention_penalty`` 0 (the default) and
+0.02, tried as their default on 2026-12-23's night and not kept (:data:`PENALTY_ROWS`).
 """
 
 from __future__ import annotations
@@ -187,9 +187,8 @@ def today_row(maze: str, patterns: list[str]) -> str:
             if done else f"| `{maze}` | 0 of {len(folders)} | not run |||||||||||")
 
 
-#: The per-seed table of the intervention penalty's default (2026-12-23's night): the
-#: curriculum mazes' runs at 0 (before) and at 0.02 (now), ``results/mazes/runs/<row>_<maze>
-#: _s<seed>``.
+#: The per-seed table of the intervention penalty tried as a default (2026-12-23's night):
+#: the curriculum mazes' runs at 0 and at 0.02, ``results/mazes/runs/<row>_<maze>_s<seed>``.
 PENALTY_ROWS = ("cpu-budget2.5x", "cpu-penalty")
 PENALTY_MAZES = ("narrow", "field", "zigzag", "large")
 
@@ -209,17 +208,18 @@ def penalty_rows() -> list[str]:
     """Per maze and seed: the 256-episode eval success and the share of its steps the filter
     replaced at --intervention_penalty 0 and 0.02, and at 0.02 the holes to learn, the first
     90% eval, the step the curriculum reached R and the wall time (each run alone)."""
+    def run(row, maze, seed):
+        f = os.path.join(HERE, "runs", f"{row}_{maze}_s{seed}")
+        if not os.path.exists(os.path.join(f, "summary.json")):
+            return f, None, None
+        s = json.load(open(os.path.join(f, "summary.json")))
+        return f, s, long_eval(f, s)
+
     out = []
     for maze in PENALTY_MAZES:
         for seed in range(3):
-            have = []
-            for r in PENALTY_ROWS:
-                f = os.path.join(HERE, "runs", f"{r}_{maze}_s{seed}")
-                s = (json.load(open(os.path.join(f, "summary.json")))
-                     if os.path.exists(os.path.join(f, "summary.json")) else None)
-                have.append((f, s, s and long_eval(f, s)))
-            (_, _, lg0), (f1, s1, lg1) = have
-            if not (s1 and lg0 and lg1):
+            (_, _, lg0), (f1, s1, lg1) = (run(r, maze, seed) for r in PENALTY_ROWS)
+            if not (lg0 and lg1):
                 continue
             first = (s1.get("first_90pct_success") or {}).get("step")
             at_r = at_r_step(f1, maze)
