@@ -54,6 +54,8 @@ SafetyFilter = Literal["auto", "none", "vae", "oracle"]
 LRSchedule = Literal["none", "adaptive_kl"]
 #: What the safety filter executes in place of a refused proposal (brax_safe.safety_filter).
 FilterFallback = Literal["backup", "nearest"]
+#: Which checkpoint a run hands over (``appo.kept_step``).
+PolicyCheckpoint = Literal["best", "last"]
 #: Where exploration's random walks start (``brax_safe.explore``).
 ExploreStart = Literal["anywhere", "floor", "start"]
 #: How the shield learns: once from exploration (``pretrained``), or also from every
@@ -328,6 +330,11 @@ class EvalConfig:
 
     eval_episodes: int | None = _field(None, "episodes in the final evaluation", ge=1,
                                        mode=True)
+    policy_checkpoint: PolicyCheckpoint = _field(
+        "best", "the checkpoint the final evaluation, --eval_only and brax_safe.load_policy "
+                "use: best, the one of the best periodic eval (the highest success less "
+                "holes per episode; with --cost_limit d, of those with eval cost at most d: "
+                "appo.kept_step); last, the newest. The final eval's episodes are new ones")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -570,7 +577,8 @@ EXPLORE_SAMPLES = {"online": 0, "pretrained": 1_000_000}
 #: What a resumed run may change; every other setting comes from its config.json.
 RESUME_MAY_CHANGE = ("num_timesteps", "figures")
 #: What --eval_only may change.
-EVAL_MAY_CHANGE = ("eval_episodes", "seed", "filter_fallback", "deterministic_eval", "figures")
+EVAL_MAY_CHANGE = ("eval_episodes", "policy_checkpoint", "seed", "filter_fallback",
+                   "deterministic_eval", "figures")
 
 #: The defaults of a run, as the library's functions use them.
 DEFAULTS = RunConfig()

@@ -141,11 +141,14 @@ def train_stage(lay: layers.Layers, cfg: RunConfig, run: runs.RunDir, rep: Repor
 
 
 def evaluate_stage(evaluator, params, cfg: RunConfig, rep: Reporter, maze, step: int,
-                   online=None, background=None, tag: str = "") -> dict:
+                   online=None, background=None, tag: str = "", state=None) -> dict:
     """The final evaluation, through the layers the policy trained with (the online
-    shield's state as training left it), drawn over ``render.belief_grid``'s background."""
+    shield's ``state``: by default as training left it), drawn over
+    ``render.belief_grid``'s background. Its seed is none of the periodic evals'."""
     t0 = time.time()
-    res = evaluator(params, cfg.run.seed + 12345, online and online.store.state)
+    if state is None and online is not None:
+        state = online.store.state
+    res = evaluator(params, cfg.run.seed + 12345, state)
     res = rep.evaluated(cfg, maze, res, step, tag, background)
     res["eval_seconds"] = round(time.time() - t0, 2)
     return res
@@ -204,10 +207,26 @@ def _run(cfg: RunConfig, env, folder: runs.RunDir, resume: bool, command: str):
         background = render.belief_grid(belief) if cfg.run.figures else None
         marks["train"] = since_start()
         CLOCK.stage = "final_eval"
-        ev = evaluate_stage(final_eval, params, cfg, rep, env.maze, step, online, background)
+        kept, why, state = step, "the newest", None
+        if cfg.eval.policy_checkpoint == "best":  # the checkpoint the run hands over
+            pick = appo.restore_policy(folder, online=cfg.online_shield,
+                                       cost_limit=cfg.shaping.cost_limit)
+            if pick is not None and pick[0].step != step:
+                (restored_kept, why), kept = pick, pick[0].step
+                params = restored_kept.params
+                if online is not None:
+                    state = online.from_leaves(restored_kept.online_leaves,
+                                               folder.online_state(kept))
+            elif pick is not None:
+                why = pick[1]
+        rep.policy_kept(kept, step, why)
+        ev = evaluate_stage(final_eval, params, cfg, rep, env.maze, kept, online, background,
+                            state=state)
         marks["final_eval"] = since_start()
         summary = build_summary(cfg, folder, env.maze, ev, step, totals, result, command,
                                 marks, with_shield=cfg.needs_shield)
+        summary["policy"] = {"checkpoint_step": kept, "final_step": step,
+                             "policy_checkpoint": cfg.eval.policy_checkpoint, "why": why}
         if online is not None:
             summary["accounting"]["online_shield"] = online.summary(online.store.state)
         summary.update(reward_route=getattr(lay.env, "reward_route", None), route=route)
@@ -227,9 +246,12 @@ def eval_only(cfg: RunConfig, env, *, command: str | None = None) -> dict:
 
 
 def _eval_only(cfg: RunConfig, env, folder: runs.RunDir, command: str | None) -> dict:
-    restored = appo.restore_newest(folder, online=cfg.online_shield, set_aside=False)
-    if restored is None:
+    pick = appo.restore_policy(folder, online=cfg.online_shield,
+                               which=cfg.eval.policy_checkpoint,
+                               cost_limit=cfg.shaping.cost_limit)
+    if pick is None:
         raise runs.RunError(f"--eval_only: {folder.path} has no complete checkpoint yet")
+    restored, why = pick
     step = restored.step
     shield = sh.load_shield(folder.shield_dir, env.maze) if cfg.needs_shield else None
     online = make_online(env, cfg, folder, shield, restored) if shield is not None else None
@@ -245,7 +267,8 @@ def _eval_only(cfg: RunConfig, env, folder: runs.RunDir, command: str | None) ->
                             cfg, rep, env.maze, step, online, background, tag=f"_{name}")
     finally:
         rep.close()
-    out = {"checkpoint": restored.path, "step": step,
+    print(f"--eval_only: checkpoint {step:,} ({why})")
+    out = {"checkpoint": restored.path, "step": step, "why": why,
            "command": command or runs.command_line(),
            "settings": {k: cfg.get(k) for k in EVAL_MAY_CHANGE}, **ev}
     rep.eval_only_done(path, out, ev)

@@ -25,7 +25,7 @@ from brax_safe import shield as sh
 
 @dataclasses.dataclass(frozen=True)
 class RestoredRun:
-    """A saved run at its newest checkpoint that reads back.
+    """A saved run at the checkpoint it hands over (:func:`restore_run`).
 
     Attributes:
       folder, cfg, env: the run folder, its config and its env.
@@ -63,29 +63,38 @@ class RestoredRun:
                                          record=record)
 
 
-def restore_run(run_dir: str, filter: bool = True) -> RestoredRun:
-    """The run in ``run_dir`` at its newest checkpoint that reads back.
+def restore_run(run_dir: str, filter: bool = True, checkpoint: str | None = None,
+                ) -> RestoredRun:
+    """The run in ``run_dir`` at the checkpoint it hands over: ``checkpoint`` "best"
+    (``appo.kept_step``) or "last" (the newest that reads back); by default the run's
+    ``--policy_checkpoint``.
 
     Raises:
       runs.RunError: no run there, or none of its checkpoints reads back.
     """
     cfg, env = pipeline.prepare(runs.RunDir(run_dir).run_config())
     folder = runs.RunDir(run_dir)
-    restored = appo.restore_newest(folder, online=cfg.online_shield, set_aside=False)
-    if restored is None:
+    pick = appo.restore_policy(folder, online=cfg.online_shield,
+                               which=checkpoint or cfg.eval.policy_checkpoint,
+                               cost_limit=cfg.shaping.cost_limit, say=lambda _: None)
+    if pick is None:
         raise runs.RunError(f"{folder.path} has no complete checkpoint yet")
+    restored = pick[0]
     shield = sh.load_shield(folder.shield_dir, env.maze) if cfg.needs_shield else None
     online = pipeline.make_online(env, cfg, folder, shield, restored) if shield else None
     return RestoredRun(folder, cfg, env, restored, layers.build(cfg, env, shield, online),
                        shield, filter)
 
 
-def load_policy(run_dir: str, filter: bool = True, deterministic: bool | None = None):
-    """``(policy, env)`` of the run's newest checkpoint that reads back.
+def load_policy(run_dir: str, filter: bool = True, deterministic: bool | None = None,
+                checkpoint: str | None = None):
+    """``(policy, env)`` of the checkpoint the run hands over (:func:`restore_run`).
 
     Args:
       run_dir: a run folder (``runs/<run>``).
       filter: act through the run's safety filter (when it has one).
+      checkpoint: "best" or "last" (:func:`restore_run`); by default the run's
+        ``--policy_checkpoint`` (best).
       deterministic: True acts with the policy's mode, False samples it; by default, as the
         run's evals did (its ``--deterministic_eval``: sampled unless it was set).
 
@@ -97,7 +106,7 @@ def load_policy(run_dir: str, filter: bool = True, deterministic: bool | None = 
     Raises:
       runs.RunError: no run there, or none of its checkpoints reads back.
     """
-    run = restore_run(run_dir, filter)
+    run = restore_run(run_dir, filter, checkpoint)
     cfg, env, lay, online = run.cfg, run.env, run.layers, run.layers.online
     if deterministic is None:
         deterministic = cfg.ppo.deterministic_eval

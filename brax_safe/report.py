@@ -156,6 +156,11 @@ class Reporter:
         print(f"resuming from checkpoint {path} (step {step:,}): policy, value and "
               f"normaliser restored; Adam moments restart from zero (brax issue 655)")
 
+    def policy_kept(self, kept: int, final: int, why: str) -> None:
+        """The checkpoint the final eval evaluates (``--policy_checkpoint``)."""
+        where = "the final one" if kept == final else f"of {final:,} steps"
+        print(f"policy: checkpoint {kept:,} ({where}; {why})")
+
     def already_complete(self, step: int) -> None:
         print(f"training already complete at step {step:,}")
 

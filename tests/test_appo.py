@@ -7,6 +7,7 @@ once, checkpoints that act as trained) are test_multidevice's, on two devices.
 import inspect
 import json
 import os
+import shutil
 
 import jax
 import jax.numpy as jnp
@@ -147,3 +148,44 @@ def test_a_failing_checkpoint_write_raises_and_keeps_the_earlier_checkpoints(
         logger.on_params(2 * ITER, params)
     assert [s for s, _ in run.checkpoints()] == [ITER]
     assert appo.restore_newest(run, online=False, say=print).step == ITER
+
+
+def _row(step, success, cost):
+    return {"step": step, tb.EVAL_SUCCESS: success, tb.EVAL_COST: cost}
+
+
+def test_the_kept_checkpoint_is_the_best_periodic_eval_and_with_d_the_cmdps():
+    """``--policy_checkpoint best`` (``appo.kept_step``): without d, the highest success
+    less holes per episode, a tie to the later checkpoint, a row without a checkpoint
+    never; with d (Eq. 2), the best success of those within d, else the lowest cost."""
+    rows = [_row(0, 0.0, 0.0), _row(1, 0.9, 0.5), _row(2, 0.8, 0.0), _row(3, 0.8, 0.0),
+            _row(4, 1.0, 0.0)]
+    assert appo.kept_step(rows, [1, 2, 3])[0] == 3  # 0.8 - 0 twice: the later; 4 unsaved
+    assert appo.kept_step(rows, [1, 2, 3, 4])[0] == 4
+    assert appo.kept_step(rows, [1, 2, 3], cost_limit=0.6)[0] == 1  # 0.9 within d
+    assert appo.kept_step(rows, [1, 2, 3], cost_limit=0.1)[0] == 3
+    step, why = appo.kept_step([_row(1, 1.0, 0.5), _row(2, 0.2, 0.3)], [1, 2], 0.1)
+    assert step == 2 and "none has eval cost at most d = 0.1" in why
+    assert appo.kept_step(rows, [7]) is None and appo.kept_step([], [1]) is None
+
+
+def test_the_kept_checkpoint_loads_and_a_damaged_one_gives_way_to_the_newest(
+        tiny_env, tmp_path):
+    """``appo.restore_policy``: the best periodic eval's checkpoint, ``last`` the newest;
+    where the best does not read back, one line and the newest."""
+    run, logger, params = _guard(tiny_env, tmp_path)
+    for i, success in ((1, 0.9), (2, 0.5)):
+        logger.on_params(i * ITER, params)
+        logger.on_eval(i * ITER, {**GOOD_ROW, "step": i * ITER, tb.EVAL_SUCCESS: success},
+                       appo.TrainingTotals())
+    restored, why = appo.restore_policy(run, online=False)
+    assert restored.step == ITER and "(0.900 - 0.000)" in why
+    assert appo.restore_policy(run, online=False, which="last")[0].step == 2 * ITER
+    for name in os.listdir(run.checkpoint_path(ITER)):
+        if name != runs.CHECKPOINT_META:
+            p = os.path.join(run.checkpoint_path(ITER), name)
+            shutil.rmtree(p) if os.path.isdir(p) else os.remove(p)
+    said = []
+    restored, why = appo.restore_policy(run, online=False, say=said.append)
+    assert restored.step == 2 * ITER and why == "the newest"
+    assert len(said) == 1 and "checkpoint 512" in said[0] and "does not read back" in said[0]

@@ -61,6 +61,11 @@ def test_cli_run_folder_holds_what_the_readme_promises(run1):
         acc["training_hole_entries"]
     steps = [s for s, _ in runs.RunDir(str(run)).checkpoints()]
     assert steps == [ITER, 2 * ITER]
+    # The policy the run hands over: its best periodic eval's checkpoint (within d = 0.1).
+    kept = summary["policy"]
+    assert kept["policy_checkpoint"] == "best" and kept["final_step"] == 2 * ITER
+    assert kept["checkpoint_step"] == appo.kept_step(rows, steps, 0.1)[0]
+    assert f"policy: checkpoint {kept['checkpoint_step']:,}" in out.stdout
 
 
 def test_the_online_shield_records_every_training_step_and_counts_its_falls(run1):
@@ -170,22 +175,25 @@ def test_the_docs_explain_every_tensorboard_key():
 
 
 def test_eval_only_loads_the_saved_policy(run1):
-    """--eval_only of run1's last checkpoint with settings of its own (the policy's mode
-    behind the braking backup): a new file that names its settings, beside the earlier
-    evaluation of that checkpoint, which stays as it was."""
+    """--eval_only of the checkpoint run1 hands over (its summary's) with settings of its
+    own (the policy's mode behind the braking backup): a new file that names its settings
+    and its checkpoint, beside the earlier evaluation of that checkpoint, which stays as
+    it was."""
     run, _ = run1
-    first = run / f"eval-{2 * ITER}.json"
+    kept = json.loads((run / "summary.json").read_text())["policy"]["checkpoint_step"]
+    first = run / f"eval-{kept}.json"
     first.write_text('{"an earlier": "evaluation"}')
     before = {p: p.read_bytes() for p in (first, run / "summary.json")}
     out = cli(["--eval_only", "--run_dir", str(run), "--deterministic_eval",
                "--filter_fallback", "backup"])
     assert out.returncode == 0, out.stderr[-3000:]
     assert {p: p.read_bytes() for p in before} == before
-    ev = json.loads((run / f"eval-{2 * ITER}.2.json").read_text())
-    assert ev["step"] == 2 * ITER and 0.0 <= ev["success_rate"] <= 1.0
+    ev = json.loads((run / f"eval-{kept}.2.json").read_text())
+    assert ev["step"] == kept and 0.0 <= ev["success_rate"] <= 1.0
     assert ev["settings"]["deterministic_eval"] is True
     assert ev["settings"]["filter_fallback"] == "backup"
-    assert (run / f"trajectories_eval-{2 * ITER}.2.png").exists()
+    assert ev["settings"]["policy_checkpoint"] == "best" and ev["why"]
+    assert (run / f"trajectories_eval-{kept}.2.png").exists()
     first.unlink()  # run1 as it was, for the tests after
 
 
@@ -276,8 +284,8 @@ def test_tensorboard_serves_the_runs_scalars(run1):
 
 
 def test_load_policy_acts_as_the_run_evaluated_and_its_filter_keeps_out_of_holes(run1):
-    """``brax_safe.load_policy``: the run's newest checkpoint, sampled as the final eval
-    samples it, through the run's safety filter: no hole, and a success rate within
+    """``brax_safe.load_policy``: the checkpoint the run hands over (its final eval's),
+    sampled as the final eval samples it, through the run's safety filter: no hole, and a success rate within
     sampling noise of the run's own final eval."""
     import jax
     import numpy as np
