@@ -285,8 +285,8 @@ def test_tensorboard_serves_the_runs_scalars(run1):
 
 def test_load_policy_acts_as_the_run_evaluated_and_its_filter_keeps_out_of_holes(run1):
     """``brax_safe.load_policy``: the checkpoint the run hands over (its final eval's),
-    sampled as the final eval samples it, through the run's safety filter: no hole, and a success rate within
-    sampling noise of the run's own final eval."""
+    sampled as the final eval samples it, through the run's safety filter: no hole, and a
+    success rate within sampling noise of the run's own final eval."""
     import jax
     import numpy as np
 
