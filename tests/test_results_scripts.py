@@ -1,6 +1,7 @@
 """results/ holds data and pages; what made them is in ``brax_safe/tools``, and what is
 committed to run next still runs against this code."""
 
+import functools
 import json
 import pathlib
 import re
@@ -24,13 +25,8 @@ def test_results_holds_no_code_and_no_folder_named_by_a_commit():
     assert not code and not by_commit, (code[:3], by_commit[:3])
 
 
-@pytest.mark.parametrize("path", JOBS, ids=lambda p: p.relative_to(ROOT).as_posix())
-def test_every_train_line_of_a_committed_jobs_file_is_a_config_train_py_accepts(path):
-    """A jobs file waits for a GPU that may come in another session: a flag renamed since
-    it was written would cost that session a call. A ``--resume`` or ``--eval_only`` line
-    reads a run folder: an earlier line of the same file must make it, and its flags must
-    be ones that mode may change."""
-    made = set()
+def _train_args(path):
+    """Each ``train.py`` line's arguments, ``(line, args)``."""
     for line in jobs.read_jobs(str(path)):
         if "train.py" not in line:
             continue
@@ -38,10 +34,29 @@ def test_every_train_line_of_a_committed_jobs_file_is_a_config_train_py_accepts(
         words = list(lex)  # `$s`: a `for s in ...` loop's seed
         args = words[words.index("train.py") + 1:]
         end = next((i for i, w in enumerate(args) if set(w) <= set(";&|<>")), len(args))
-        args = args[:end - 1] if end < len(args) and args[end - 1] == "2" else args[:end]
+        yield line, args[:end - 1] if end < len(args) and args[end - 1] == "2" else args[:end]
+
+
+@functools.cache
+def _run_dirs(path) -> frozenset:
+    """The run folders a jobs file's lines name."""
+    return frozenset(cli.parse_flags(args)[1].run_dir for _, args in _train_args(path))
+
+
+@pytest.mark.parametrize("path", JOBS, ids=lambda p: p.relative_to(ROOT).as_posix())
+def test_every_train_line_of_a_committed_jobs_file_is_a_config_train_py_accepts(path):
+    """A jobs file waits for a GPU that may come in another session: a flag renamed since
+    it was written would cost that session a call. A ``--resume`` or ``--eval_only`` line
+    reads a run folder: an earlier line of the same file must make it (or, on the CPU, a
+    run of another committed jobs file: a ``cpu_jobs/`` file's), and its flags must be ones
+    that mode may change."""
+    made = set()
+    elsewhere = set() if "cpu_jobs" not in path.parts else {
+        d for other in JOBS if other != path for d in _run_dirs(other)}
+    for line, args in _train_args(path):
         given, ns = cli.parse_flags(args)
         if ns.resume or ns.eval_only:
-            assert ns.run_dir in made, (line, "reads a run folder no earlier line makes")
+            assert ns.run_dir in made | elsewhere, (line, "reads a run folder no line makes")
             may = C.EVAL_MAY_CHANGE if ns.eval_only else C.RESUME_MAY_CHANGE
             assert set(given) - {"run_dir"} <= set(may), line
             continue
@@ -101,3 +116,23 @@ def test_the_table_reads_a_longer_eval_only_of_the_final_checkpoint_with_the_run
     assert maze_report.long_eval(str(tmp_path), summary) is None
     write("eval-100.2.json")
     assert maze_report.long_eval(str(tmp_path), summary)["num_episodes"] == 256
+
+
+def test_the_table_reads_the_checkpoint_a_run_hands_over(tmp_path):
+    """At today's ``--policy_checkpoint best`` the table's bar reads the kept checkpoint:
+    the summary's where it names one, else the best periodic eval of the committed
+    history (a run of before 2026-12-24); its longer eval is that checkpoint's."""
+    rows = [{"step": 0, "eval/success_rate": 0.0, "eval/episode_cost": 0.0},
+            {"step": 50, "eval/success_rate": 0.97, "eval/episode_cost": 0.0},
+            {"step": 100, "eval/success_rate": 0.88, "eval/episode_cost": 0.0}]
+    (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    summary = {"final_step": 100, "seed": 0, "filter_fallback": "nearest",
+               "deterministic_eval": False, "lagrange": None}
+    assert maze_report.kept_checkpoint(str(tmp_path), summary) == 50
+    assert maze_report.kept_checkpoint(
+        str(tmp_path), {**summary, "policy": {"checkpoint_step": 100}}) == 100
+    settings = {k: summary[k] for k in ("seed", "filter_fallback", "deterministic_eval")}
+    (tmp_path / "eval-50.json").write_text(json.dumps(
+        {"num_episodes": 256, "success_rate": 0.95, "settings": settings}))
+    assert maze_report.long_eval(str(tmp_path), summary, 50)["success_rate"] == 0.95
+    assert maze_report.long_eval(str(tmp_path), summary) is None  # the final one's: none

@@ -49,7 +49,10 @@ BAR_WALL_S = 15 * 60
 #: folders, from the project root (``results/<page>/runs/<row>_s<seed>``).
 TODAY = {
     "default": ["safe_default/runs/cpu_default_default-support_s{0,1,2}"],
-    "corridor": ["safe_default/runs/cpu_default_corridor-support_s{0,1,2}"],
+    # Seed 1's run of before handed over another checkpoint than its final one and its
+    # checkpoints are gone: made again at --policy_checkpoint best (2026-12-24).
+    "corridor": ["safe_default/runs/cpu_default_corridor-support_s{0,2}",
+                 "mazes/runs/cpu-kept_corridor_s1"],
     **{m: [f"mazes/runs/cpu-today_{m}_s{{0,1,2}}"] for m in
        ("deadends", "rooms", "shortcut")},
     # The curriculum mazes at 2.5 times the default budget since 2026-12-23's evening
@@ -130,12 +133,28 @@ def _folders(pattern: str) -> list[str]:
 LONG_EVAL = 256
 
 
-def long_eval(folder: str, summary: dict) -> dict | None:
-    """The run's ``eval-<final step>[.<n>].json`` of :data:`LONG_EVAL` episodes with the
-    run's own eval settings (``python train.py --eval_only --run_dir <run> --eval_episodes
-    256``), or None."""
+def kept_checkpoint(folder: str, summary: dict) -> int:
+    """The checkpoint the run hands over at today's ``--policy_checkpoint best``: its
+    summary's where it says (runs since 2026-12-24), else ``appo.kept_step`` over its
+    committed history (every eval after step 0 wrote a checkpoint)."""
+    if summary.get("policy"):
+        return summary["policy"]["checkpoint_step"]
+    from brax_safe import appo
+
+    rows = [json.loads(line) for line in open(os.path.join(folder, "metrics.jsonl"))
+            if line.strip()]
+    limit = (summary.get("lagrange") or {}).get("cost_limit")
+    pick = appo.kept_step(rows, [r["step"] for r in rows if r["step"] > 0], limit)
+    return summary["final_step"] if pick is None else pick[0]
+
+
+def long_eval(folder: str, summary: dict, step: int | None = None) -> dict | None:
+    """The run's ``eval-<step>[.<n>].json`` (default: its final step's) of
+    :data:`LONG_EVAL` episodes with the run's own eval settings (``python train.py
+    --eval_only --run_dir <run> --eval_episodes 256``), or None."""
+    step = summary["final_step"] if step is None else step
     for name in sorted(os.listdir(folder)):
-        if name.split(".")[0] == f"eval-{summary['final_step']}" and name.endswith(".json"):
+        if name.split(".")[0] == f"eval-{step}" and name.endswith(".json"):
             e = json.load(open(os.path.join(folder, name)))
             same = all(e["settings"][k] == summary[k] for k in
                        ("seed", "filter_fallback", "deterministic_eval"))
@@ -144,16 +163,25 @@ def long_eval(folder: str, summary: dict) -> dict | None:
     return None
 
 
+#: What the bar reads of a run whose kept checkpoint is not its final one and has no
+#: :data:`LONG_EVAL`-episode eval: nothing, so it fails.
+NOT_EVALUATED = {"success_rate": float("nan"), "hole_entries_per_episode": float("nan")}
+
+
 def today_row(maze: str, patterns: list[str]) -> str:
     """One maze's row of the table at today's defaults (missing runs count as not run).
-    The success bar reads each run's :data:`LONG_EVAL`-episode eval of its final
-    checkpoint where it has one, else its final eval."""
+    The success bar reads each run's :data:`LONG_EVAL`-episode eval of the checkpoint it
+    hands over (:func:`kept_checkpoint`) where it has one, else its final eval (of that
+    checkpoint where it is the final one; else the run fails the bar)."""
     folders = [f for p in patterns for f in _folders(p)]
     have = [f for f in folders if os.path.exists(os.path.join(f, "summary.json"))]
     done = [json.load(open(os.path.join(f, "summary.json"))) for f in have]
-    longer = [long_eval(f, s) for f, s in zip(have, done, strict=True)]
+    kept = [kept_checkpoint(f, s) for f, s in zip(have, done, strict=True)]
+    longer = [long_eval(f, s, k) for f, s, k in zip(have, done, kept, strict=True)]
     ev = [s["eval"] for s in done]
-    bar = [lg or e for lg, e in zip(longer, ev, strict=True)]
+    bar = [lg or (e if k in (s["final_step"], s.get("policy", {}).get("checkpoint_step"))
+                  else NOT_EVALUATED)
+           for lg, e, k, s in zip(longer, ev, kept, done, strict=True)]
     long_col = (stats([100 * lg["success_rate"] for lg in longer])
                 if done and all(longer) else "-")
     routes = {("open" if s["route"]["open"] else "CLOSED") + (
@@ -233,6 +261,35 @@ def penalty_rows() -> list[str]:
     return out
 
 
+def kept_rows() -> list[str]:
+    """Per run at today's defaults (:data:`TODAY`) whose kept checkpoint
+    (``--policy_checkpoint best``) is not its final one: both, each with its periodic eval
+    (32 episodes) and its :data:`LONG_EVAL`-episode eval (success, holes per episode)."""
+    def periodic(folder, step):
+        rows = [json.loads(line) for line in open(os.path.join(folder, "metrics.jsonl"))
+                if line.strip()]
+        return next(r["eval/success_rate"] for r in rows if r["step"] == step)
+
+    def cell(lg):
+        return "-" if lg is None else (f"{lg['success_rate']:.3f}, "
+                                       f"{lg['hole_entries_per_episode']:g}")
+
+    out = []
+    for maze, patterns in TODAY.items():
+        for f in (f for p in patterns for f in _folders(p)):
+            if not os.path.exists(os.path.join(f, "summary.json")):
+                continue
+            s = json.load(open(os.path.join(f, "summary.json")))
+            final, kept = s["final_step"], kept_checkpoint(f, s)
+            if kept == final:
+                continue
+            out.append(f"| `{maze}`, {s['seed']} | `{os.path.relpath(f, 'results')}` | "
+                       f"{final / 1e6:.2f}M | {periodic(f, final):.3f} | "
+                       f"{cell(long_eval(f, s))} | {kept / 1e6:.2f}M | "
+                       f"{periodic(f, kept):.3f} | {cell(long_eval(f, s, kept))} |")
+    return out
+
+
 def main() -> None:
     groups = load()
     print("| maze (runs) | seeds | eval policy | eval success % | eval holes / episode | "
@@ -243,14 +300,21 @@ def main() -> None:
     for name in sorted(groups, key=lambda n: (n.count("-"), n)):  # today's defaults first
         print(row(name, groups[name]))
     print(f"\nMachine: {machine(groups)}.")
-    print("\n| maze | runs | budget (env steps) | route check after training | eval success % | "
-          f"eval success % of the final checkpoint, {LONG_EVAL} episodes | "
+    print("\n| maze | runs | budget (env steps) | route check after training | eval success % "
+          "(the run's own final eval; before 2026-12-24 of its final checkpoint) | "
+          f"eval success % of the kept checkpoint, {LONG_EVAL} episodes | "
           "eval holes / episode | holes to learn | M env steps to the first 90% eval | "
           "wall s per run, as measured | wall s alone | every seed >= 90%, <= 0.1 holes | "
           "every run <= 15 min |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for maze, patterns in TODAY.items():
         print(today_row(maze, patterns))
+    print(f"\n| maze, seed | run | final checkpoint | its periodic eval | its {LONG_EVAL} "
+          f"episodes (success, holes / episode) | kept checkpoint | its periodic eval | "
+          f"its {LONG_EVAL} episodes |")
+    print("|---|---|---|---|---|---|---|---|")
+    for line in kept_rows():
+        print(line)
     print(f"\n| maze, seed | eval success, penalty 0 ({LONG_EVAL} episodes) | penalty 0.02 | "
           "eval steps the filter replaced, 0 | 0.02 | eval holes / episode, 0.02 | holes to "
           "learn, 0.02 | first eval >= 90%, 0.02 | curriculum at R, 0.02 | wall s alone, 0.02 |")
