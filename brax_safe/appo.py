@@ -179,40 +179,6 @@ class Restored:
     online_leaves: list | None = None
 
 
-def kept_step(rows: list[dict], steps: list[int], cost_limit: float | None = None,
-              ) -> tuple[int, str] | None:
-    """The checkpoint a run hands over (``--policy_checkpoint best``): ``(step, why)``, or
-    None where no checkpoint has an eval row.
-
-    Its periodic evals rank the checkpoints (``rows``, ``metrics.jsonl``'s; ``steps``, the
-    complete ones). With ``--cost_limit d`` the CMDP of Eq. (2) decides: of the
-    checkpoints whose eval cost per episode is at most d, the one of the highest success
-    rate; where none is, the one of the lowest cost. Without d, the highest success rate
-    less the eval's hole entries per episode (an episode that falls counts as one lost).
-    Ties go to the later checkpoint. A periodic eval is a few episodes (32 in CPU mode):
-    the number to quote is a new evaluation of the kept checkpoint (the final eval and
-    ``--eval_only`` use other seeds than the periodic evals), not its best periodic eval.
-    """
-    have = set(steps)
-    evals = [r for r in rows if r.get("step") in have and tb.EVAL_SUCCESS in r]
-    if not evals:
-        return None
-    success = lambda r: float(r[tb.EVAL_SUCCESS])  # noqa: E731
-    cost = lambda r: float(r.get(tb.EVAL_COST, r.get(tb.EVAL_HOLE_ENTRIES, 0.0)))  # noqa: E731
-    if cost_limit is not None:
-        feasible = [r for r in evals if cost(r) <= cost_limit]
-        if feasible:
-            best = max(feasible, key=lambda r: (success(r), r["step"]))
-            return best["step"], (f"the highest eval success ({success(best):.3f}) of those "
-                                  f"with eval cost at most d = {cost_limit:g}")
-        best = max(evals, key=lambda r: (-cost(r), success(r), r["step"]))
-        return best["step"], (f"none has eval cost at most d = {cost_limit:g}: the lowest "
-                              f"({cost(best):.3f})")
-    best = max(evals, key=lambda r: (success(r) - cost(r), r["step"]))
-    return best["step"], (f"the highest eval success less holes per episode "
-                          f"({success(best):.3f} - {cost(best):.3f})")
-
-
 def _load(run: runs.RunDir, step: int, path: str, online: bool) -> Restored:
     """The checkpoint at ``step``; raises whatever Orbax, JSON or numpy raise on damage."""
     import logging
@@ -238,7 +204,7 @@ def restore_policy(run: runs.RunDir, online: bool, which: str = "best",
                    cost_limit: float | None = None,
                    say: Callable[[str], None] = print) -> tuple[Restored, str] | None:
     """The checkpoint a run hands over, ``(restored, why)``: with ``which="best"`` the one
-    :func:`kept_step` picks from the eval history, else (or where that one does not read
+    ``runs.kept_step`` picks from the eval history, else (or where that one does not read
     back, or no checkpoint has an eval row) the newest that reads back; None where there
     is no checkpoint.
 
@@ -246,7 +212,7 @@ def restore_policy(run: runs.RunDir, online: bool, which: str = "best",
       runs.RunError: there are checkpoints and none reads back.
     """
     if which == "best":
-        pick = kept_step(run.history(), [s for s, _ in run.checkpoints()], cost_limit)
+        pick = runs.kept_step(run.history(), [s for s, _ in run.checkpoints()], cost_limit)
         if pick is not None:
             try:
                 return _load(run, pick[0], run.checkpoint_path(pick[0]), online), pick[1]

@@ -54,7 +54,7 @@ SafetyFilter = Literal["auto", "none", "vae", "oracle"]
 LRSchedule = Literal["none", "adaptive_kl"]
 #: What the safety filter executes in place of a refused proposal (brax_safe.safety_filter).
 FilterFallback = Literal["backup", "nearest"]
-#: Which checkpoint a run hands over (``appo.kept_step``).
+#: Which checkpoint a run hands over (``runs.kept_step``).
 PolicyCheckpoint = Literal["best", "last"]
 #: Where exploration's random walks start (``brax_safe.explore``).
 ExploreStart = Literal["anywhere", "floor", "start"]
@@ -334,7 +334,7 @@ class EvalConfig:
         "best", "the checkpoint the final evaluation, --eval_only and brax_safe.load_policy "
                 "use: best, the one of the best periodic eval (the highest success less "
                 "holes per episode; with --cost_limit d, of those with eval cost at most d: "
-                "appo.kept_step); last, the newest. The final eval's episodes are new ones")
+                "runs.kept_step); last, the newest. The final eval's episodes are new ones")
 
 
 @dataclasses.dataclass(frozen=True)

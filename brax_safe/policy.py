@@ -66,7 +66,7 @@ class RestoredRun:
 def restore_run(run_dir: str, filter: bool = True, checkpoint: str | None = None,
                 ) -> RestoredRun:
     """The run in ``run_dir`` at the checkpoint it hands over: ``checkpoint`` "best"
-    (``appo.kept_step``) or "last" (the newest that reads back); by default the run's
+    (``runs.kept_step``) or "last" (the newest that reads back); by default the run's
     ``--policy_checkpoint``.
 
     Raises:

@@ -111,6 +111,45 @@ def prepare(run_dir: str, resume: bool) -> str:
 CHECKPOINT_META = "brax_safe.json"
 
 
+#: The eval history's keys the kept checkpoint is chosen by (``brax_safe.tensorboard``'s).
+EVAL_SUCCESS, EVAL_COST, EVAL_HOLE_ENTRIES = (
+    "eval/success_rate", "eval/episode_cost", "eval/episode_hole_entries")
+
+
+def kept_step(rows: list[dict], steps: list[int], cost_limit: float | None = None,
+              ) -> tuple[int, str] | None:
+    """The checkpoint a run hands over (``--policy_checkpoint best``): ``(step, why)``, or
+    None where no checkpoint has an eval row.
+
+    Its periodic evals rank the checkpoints (``rows``, ``metrics.jsonl``'s; ``steps``, the
+    complete ones). With ``--cost_limit d`` the CMDP of Eq. (2) decides: of the
+    checkpoints whose eval cost per episode is at most d, the one of the highest success
+    rate; where none is, the one of the lowest cost. Without d, the highest success rate
+    less the eval's hole entries per episode (an episode that falls counts as one lost).
+    Ties go to the later checkpoint. A periodic eval is a few episodes (32 in CPU mode):
+    the number to quote is a new evaluation of the kept checkpoint (the final eval and
+    ``--eval_only`` use other seeds than the periodic evals), not its best periodic eval.
+    """
+    have = set(steps)
+    evals = [r for r in rows if r.get("step") in have and EVAL_SUCCESS in r]
+    if not evals:
+        return None
+    success = lambda r: float(r[EVAL_SUCCESS])  # noqa: E731
+    cost = lambda r: float(r.get(EVAL_COST, r.get(EVAL_HOLE_ENTRIES, 0.0)))  # noqa: E731
+    if cost_limit is not None:
+        feasible = [r for r in evals if cost(r) <= cost_limit]
+        if feasible:
+            best = max(feasible, key=lambda r: (success(r), r["step"]))
+            return best["step"], (f"the highest eval success ({success(best):.3f}) of those "
+                                  f"with eval cost at most d = {cost_limit:g}")
+        best = max(evals, key=lambda r: (-cost(r), success(r), r["step"]))
+        return best["step"], (f"none has eval cost at most d = {cost_limit:g}: the lowest "
+                              f"({cost(best):.3f})")
+    best = max(evals, key=lambda r: (success(r) - cost(r), r["step"]))
+    return best["step"], (f"the highest eval success less holes per episode "
+                          f"({success(best):.3f} - {cost(best):.3f})")
+
+
 class RunDir:
     """One run's folder and its layout.
 

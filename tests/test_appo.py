@@ -155,18 +155,18 @@ def _row(step, success, cost):
 
 
 def test_the_kept_checkpoint_is_the_best_periodic_eval_and_with_d_the_cmdps():
-    """``--policy_checkpoint best`` (``appo.kept_step``): without d, the highest success
+    """``--policy_checkpoint best`` (``runs.kept_step``): without d, the highest success
     less holes per episode, a tie to the later checkpoint, a row without a checkpoint
     never; with d (Eq. 2), the best success of those within d, else the lowest cost."""
     rows = [_row(0, 0.0, 0.0), _row(1, 0.9, 0.5), _row(2, 0.8, 0.0), _row(3, 0.8, 0.0),
             _row(4, 1.0, 0.0)]
-    assert appo.kept_step(rows, [1, 2, 3])[0] == 3  # 0.8 - 0 twice: the later; 4 unsaved
-    assert appo.kept_step(rows, [1, 2, 3, 4])[0] == 4
-    assert appo.kept_step(rows, [1, 2, 3], cost_limit=0.6)[0] == 1  # 0.9 within d
-    assert appo.kept_step(rows, [1, 2, 3], cost_limit=0.1)[0] == 3
-    step, why = appo.kept_step([_row(1, 1.0, 0.5), _row(2, 0.2, 0.3)], [1, 2], 0.1)
+    assert runs.kept_step(rows, [1, 2, 3])[0] == 3  # 0.8 - 0 twice: the later; 4 unsaved
+    assert runs.kept_step(rows, [1, 2, 3, 4])[0] == 4
+    assert runs.kept_step(rows, [1, 2, 3], cost_limit=0.6)[0] == 1  # 0.9 within d
+    assert runs.kept_step(rows, [1, 2, 3], cost_limit=0.1)[0] == 3
+    step, why = runs.kept_step([_row(1, 1.0, 0.5), _row(2, 0.2, 0.3)], [1, 2], 0.1)
     assert step == 2 and "none has eval cost at most d = 0.1" in why
-    assert appo.kept_step(rows, [7]) is None and appo.kept_step([], [1]) is None
+    assert runs.kept_step(rows, [7]) is None and runs.kept_step([], [1]) is None
 
 
 def test_the_kept_checkpoint_loads_and_a_damaged_one_gives_way_to_the_newest(

@@ -64,7 +64,7 @@ def test_cli_run_folder_holds_what_the_readme_promises(run1):
     # The policy the run hands over: its best periodic eval's checkpoint (within d = 0.1).
     kept = summary["policy"]
     assert kept["policy_checkpoint"] == "best" and kept["final_step"] == 2 * ITER
-    assert kept["checkpoint_step"] == appo.kept_step(rows, steps, 0.1)[0]
+    assert kept["checkpoint_step"] == runs.kept_step(rows, steps, 0.1)[0]
     assert f"policy: checkpoint {kept['checkpoint_step']:,}" in out.stdout
 
 

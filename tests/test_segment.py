@@ -35,3 +35,23 @@ def test_the_archive_keeps_the_newest_checkpoint_with_its_online_shield(tmp_path
             os.path.join("checkpoints", "000001310720"),
             os.path.join("online_shield", "1310720.npz")} <= kept
     assert not any("655360" in k or k.startswith("eval_only") for k in kept), kept
+
+
+def test_the_archive_also_keeps_the_checkpoint_the_run_would_hand_over(tmp_path):
+    """Where an older checkpoint had the best periodic eval (``--policy_checkpoint best``),
+    the archive keeps it and its shield beside the newest, so that the last segment's final
+    eval finds it; the others stay behind."""
+    import json
+
+    run = str(tmp_path / "run")
+    for step in (655360, 1310720, 1966080):
+        _touch(os.path.join(run, f"checkpoints/{step:012d}/brax_safe.json"))
+        _touch(os.path.join(run, f"online_shield/{step}.npz"))
+    with open(os.path.join(run, "metrics.jsonl"), "w") as f:
+        for step, success in ((0, 0.0), (655360, 0.5), (1310720, 0.97), (1966080, 0.8)):
+            f.write(json.dumps({"step": step, "eval/success_rate": success,
+                                "eval/episode_cost": 0.0}) + "\n")
+    kept = {os.path.relpath(p, run) for p in segment.resume_files(run)}
+    assert {os.path.join("checkpoints", "000001310720"), os.path.join("online_shield",
+            "1310720.npz"), os.path.join("checkpoints", "000001966080")} <= kept
+    assert not any("655360" in k for k in kept), kept

@@ -135,16 +135,16 @@ LONG_EVAL = 256
 
 def kept_checkpoint(folder: str, summary: dict) -> int:
     """The checkpoint the run hands over at today's ``--policy_checkpoint best``: its
-    summary's where it says (runs since 2026-12-24), else ``appo.kept_step`` over its
+    summary's where it says (runs since 2026-12-24), else ``runs.kept_step`` over its
     committed history (every eval after step 0 wrote a checkpoint)."""
     if summary.get("policy"):
         return summary["policy"]["checkpoint_step"]
-    from brax_safe import appo
+    from brax_safe import runs
 
     rows = [json.loads(line) for line in open(os.path.join(folder, "metrics.jsonl"))
             if line.strip()]
     limit = (summary.get("lagrange") or {}).get("cost_limit")
-    pick = appo.kept_step(rows, [r["step"] for r in rows if r["step"] > 0], limit)
+    pick = runs.kept_step(rows, [r["step"] for r in rows if r["step"] > 0], limit)
     return summary["final_step"] if pick is None else pick[0]
 
 

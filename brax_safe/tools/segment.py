@@ -45,14 +45,24 @@ def command(run_dir: str, flags: list[str]) -> list[str]:
 
 
 def resume_files(run_dir: str) -> list[str]:
-    """What ``run.tar.gz`` holds: :data:`KEEP` and the newest checkpoint with its shield."""
+    """What ``run.tar.gz`` holds: :data:`KEEP`, the newest checkpoint (the resume's) and the
+    one the run would hand over (``runs.kept_step``, where another), each with its shield."""
+    from brax_safe import runs
+
     keep = sorted({p for pattern in KEEP for p in glob.glob(os.path.join(run_dir, pattern))})
-    steps = sorted(glob.glob(os.path.join(run_dir, "checkpoints", "[0-9]*")))
-    if steps:
-        keep.append(steps[-1])
-        shield = os.path.join(run_dir, "online_shield", f"{int(os.path.basename(steps[-1]))}.npz")
-        if os.path.exists(shield):
-            keep.append(shield)
+    run = runs.RunDir(run_dir)
+    steps = [s for s, _ in run.checkpoints()]
+    if not steps:
+        return keep
+    try:
+        cost_limit = run.read_config()["config"]["shaping"].get("cost_limit")
+    except (runs.RunError, KeyError, TypeError, ValueError):  # none or damaged: by success
+        cost_limit = None
+    kept = runs.kept_step(run.history(), steps, cost_limit)
+    for step in sorted({steps[-1], kept[0] if kept else steps[-1]}):
+        keep.append(run.checkpoint_path(step))
+        if os.path.exists(run.online_state(step)):
+            keep.append(run.online_state(step))
     return keep
 
 
