@@ -90,7 +90,8 @@ def parser() -> argparse.ArgumentParser:
         # new flag could make an old abbreviation ambiguous.
         allow_abbrev=False)
     p.add_argument("--eval_only", action="store_true",
-                   help="evaluate the last checkpoint of --run_dir and draw its trajectories")
+                   help="evaluate the checkpoint --run_dir hands over (--policy_checkpoint) "
+                        "and draw its trajectories")
     p.add_argument("--resume", action="store_true",
                    help="continue the run in --run_dir from its last checkpoint")
     hints = {n: typing.get_type_hints(sec) for n, sec in C.SECTIONS.items()}

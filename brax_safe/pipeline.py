@@ -237,7 +237,8 @@ def _run(cfg: RunConfig, env, folder: runs.RunDir, resume: bool, command: str):
 
 
 def eval_only(cfg: RunConfig, env, *, command: str | None = None) -> dict:
-    """Evaluates the last checkpoint of ``cfg.run.run_dir`` with the settings
+    """Evaluates the checkpoint ``cfg.run.run_dir`` hands over (``--policy_checkpoint``:
+    ``appo.restore_policy``) with the settings
     ``EVAL_MAY_CHANGE`` names; writes a new ``eval-<step>[.<n>].json`` (never over an
     earlier one) and its trajectories figure."""
     folder = runs.RunDir(cfg.run.run_dir)

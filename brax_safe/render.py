@@ -1,6 +1,7 @@
 """A video of a trained policy: ``python -m brax_safe.render RUN_DIR [--episodes 8] [--out F]``.
 
-A top-down animation of eval episodes of the run's newest checkpoint that reads back, the
+A top-down animation of eval episodes of the checkpoint the run hands over (its
+``--policy_checkpoint``: by default its best periodic eval's), the
 policy acting through the run's layers as its evals did (the safety filter included; the
 online shield's state at that checkpoint): the maze (walls grey, holes as red rings, the
 start blue, the goal green), the run's belief b(l) of Eq. (4) under it where the run has a
