@@ -197,6 +197,28 @@ def test_eval_only_loads_the_saved_policy(run1):
     first.unlink()  # run1 as it was, for the tests after
 
 
+def test_the_final_eval_evaluates_an_earlier_kept_checkpoint_with_its_own_shield(
+        run1, tmp_path):
+    """Where an earlier checkpoint had the best periodic eval, the final eval loads it and
+    the online shield's state saved with it (a copy of run1, its history made to say so,
+    resumed when complete: only the final eval runs again)."""
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(run1[0], run)
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    for r in rows:
+        if r["step"]:
+            r[tb.EVAL_SUCCESS], r[tb.EVAL_COST] = float(r["step"] == ITER), 0.0
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    out = cli(["--resume", "--run_dir", str(run)])
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert f"policy: checkpoint {ITER:,} (of {2 * ITER:,} steps" in out.stdout
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["policy"]["checkpoint_step"] == ITER
+    assert summary["final_step"] == 2 * ITER and "success_rate" in summary["eval"]
+
+
 @pytest.mark.parametrize(
     "extra, message",
     [
