@@ -207,18 +207,17 @@ def _run(cfg: RunConfig, env, folder: runs.RunDir, resume: bool, command: str):
         background = render.belief_grid(belief) if cfg.run.figures else None
         marks["train"] = since_start()
         CLOCK.stage = "final_eval"
-        kept, why, state = step, "the newest", None
-        if cfg.eval.policy_checkpoint == "best":  # the checkpoint the run hands over
-            pick = appo.restore_policy(folder, online=cfg.online_shield,
-                                       cost_limit=cfg.shaping.cost_limit)
-            if pick is not None and pick[0].step != step:
-                (restored_kept, why), kept = pick, pick[0].step
-                params = restored_kept.params
+        kept, why, state = step, "the newest", None  # the checkpoint the run hands over
+        pick = (appo.restore_policy(folder, online=cfg.online_shield,
+                                    cost_limit=cfg.shaping.cost_limit)
+                if cfg.eval.policy_checkpoint == "best" else None)
+        if pick is not None:
+            restored_kept, why = pick
+            if restored_kept.step != step:  # an earlier one: its params, its shield's state
+                kept, params = restored_kept.step, restored_kept.params
                 if online is not None:
                     state = online.from_leaves(restored_kept.online_leaves,
                                                folder.online_state(kept))
-            elif pick is not None:
-                why = pick[1]
         rep.policy_kept(kept, step, why)
         ev = evaluate_stage(final_eval, params, cfg, rep, env.maze, kept, online, background,
                             state=state)

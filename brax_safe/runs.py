@@ -111,11 +111,6 @@ def prepare(run_dir: str, resume: bool) -> str:
 CHECKPOINT_META = "brax_safe.json"
 
 
-#: The eval history's keys the kept checkpoint is chosen by (``brax_safe.tensorboard``'s).
-EVAL_SUCCESS, EVAL_COST, EVAL_HOLE_ENTRIES = (
-    "eval/success_rate", "eval/episode_cost", "eval/episode_hole_entries")
-
-
 def kept_step(rows: list[dict], steps: list[int], cost_limit: float | None = None,
               ) -> tuple[int, str] | None:
     """The checkpoint a run hands over (``--policy_checkpoint best``): ``(step, why)``, or
@@ -130,12 +125,14 @@ def kept_step(rows: list[dict], steps: list[int], cost_limit: float | None = Non
     the number to quote is a new evaluation of the kept checkpoint (the final eval and
     ``--eval_only`` use other seeds than the periodic evals), not its best periodic eval.
     """
+    from brax_safe import tensorboard as tb  # its keys; tensorboardX only when asked
+
     have = set(steps)
-    evals = [r for r in rows if r.get("step") in have and EVAL_SUCCESS in r]
+    evals = [r for r in rows if r.get("step") in have and tb.EVAL_SUCCESS in r]
     if not evals:
         return None
-    success = lambda r: float(r[EVAL_SUCCESS])  # noqa: E731
-    cost = lambda r: float(r.get(EVAL_COST, r.get(EVAL_HOLE_ENTRIES, 0.0)))  # noqa: E731
+    success = lambda r: float(r[tb.EVAL_SUCCESS])  # noqa: E731
+    cost = lambda r: float(r.get(tb.EVAL_COST, r.get(tb.EVAL_HOLE_ENTRIES, 0.0)))  # noqa: E731
     if cost_limit is not None:
         feasible = [r for r in evals if cost(r) <= cost_limit]
         if feasible:

@@ -32,6 +32,7 @@ from __future__ import annotations
 import json
 import os
 
+from brax_safe.runs import RunDir, kept_step
 from brax_safe.tools import experiments, safety_report
 
 #: The page, from the project root (run it from there).
@@ -139,12 +140,9 @@ def kept_checkpoint(folder: str, summary: dict) -> int:
     committed history (every eval after step 0 wrote a checkpoint)."""
     if summary.get("policy"):
         return summary["policy"]["checkpoint_step"]
-    from brax_safe import runs
-
-    rows = [json.loads(line) for line in open(os.path.join(folder, "metrics.jsonl"))
-            if line.strip()]
+    rows = RunDir(folder).history()
     limit = (summary.get("lagrange") or {}).get("cost_limit")
-    pick = runs.kept_step(rows, [r["step"] for r in rows if r["step"] > 0], limit)
+    pick = kept_step(rows, [r["step"] for r in rows if r["step"] > 0], limit)
     return summary["final_step"] if pick is None else pick[0]
 
 
@@ -179,7 +177,9 @@ def today_row(maze: str, patterns: list[str]) -> str:
     kept = [kept_checkpoint(f, s) for f, s in zip(have, done, strict=True)]
     longer = [long_eval(f, s, k) for f, s, k in zip(have, done, kept, strict=True)]
     ev = [s["eval"] for s in done]
-    bar = [lg or (e if k in (s["final_step"], s.get("policy", {}).get("checkpoint_step"))
+    # The run's own final eval is of the kept checkpoint where its summary names it, else
+    # (a run of before 2026-12-24) of its final one.
+    bar = [lg or (e if k == s.get("policy", {}).get("checkpoint_step", s["final_step"])
                   else NOT_EVALUATED)
            for lg, e, k, s in zip(longer, ev, kept, done, strict=True)]
     long_col = (stats([100 * lg["success_rate"] for lg in longer])
@@ -266,9 +266,8 @@ def kept_rows() -> list[str]:
     (``--policy_checkpoint best``) is not its final one: both, each with its periodic eval
     (32 episodes) and its :data:`LONG_EVAL`-episode eval (success, holes per episode)."""
     def periodic(folder, step):
-        rows = [json.loads(line) for line in open(os.path.join(folder, "metrics.jsonl"))
-                if line.strip()]
-        return next(r["eval/success_rate"] for r in rows if r["step"] == step)
+        return next(r["eval/success_rate"] for r in RunDir(folder).history()
+                    if r["step"] == step)
 
     def cell(lg):
         return "-" if lg is None else (f"{lg['success_rate']:.3f}, "
