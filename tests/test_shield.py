@@ -29,7 +29,7 @@ def data(tiny_env):
 @pytest.fixture(scope="module")
 def trained(data):
     history = []
-    config = sh.VAEConfig(steps=1200, batch_size=2048, seed=0)
+    config = sh.VAEConfig(steps=600, batch_size=1024, seed=0)
     shield = sh.train_shield(data.xy, data.unsafe, data.maze, config,
                              log_fn=lambda s, m: history.append((s, m)), log_every=200)
     return shield, history
