@@ -344,7 +344,8 @@ class RunSection:
     stage: Stage = _field("all", "all: explore, shield, APPO, evaluation, figures; shield: "
                                  "explore, train and measure the VAE, draw Fig. 2")
     run_dir: str | None = _field(None, "the run folder (default: runs/<name>)")
-    seed: int = _field(0, "PRNG seed of every stage (a CPU run repeats to the bit, a GPU run does not)")
+    seed: int = _field(0, "PRNG seed of every stage (a CPU run repeats to the bit, a GPU "
+                          "run does not)")
     figures: bool = _field(True, "the run's figures: the shield's heat map, the trajectories, "
                                  "the animation and the learning curves, as files and "
                                  "TensorBoard images; --no-figures: none of them, for a "
