@@ -60,10 +60,20 @@ def killed(tmp_path_factory, run1):
                 time.sleep(0.2)  # (a busy poll would take the CPU from the run it waits on)
                 continue
             if _incomplete(run):
+                # Stopped, the run can finish no write while the folder is read again: a
+                # write still open then is the one the kill cuts. (A kill sent at once
+                # could land after the write had ended: CI saw it once.)
+                proc.send_signal(signal.SIGSTOP)
+                if not os.WIFSTOPPED(os.waitpid(proc.pid, os.WUNTRACED)[1]):
+                    break  # it ended on its own: the assert below says so
+                pending = _incomplete(run)
+                if not pending:  # it ended before the stop: go on to the next write
+                    proc.send_signal(signal.SIGCONT)
+                    continue
                 holder = open(os.path.join(run, ".lock")).read().strip()
                 proc.send_signal(signal.SIGKILL)
                 assert holder == str(proc.pid)  # the running train.py holds its folder
-                cut = _incomplete(run)[0]
+                cut = pending[0]
                 break
             time.sleep(0.002)
     finally:
