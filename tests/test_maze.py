@@ -149,7 +149,7 @@ def test_time_limit_covers_the_safe_route():
 
 @pytest.mark.slow
 def test_a_suite_maze_is_solved_safely_in_cpu_mode(tmp_path):
-    """`python train.py --maze corridor` at the README's CPU settings (APPO with the pretrained
+    """`python train.py --maze corridor` at the README's CPU defaults (APPO with the online
     shield and its filter) reaches the goal on at least 90% of the eval episodes with at most
     0.1 holes per episode (issue 22's bar; measured on 3 seeds in results/mazes/README.md)."""
     import json
@@ -165,5 +165,53 @@ def test_a_suite_maze_is_solved_safely_in_cpu_mode(tmp_path):
         env=dict(os.environ, JAX_PLATFORMS="cpu"))
     assert out.returncode == 0, out.stderr[-2000:]
     ev = json.loads((run / "summary.json").read_text())["eval"]
+    assert ev["success_rate"] >= 0.9, ev
+    assert ev["hole_entries_per_episode"] <= 0.1, ev
+
+
+#: A maze file of the user's: a way one cell wide, 14 m from R to G (past 12 m, so the start
+#: curriculum and the reward round U are on), a hole beside its turn.
+LONG_CORRIDOR = """
+1 1 1 1 1 1 1 1 1 1
+1 R 0 0 0 0 0 0 0 1
+1 1 1 1 1 1 1 0 H 1
+1 G 0 0 0 0 0 0 0 1
+1 1 1 1 1 1 1 1 1 1
+"""
+
+
+@pytest.mark.slow
+def test_a_tiny_long_corridor_is_solved_in_cpu_mode_at_its_own_budget(tmp_path):
+    """Issue 37: `python train.py --maze FILE`, no budget flag, on a 14 m corridor: the run
+    gets the budget and episode length its route asks for (config.budget_for_maze, as
+    `large` does), turns the start curriculum on, finds the way open past the hole, and
+    hands over a policy that reaches the goal in at least 90% of the eval episodes with at
+    most 0.1 holes per episode (measured: results/mazes/README.md, section "A tiny long
+    corridor")."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from brax_safe import config as C
+
+    maze = tmp_path / "long_corridor.txt"
+    maze.write_text(LONG_CORRIDOR)
+    m = load_maze(str(maze))
+    assert m.route_length(safe=True) == 14.0
+    cpu = C.resolve(C.DEFAULTS.replace(maze=str(maze)), "cpu")
+    budget = C.budget_for_maze(cpu, m, given=False).ppo.num_timesteps
+    assert budget > C.budget_for_maze(cpu, load_maze("default"), given=False).ppo.num_timesteps
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    run = tmp_path / "run"
+    out = subprocess.run(
+        [sys.executable, os.path.join(root, "train.py"), "--maze", str(maze), "--run_dir",
+         str(run)], capture_output=True, text=True, cwd=root,
+        env=dict(os.environ, JAX_PLATFORMS="cpu"))
+    assert out.returncode == 0, out.stderr[-2000:]
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["final_step"] == budget and summary["start_curriculum"] is True
+    assert summary["route"]["open"], summary["route"]
+    ev = summary["eval"]
     assert ev["success_rate"] >= 0.9, ev
     assert ev["hole_entries_per_episode"] <= 0.1, ev
