@@ -186,18 +186,14 @@ def test_a_bend_that_leads_away_from_the_goal_is_solved_in_cpu_mode(tmp_path):
     """The CPU mode with the geodesic reward solves a corridor that first leads away
     from a goal 2 m below the start (measured: results/mazes/README.md and docs/physics.md)."""
     import json
-    import os
-    import subprocess
-    import sys
 
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    from conftest import cli
+
     maze = tmp_path / "bend.txt"
     maze.write_text(BEND)
     run = tmp_path / "run"
-    out = subprocess.run(
-        [sys.executable, os.path.join(root, "train.py"), "--maze", str(maze), "--reward",
-         "geodesic", "--shaping", "none", "--num_timesteps", "1500000", "--run_dir", str(run)],
-        capture_output=True, text=True, cwd=root, env=dict(os.environ, JAX_PLATFORMS="cpu"))
+    out = cli(["--maze", str(maze), "--reward", "geodesic", "--shaping", "none",
+               "--num_timesteps", "1500000", "--run_dir", str(run)])
     assert out.returncode == 0, out.stderr[-2000:]
     summary = json.loads((run / "summary.json").read_text())
     assert summary["eval"]["success_rate"] >= 0.9, summary["eval"]

@@ -1,7 +1,10 @@
 """Maze maps: every layout loads, bad maps are refused with line and column."""
 
+import json
+
 import numpy as np
 import pytest
+from conftest import cli
 
 from envs.maze import LAYOUTS, MazeError, load_maze, parse_maze
 
@@ -147,26 +150,26 @@ def test_time_limit_covers_the_safe_route():
     assert load_maze("large").default_episode_length() == 2000
 
 
+def _train_at_defaults(maze: str, run) -> dict:
+    """``python train.py --maze MAZE`` at every default, as a user runs it: its summary."""
+    out = cli(["--maze", maze, "--run_dir", str(run)])
+    assert out.returncode == 0, out.stderr[-2000:]
+    return json.loads((run / "summary.json").read_text())
+
+
+def _assert_solved(summary: dict) -> None:
+    """Issue 22's and 37's bar: >= 90% eval success, <= 0.1 holes per eval episode."""
+    ev = summary["eval"]
+    assert ev["success_rate"] >= 0.9, ev
+    assert ev["hole_entries_per_episode"] <= 0.1, ev
+
+
 @pytest.mark.slow
 def test_a_suite_maze_is_solved_safely_in_cpu_mode(tmp_path):
     """`python train.py --maze corridor` at the README's CPU defaults (APPO with the online
     shield and its filter) reaches the goal on at least 90% of the eval episodes with at most
     0.1 holes per episode (issue 22's bar; measured on 3 seeds in results/mazes/README.md)."""
-    import json
-    import os
-    import subprocess
-    import sys
-
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    run = tmp_path / "run"
-    out = subprocess.run(
-        [sys.executable, os.path.join(root, "train.py"), "--maze", "corridor", "--run_dir",
-         str(run)], capture_output=True, text=True, cwd=root,
-        env=dict(os.environ, JAX_PLATFORMS="cpu"))
-    assert out.returncode == 0, out.stderr[-2000:]
-    ev = json.loads((run / "summary.json").read_text())["eval"]
-    assert ev["success_rate"] >= 0.9, ev
-    assert ev["hole_entries_per_episode"] <= 0.1, ev
+    _assert_solved(_train_at_defaults("corridor", tmp_path / "run"))
 
 
 #: A maze file of the user's: a way one cell wide, 14 m from R to G (past 12 m, so the start
@@ -188,11 +191,6 @@ def test_a_tiny_long_corridor_is_solved_in_cpu_mode_at_its_own_budget(tmp_path):
     hands over a policy that reaches the goal in at least 90% of the eval episodes with at
     most 0.1 holes per episode (measured: results/mazes/README.md, section "A tiny long
     corridor")."""
-    import json
-    import os
-    import subprocess
-    import sys
-
     from brax_safe import config as C
 
     maze = tmp_path / "long_corridor.txt"
@@ -202,16 +200,7 @@ def test_a_tiny_long_corridor_is_solved_in_cpu_mode_at_its_own_budget(tmp_path):
     cpu = C.resolve(C.DEFAULTS.replace(maze=str(maze)), "cpu")
     budget = C.budget_for_maze(cpu, m, given=False).ppo.num_timesteps
     assert budget > C.budget_for_maze(cpu, load_maze("default"), given=False).ppo.num_timesteps
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    run = tmp_path / "run"
-    out = subprocess.run(
-        [sys.executable, os.path.join(root, "train.py"), "--maze", str(maze), "--run_dir",
-         str(run)], capture_output=True, text=True, cwd=root,
-        env=dict(os.environ, JAX_PLATFORMS="cpu"))
-    assert out.returncode == 0, out.stderr[-2000:]
-    summary = json.loads((run / "summary.json").read_text())
+    summary = _train_at_defaults(str(maze), tmp_path / "run")
     assert summary["final_step"] == budget and summary["start_curriculum"] is True
     assert summary["route"]["open"], summary["route"]
-    ev = summary["eval"]
-    assert ev["success_rate"] >= 0.9, ev
-    assert ev["hole_entries_per_episode"] <= 0.1, ev
+    _assert_solved(summary)
