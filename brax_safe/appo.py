@@ -390,6 +390,7 @@ def train(
     lagrange=None,
     online=None,
     start_curriculum=None,
+    stagger_episodes: bool = True,
 ) -> TrainResult:
     """Trains APPO (PPO on r' = r - alpha c, Eq. 13) with Brax's ``ppo.train``.
 
@@ -421,6 +422,8 @@ def train(
         (``--start_curriculum``), at its ``first_reach`` (a resume's: ``from_reach`` of
         the checkpoint's ``totals.curriculum_reach``), or None: every episode starts at
         R. The reach at each epoch's end is ``totals.curriculum_reach``.
+      stagger_episodes: the first training episodes end at random points of the time
+        limit (``--stagger_episodes``, ``wrappers.FreshStartAutoReset``).
     """
     _compat.patch()  # brax 0.14.2 on jax >= 0.10 (a no-op where jax needs nothing)
     totals = totals or TrainingTotals()
@@ -508,7 +511,7 @@ def train(
         make_policy, params, _ = ppo_train.train(
             environment=env,
             wrap_env_fn=make_wrap_env_fn(hook, alpha, safety_layer, lagrange_layer, online,
-                                         start_curriculum),
+                                         start_curriculum, stagger_episodes),
             progress_fn=progress_fn,
             policy_params_fn=policy_params_fn,
             restore_params=restore,

@@ -45,7 +45,7 @@ Reward = Literal["euclidean", "geodesic"]
 assert typing.get_args(Reward) == REWARDS  # the env's list is the definition
 TurnServo = Literal["exact", "mjx"]
 assert typing.get_args(TurnServo) == SERVOS
-StartCurriculumMode = Literal["auto", "on", "off"]
+StartCurriculumMode = Literal["auto", "on", "spread", "off"]
 Stage = Literal["all", "shield"]
 #: Where the safety filter reads the belief (brax_safe.safety_filter); ``auto`` is resolved
 #: to ``vae`` under APPO's shaping and to ``none`` under every other (:func:`resolve`).
@@ -111,10 +111,15 @@ class EnvConfig:
     timestep: float = _field(TIMESTEP, "MJX substep, s; a 0.02 s env step takes 0.02 / timestep "
                                     "substeps", gt=0, le=0.02)
     start_curriculum: StartCurriculumMode = _field(
-        "auto", "a reverse curriculum of the training starts (brax_safe.curriculum): near "
-                "the goal first, back along the route as the policy reaches the goal; auto: "
-                "on where the safe route is longer than 12 m (narrow, field, large, zigzag, "
-                "big)")
+        "auto", "the training starts (brax_safe.curriculum): on, a reverse curriculum, near "
+                "the goal first, back along the route as the policy reaches the goal; "
+                "spread, at R or at any floor cell of the route from the first step; off, "
+                "at R; auto: on where the safe route is longer than 12 m (narrow, field, "
+                "large, zigzag, big), else spread with 1024 envs or more, else off")
+    stagger_episodes: bool = _field(
+        True, "each training env's first episode starts at a random step of the time limit, "
+              "so that the batch's episodes do not all run in step (legged_gym's "
+              "init_at_random_ep_len); the evals' episodes all start at step 0")
     turn_servo: TurnServo = _field("exact", "the turning servo: exact (closed form before each "
                                             "MJX substep) or mjx (MJX's implicitfast, which "
                                             "spins up too slowly at large substeps)")
@@ -149,8 +154,10 @@ class ShieldConfig:
     shield_refit_every: int = _field(1, "--shield online: PPO iterations between refit "
                                         "checks; a check refits if D got a new fall since "
                                         "the last refit", ge=1)
-    shield_refit_idle: int = _field(1, "--shield online: without a new fall, refit after "
-                                       "this many checks (1: at every check)", ge=1)
+    shield_refit_idle: int | None = _field(
+        None, "--shield online: without a new fall, refit after this many checks (1: at "
+              "every check; a GPU's fleet refits on its falls and every 8th check, since "
+              "each refit's Adam steps run one after another)", ge=1, mode=True)
     shield_refit_steps: int = _field(200, "--shield online: Adam steps per refit", ge=1)
     shield_refit_batch: int = _field(256, "--shield online: records per refit step, half "
                                           "of them falls", ge=2)
@@ -489,16 +496,22 @@ def check_range(f: dataclasses.Field, v) -> None:
 
 
 #: Defaults that depend on the machine: (GPU, CPU small mode).
+#: The GPU's (2026-12-24, results/speed): one unroll of 10 steps per env per PPO iteration
+#: (20,480 steps at 2048 envs, CPU mode's iteration), so that a fleet's policy is updated as
+#: often per env step as CPU mode's; the budget a few times the default maze's steps to
+#: its first 90% (1.2M-2.9M); one eval program of 256 episodes for the periodic and the final
+#: evals. Until then: batch 256 x 32 minibatches, 30M steps, 21 evals of 128 episodes.
 _MACHINE = {
     "num_envs": (2048, 64),
-    "num_timesteps": (30_000_000, 3_276_800),
+    "num_timesteps": (6_144_000, 3_276_800),
     "batch_size": (256, 128),
     "unroll_length": (10, 20),
-    "num_minibatches": (32, 8),
-    "num_evals": (21, 11),
-    "num_eval_envs": (128, 32),
+    "num_minibatches": (8, 8),
+    "num_evals": (11, 11),
+    "num_eval_envs": (256, 32),
     "eval_episodes": (256, 32),
     "explore_envs": (4096, 2048),
+    "shield_refit_idle": (8, 1),
 }
 assert set(_MACHINE) == {f.name for sec in SECTIONS.values() for f in dataclasses.fields(sec)
                          if f.metadata["mode"]}
@@ -521,7 +534,7 @@ def budget_for_maze(cfg: RunConfig, maze, given: bool) -> RunConfig:
     from brax_safe import curriculum
 
     scale = maze.route_length(safe=True) / _default_route()
-    if curriculum.wanted(cfg.env.start_curriculum, maze):
+    if curriculum.resolve(cfg.env.start_curriculum, maze, cfg.ppo.num_envs) == "on":
         scale = max(scale, curriculum.MIN_BUDGET)
     if given or scale <= 1.0:
         return cfg
@@ -549,8 +562,8 @@ def machine_defaults(platform: str) -> dict:
     """The machine-dependent defaults for a jax platform (``gpu``, ``cpu``, ...).
 
     A GPU gets the settings of ``python train.py --num_envs 2048``; anything
-    else gets the small CPU mode (64 envs, 2.56M steps: it solves the default
-    maze in about four minutes on two cores).
+    else gets the small CPU mode (64 envs, 3.28M steps: it solves the default
+    maze in a few minutes on two cores).
     """
     i = 0 if platform in ("gpu", "cuda", "rocm", "tpu") else 1
     return {k: v[i] for k, v in _MACHINE.items()}
@@ -560,6 +573,10 @@ def resolve(cfg: RunConfig, platform: str) -> RunConfig:
     """Fills every machine-dependent field still ``None`` and ``--safety_filter auto``;
     checks the ranges."""
     fill = {k: v for k, v in machine_defaults(platform).items() if cfg.flat()[k] is None}
+    if cfg.ppo.batch_size is None:  # more envs than one unroll each fills: a bigger batch
+        envs = cfg.ppo.num_envs or fill["num_envs"]
+        minibatches = cfg.ppo.num_minibatches or fill["num_minibatches"]
+        fill["batch_size"] = max(fill["batch_size"], -(-envs // minibatches))
     if cfg.explore.explore_samples is None:
         fill["explore_samples"] = (EXPLORE_SAMPLES[cfg.shield.shield]
                                    if cfg.needs_shield else 0)

@@ -71,6 +71,16 @@ MIN_BUDGET = 2.5
 #: frontier episodes (about 6.8M env steps) where 64 tell 50% from a policy that cannot
 #: drive from the frontier (the standard error of a share near 0.5 over 64 is 0.06).
 MAX_WINDOW = 64
+#: ``--start_curriculum auto`` on a route of at most :data:`AUTO_ROUTE_M` with at least this
+#: many training envs: ``spread``, the starts over the whole route from the first step
+#: (:func:`resolve`). Each of a fleet's envs lives through few episodes of a run, so with
+#: every episode from R most of the batch is robots far into stale episodes, and the
+#: states near R that the eval starts from are rare (results/safe_default: at 2048 envs on
+#: the default maze, first 90% at 2.9M steps with spread starts, never by 4.1M from R).
+FLEET_ENVS = 1024
+#: The modes ``--start_curriculum`` resolves to: none (every start at R), the reverse
+#: curriculum that walks back from the goal, the starts over the whole route at once.
+MODES = ("off", "on", "spread")
 
 
 def route_distances(maze: Maze) -> dict[tuple[int, int], int]:
@@ -84,11 +94,22 @@ def window_for(num_envs: int) -> int:
     return min(int(num_envs), MAX_WINDOW)
 
 
-def wanted(mode: str, maze: Maze) -> bool:
-    """Whether ``--start_curriculum`` (``auto``, ``on``, ``off``) turns it on for ``maze``."""
-    if mode == "auto":
-        return maze.route_length(safe=True) > AUTO_ROUTE_M
-    return mode == "on"
+def resolve(mode: str, maze: Maze, num_envs: int = 1) -> str:
+    """``--start_curriculum`` (``auto``, ``on``, ``spread``, ``off``) for ``maze`` and
+    ``num_envs`` training envs, one of :data:`MODES`: ``auto`` is ``on`` where the safe
+    route is longer than :data:`AUTO_ROUTE_M`, else ``spread`` for a fleet of at least
+    :data:`FLEET_ENVS` envs, else ``off``."""
+    if mode != "auto":
+        return mode
+    if maze.route_length(safe=True) > AUTO_ROUTE_M:
+        return "on"
+    return "spread" if num_envs >= FLEET_ENVS else "off"
+
+
+def wanted(mode: str, maze: Maze, num_envs: int = 1) -> bool:
+    """Whether ``--start_curriculum`` draws the training starts (``on`` or ``spread``) for
+    ``maze`` and ``num_envs`` training envs (:func:`resolve`)."""
+    return resolve(mode, maze, num_envs) != "off"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,6 +124,8 @@ class StartCurriculum:
         (:func:`window_for`: the training envs' number, at most :data:`MAX_WINDOW`).
       first_reach: the reach at the first reset: one cell, or a resumed run's reach at
         its checkpoint (:meth:`from_reach`).
+      spread: ``--start_curriculum spread``: the reach is R's distance from the first
+        step (the starts over the whole route, as the walk back ends).
     """
 
     centers: np.ndarray
@@ -111,24 +134,28 @@ class StartCurriculum:
     start_xy: np.ndarray
     window: int
     first_reach: float = 1.0
+    spread: bool = False
 
     @classmethod
-    def for_maze(cls, maze: Maze, window: int) -> StartCurriculum:
+    def for_maze(cls, maze: Maze, window: int, spread: bool = False) -> StartCurriculum:
         dist = route_distances(maze)
         start = maze.cells("R")[0]
         if start not in dist:
             raise ValueError(f"maze {maze.source!r}: no route from R to G outside the holes; "
                              "a start curriculum needs one")
         cells = sorted((d, rc) for rc, d in dist.items() if d > 0)
-        return cls(centers=np.array([maze.cell_center(*rc) for _, rc in cells], np.float32),
-                   moves=np.array([d for d, _ in cells], np.int32),
-                   start_moves=int(dist[start]),
-                   start_xy=np.asarray(maze.start_xy, np.float32), window=int(window))
+        out = cls(centers=np.array([maze.cell_center(*rc) for _, rc in cells], np.float32),
+                  moves=np.array([d for d, _ in cells], np.int32),
+                  start_moves=int(dist[start]),
+                  start_xy=np.asarray(maze.start_xy, np.float32), window=int(window),
+                  spread=spread)
+        return out.from_reach(out.start_moves) if spread else out
 
     def from_reach(self, reach: float) -> StartCurriculum:
         """The same curriculum from ``reach`` cells (a resumed run goes on from its
         checkpoint's reach: a restart from one cell would walk back along the route again);
-        kept within one cell and R's distance."""
+        kept within one cell and R's distance; R's distance with :attr:`spread`."""
+        reach = self.start_moves if self.spread else reach
         return dataclasses.replace(
             self, first_reach=float(min(max(reach, 1.0), self.start_moves)))
 

@@ -1,8 +1,9 @@
 """Evaluation of a trained policy: success, hole entries, returns, trajectories.
 
 :class:`Evaluator` runs ``num_episodes`` episodes of the policy (its mode, or sampled) in
-parallel (one jitted ``lax.scan`` of ``episode_length`` steps), each from its own reset,
-and counts every episode until its first end (goal or time limit). The shaping hook is
+parallel (one jitted loop of at most ``episode_length`` steps, which stops once every
+episode has ended), each from its own reset, and counts every episode until its first end
+(goal or time limit). The shaping hook is
 evaluated on the same transitions, so the shaped return is reported beside the task
 return without changing what the policy sees.
 
@@ -61,10 +62,12 @@ class Evaluator:
             acc = {k: zeros for k in ("task", "shaped", "penalty", "holes", "cost", "length",
                                       "success", "steps_to_goal", "filtered")}
 
-            def body(carry, xs):
-                state, alive, acc = carry
-                t, k = xs
-                action, _ = policy(state.obs, k)
+            keys = jax.random.split(k_act, T)
+            rec = (jnp.zeros((T, R, 2)), jnp.zeros((T, R)), jnp.zeros((T, R)))
+
+            def body(carry):
+                t, state, alive, acc, rec = carry
+                action, _ = policy(state.obs, keys[t])
                 hit = jnp.zeros(n)
                 if act_filter is not None:
                     action, hit = act_filter(state, action)
@@ -85,12 +88,17 @@ class Evaluator:
                                                acc["steps_to_goal"]),
                     "filtered": acc["filtered"] + alive * hit,
                 }
-                rec = (nstate.info["xy"][:R], m["hole_entries"][:R], alive[:R])
-                return (nstate, alive * (1.0 - nstate.done), acc), rec
+                new = (nstate.info["xy"][:R], m["hole_entries"][:R], alive[:R])
+                rec = tuple(b.at[t].set(x) for b, x in zip(rec, new, strict=True))
+                return t + 1, nstate, alive * (1.0 - nstate.done), acc, rec
 
-            xs = (jnp.arange(T, dtype=jnp.float32), jax.random.split(k_act, T))
-            (_, _, acc), rec = jax.lax.scan(body, (state, jnp.ones(n), acc), xs)
-            return acc, rec, state.info["xy"][:R]
+            def running(carry):  # until every episode has ended (goal or time limit)
+                t, _, alive, _, _ = carry
+                return (t < T) & jnp.any(alive > 0)
+
+            carry = (jnp.int32(0), state, jnp.ones(n), acc, rec)
+            steps, _, _, acc, rec = jax.lax.while_loop(running, body, carry)
+            return acc, rec, state.info["xy"][:R], steps
 
         self._run = jax.jit(eval_unroll)
         self._record = R
@@ -102,15 +110,20 @@ class Evaluator:
           dict with ``success_rate``, ``hole_entries_per_episode`` (mean, and ``_std``),
           ``cost_per_episode``, ``task_return``, ``shaped_return``, ``shaping_penalty``,
           ``episode_length``, ``steps_to_goal`` (mean over the episodes that reached it,
-          else None), ``num_episodes``, ``filter_rate`` (interventions per step, None
+          else None), ``num_episodes``, ``steps_run`` (the steps the loop ran: the longest
+          episode's), ``filter_rate`` (interventions per step, None
           without a filter), plus ``paths`` and ``hole_hits`` (lists of arrays) for the
           first ``record`` episodes.
         """
         if (self.online is None) != (shield_state is None):
             raise ValueError("an online shield's evaluator takes its state, and only it does")
         t0 = time.time()
+        # On the host, as a checkpoint read back is: the training's device arrays and a
+        # restored checkpoint's then give the program the same arguments, and the final
+        # eval runs the periodic evals' compiled program instead of tracing its own.
+        params = jax.device_get(params)
         out = self._run(params, jax.random.PRNGKey(seed), shield_state)
-        acc, (xy, holes, alive), start = jax.device_get(out)
+        acc, (xy, holes, alive), start, steps = jax.device_get(out)
         self.seconds += time.time() - t0
         success = acc["success"] > 0
         paths, hits = [], []
@@ -120,6 +133,7 @@ class Evaluator:
             hits.append(xy[keep & (holes[:, i] > 0), i])
         return {
             "num_episodes": self.num_episodes,
+            "steps_run": int(steps),
             "success_rate": float(success.mean()),
             "hole_entries_per_episode": float(acc["holes"].mean()),
             "hole_entries_per_episode_std": float(acc["holes"].std()),

@@ -100,9 +100,10 @@ def build(cfg: RunConfig, env, shield=None, online=None) -> Layers:
     hook = shaping.from_config(cfg.shaping, env.maze, shield, online)
     layer = safety_filter.from_config(cfg.filter, env, shield, online)
     starts = None
-    if curriculum.wanted(cfg.env.start_curriculum, env.maze):
+    mode = curriculum.resolve(cfg.env.start_curriculum, env.maze, cfg.ppo.num_envs)
+    if mode != "off":
         starts = curriculum.StartCurriculum.for_maze(
-            env.maze, window=curriculum.window_for(cfg.ppo.num_envs))
+            env.maze, window=curriculum.window_for(cfg.ppo.num_envs), spread=mode == "spread")
     return Layers(env=reward_around_filter(env, layer, cfg), hook=hook,
                   alpha=cfg.shaping.alpha, filter=layer, online=online,
                   start_curriculum=starts)

@@ -514,6 +514,23 @@ class OnlineShield:
         return state
 
 
+def build_online(env, cfg, shield: sh.Shield) -> OnlineShield:
+    """The ``OnlineShield`` of ``cfg`` (a ``RunConfig``) over ``shield``, its store at the
+    starting shield with an empty D (no run folder: the benchmark's, and :func:`make_online`'s
+    layout)."""
+    p, sc = cfg.ppo, cfg.shield
+    online = OnlineShield(
+        shield=shield, capacity=sc.shield_reservoir,
+        refit_every=sc.shield_refit_every * p.steps_per_iteration // p.num_envs,
+        refit_steps=sc.shield_refit_steps, batch_size=sc.shield_refit_batch,
+        learning_rate=sc.shield_refit_lr,
+        threshold=(cfg.filter.filter_threshold if cfg.filter.safety_filter == "vae" else None),
+        seed=cfg.run.seed, refit_idle=sc.shield_refit_idle, support=cfg.filter.filter_support,
+        route_width=_route_width(env, cfg))
+    online.store.set(online.initial_state())  # the layout every saved state must have
+    return online
+
+
 def make_online(env, cfg, run: runs.RunDir, shield: sh.Shield, restored=None):
     """The run's ``OnlineShield`` (``cfg`` a ``RunConfig``), its store set to where training
     starts: the ``restored`` checkpoint's (``appo.Restored``) D and VAE (a resume), else
@@ -525,16 +542,7 @@ def make_online(env, cfg, run: runs.RunDir, shield: sh.Shield, restored=None):
     """
     if cfg.shield.shield != "online" or shield is None:
         return None
-    p, sc = cfg.ppo, cfg.shield
-    online = OnlineShield(
-        shield=shield, capacity=sc.shield_reservoir,
-        refit_every=sc.shield_refit_every * p.steps_per_iteration // p.num_envs,
-        refit_steps=sc.shield_refit_steps, batch_size=sc.shield_refit_batch,
-        learning_rate=sc.shield_refit_lr,
-        threshold=(cfg.filter.filter_threshold if cfg.filter.safety_filter == "vae" else None),
-        seed=cfg.run.seed, refit_idle=sc.shield_refit_idle, support=cfg.filter.filter_support,
-        route_width=_route_width(env, cfg))
-    online.store.set(online.initial_state())  # the layout every saved state must have
+    online = build_online(env, cfg, shield)
     if restored is not None:
         try:
             online.store.set(online.from_leaves(restored.online_leaves,
@@ -544,7 +552,8 @@ def make_online(env, cfg, run: runs.RunDir, shield: sh.Shield, restored=None):
         return online
     data = (explore.Exploration.load(run.exploration) if os.path.isfile(run.exploration)
             else None)
-    online.store.set(online.initial_state(*(() if data is None else (data.xy, data.unsafe))))
+    if data is not None:
+        online.store.set(online.initial_state(data.xy, data.unsafe))
     return online
 
 

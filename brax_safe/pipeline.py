@@ -135,7 +135,8 @@ def train_stage(lay: layers.Layers, cfg: RunConfig, run: runs.RunDir, rep: Repor
                         on_params=guard.on_params, on_eval=guard.on_eval,
                         safety_layer=lay.filter, evaluator=evaluator,
                         lagrange=lagrangian.from_config(cfg.shaping, totals.lagrange),
-                        online=online, start_curriculum=starts)
+                        online=online, start_curriculum=starts,
+                        stagger_episodes=cfg.env.stagger_episodes)
     rep.close_bar()
     return result.params, result.final_step, result.totals, result
 

@@ -170,7 +170,11 @@ class Reporter:
         print(f"training {p.total_steps() - start:,} env steps with {p.num_envs} envs on "
               f"{jax.devices()[0].device_kind} (checkpoint every {p.steps_per_epoch():,} "
               "steps)")
-        if start_curriculum is not None and start_curriculum.first_reach > 1:
+        if start_curriculum is not None and start_curriculum.spread:
+            print(f"training starts: at R or anywhere on the route's "
+                  f"{start_curriculum.start_moves} cells to the goal (--start_curriculum "
+                  "spread; the evals start at R)")
+        elif start_curriculum is not None and start_curriculum.first_reach > 1:
             print(f"start curriculum: goes on from the checkpoint's reach, "
                   f"{start_curriculum.first_reach:g} of the {start_curriculum.start_moves} "
                   "cells from the goal to R")
@@ -302,7 +306,9 @@ def build_summary(cfg: RunConfig, run: runs.RunDir, maze, ev: dict, step: int, t
         "safety_filter": cfg.filter.safety_filter,
         "filter_fallback": cfg.filter.filter_fallback if filtered else None,
         "deterministic_eval": cfg.ppo.deterministic_eval,
-        "start_curriculum": curriculum.wanted(cfg.env.start_curriculum, maze),
+        "start_curriculum": curriculum.wanted(cfg.env.start_curriculum, maze,
+                                              cfg.ppo.num_envs),
+        "start_mode": curriculum.resolve(cfg.env.start_curriculum, maze, cfg.ppo.num_envs),
         "num_envs": cfg.ppo.num_envs, "final_step": step, "eval": ev,
         "training": {
             "hole_entries_total": totals.hole_entries, "episodes": totals.episodes,

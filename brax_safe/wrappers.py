@@ -46,11 +46,18 @@ class FreshStartAutoReset(Wrapper):
     With ``curriculum`` (a ``brax_safe.curriculum.StartCurriculum``), the starts are the
     curriculum's, and its state (``info[curriculum.KEY]``) counts the episodes that end,
     over ``axis_name``'s devices.
+
+    With ``stagger`` (the time limit, ``--stagger_episodes``), each env's first episode
+    starts at a random step of it, so that the batch's episodes are spread over the time
+    limit instead of all running in step (legged_gym's ``init_at_random_ep_len``): with
+    thousands of envs and a few time limits' worth of steps each, every PPO iteration
+    would otherwise see one narrow slice of episode time.
     """
 
-    def __init__(self, env, curriculum=None, axis_name: str | None = None):
+    def __init__(self, env, curriculum=None, axis_name: str | None = None,
+                 stagger: int | None = None):
         super().__init__(env)
-        self.curriculum, self.axis_name = curriculum, axis_name
+        self.curriculum, self.axis_name, self.stagger = curriculum, axis_name, stagger
 
     def _starts(self, state: State, keys: jax.Array, done: jax.Array) -> jax.Array:
         """The next start poses [B, 3]: the env's at R, or the curriculum's (whose state
@@ -66,6 +73,10 @@ class FreshStartAutoReset(Wrapper):
     def reset(self, rng: jax.Array) -> State:
         state = self.env.reset(rng)
         state.info["reset_key"] = jax.vmap(lambda k: jax.random.fold_in(k, 0x5eed))(rng)
+        if self.stagger:  # each env's first episode ends at its own point of the time limit
+            done_at = jax.vmap(lambda k: jax.random.randint(
+                jax.random.fold_in(k, 0x57a9), (), 0, self.stagger))(rng)
+            state.info["steps"] = done_at.astype(state.info["steps"].dtype)
         if self.curriculum is None:
             return state
         state.info[curriculum.KEY] = self.curriculum.initial(rng.shape[0])
@@ -136,7 +147,7 @@ class StepTotals(Wrapper):
 
 
 def make_wrap_env_fn(hook, alpha: float, safety_layer=None, lagrange=None, online=None,
-                     start_curriculum=None):
+                     start_curriculum=None, stagger: bool = False):
     """A ``wrap_env_fn`` for ``ppo.train``.
 
     Vmap -> [``online``] -> [``safety_layer``] -> Shaping -> Episode -> [``lagrange``]
@@ -146,7 +157,9 @@ def make_wrap_env_fn(hook, alpha: float, safety_layer=None, lagrange=None, onlin
     episode wrapper, where a finished episode's cost is known) or None; ``online`` is an
     ``online_shield.OnlineShield`` (its wrapper right after the vmap, learning from every
     step of every device) or None; ``start_curriculum`` is a
-    ``curriculum.StartCurriculum`` for the training episodes' starts, or None.
+    ``curriculum.StartCurriculum`` for the training episodes' starts, or None;
+    ``stagger``: the first episodes end at random points of the time limit
+    (:class:`FreshStartAutoReset`).
     """
     from brax_safe.shaping import ShapingWrapper
 
@@ -164,6 +177,7 @@ def make_wrap_env_fn(hook, alpha: float, safety_layer=None, lagrange=None, onlin
         env = brax_training.EpisodeWrapper(env, episode_length, action_repeat)
         if lagrange is not None:
             env = lagrange(env)
-        return StepTotals(FreshStartAutoReset(env, start_curriculum, axis_name=PMAP_AXIS))
+        return StepTotals(FreshStartAutoReset(env, start_curriculum, axis_name=PMAP_AXIS,
+                                              stagger=episode_length if stagger else None))
 
     return wrap

@@ -77,9 +77,26 @@ def test_every_list_of_names_comes_from_one_definition():
 
 def test_machine_defaults_fill_only_what_is_not_given():
     cfg = C.resolve(C.DEFAULTS.replace(num_envs=128), "gpu")
-    assert cfg.ppo.num_envs == 128 and cfg.ppo.num_timesteps == 30_000_000
+    assert cfg.ppo.num_envs == 128 and cfg.ppo.num_timesteps == 6_144_000
     cpu = C.resolve(C.DEFAULTS, "cpu")
     assert cpu.ppo.num_envs == 64 and cpu.eval.eval_episodes == 32
+    assert cpu.ppo.num_timesteps == 3_276_800 and cpu.shield.shield_refit_idle == 1
+
+
+def test_a_gpu_fleet_updates_its_policy_as_often_per_env_step_as_cpu_mode():
+    """The GPU's PPO iteration is one unroll of 10 steps per env (20,480 steps at 2048
+    envs, CPU mode's iteration), its periodic and final evals one program of 256 episodes,
+    and a larger fleet gets a larger batch rather than a refusal."""
+    gpu, cpu = C.resolve(C.DEFAULTS, "gpu"), C.resolve(C.DEFAULTS, "cpu")
+    assert gpu.ppo.steps_per_iteration == cpu.ppo.steps_per_iteration == 20_480
+    assert gpu.ppo.steps_per_iteration // gpu.ppo.num_envs == gpu.ppo.unroll_length == 10
+    assert gpu.ppo.num_eval_envs == gpu.eval.eval_episodes == 256
+    assert gpu.shield.shield_refit_idle == 8
+    for n in (4096, 8192, 16384):
+        big = C.resolve(C.DEFAULTS.replace(num_envs=n), "gpu")
+        assert big.ppo.batch_size * big.ppo.num_minibatches == n  # one unroll per env
+    given = C.resolve(C.DEFAULTS.replace(num_envs=4096, batch_size=1024), "gpu")
+    assert given.ppo.batch_size == 1024  # a given flag always wins
 
 
 @pytest.mark.parametrize("flat, message", [

@@ -90,9 +90,17 @@ def _bench_shield(maze):
 
 def _layers(what: str, cfg, env):
     """The row's ``layers.Layers``: the VAE hook for *hook*/appo rows, the VAE safety
-    filter for *filter rows, else the no-op hook and no filter."""
-    from brax_safe import layers
+    filter for *filter rows, else the no-op hook and no filter; ``appo_online`` is
+    train.py's default, the online shield from its prior behind its filter."""
+    from brax_safe import layers, online_shield
 
+    if what == "appo_online":
+        from brax_safe import shield as sh
+
+        cfg = cfg.replace(shaping="vae", safety_filter="vae", shield="online")
+        prior = sh.prior_shield(env.maze, sh.VAEConfig.from_config(cfg.shield, cfg.run.seed))
+        online = online_shield.build_online(env, cfg, prior)
+        return layers.build(cfg, env, prior, online)
     use_hook = what in ("env_hook", "env_hook_filter", "rollout", "appo", "appo_filter")
     use_filter = what in ("env_hook_filter", "rollout", "appo_filter")
     shield = _bench_shield(env.maze) if (use_hook or use_filter) else None
@@ -197,7 +205,8 @@ def bench_train(what: str, num_envs: int, maze: str = "default", epochs: int = 3
     """Brax PPO training steps/s after compilation, compile time and peak memory.
 
     ``what``: ``ppo`` (plain PPO), ``appo`` (the VAE hook at train.py's
-    default cost) or ``appo_filter`` (and the VAE safety filter). The PPO
+    default cost), ``appo_filter`` (and the VAE safety filter) or ``appo_online``
+    (train.py's default: the online shield learning behind its filter). The PPO
     settings are train.py's GPU defaults (``brax_safe.config``) with
     ``overrides``; batch_size grows with num_envs where needed so that
     num_envs divides the batch.
@@ -221,7 +230,9 @@ def bench_train(what: str, num_envs: int, maze: str = "default", epochs: int = 3
         stamps.append((time.time(), int(step), float(row[tb.SPS] or 0.0)))
 
     t0 = time.time()
-    appo.train(env, lay.hook, lay.alpha, cfg, on_eval=on_eval, safety_layer=lay.filter)
+    appo.train(env, lay.hook, lay.alpha, cfg, on_eval=on_eval, safety_layer=lay.filter,
+               online=lay.online, start_curriculum=lay.start_curriculum,
+               stagger_episodes=base.env.stagger_episodes)
     total = time.time() - t0
     steps_per_epoch = stamps[1][1] - stamps[0][1]
     steady = [s for _, _, s in stamps[2:]]
@@ -297,7 +308,7 @@ def _fmt_row(r: dict) -> str:
 
 
 ENV_ROWS = ["env", "env_hook", "env_hook_filter", "rollout"]
-TRAIN_ROWS = ["ppo", "appo", "appo_filter"]
+TRAIN_ROWS = ["ppo", "appo", "appo_filter", "appo_online"]
 WHAT = ENV_ROWS + TRAIN_ROWS + ["anchor"]
 
 
@@ -322,8 +333,13 @@ def breakdown(rows: list[dict]) -> list[dict]:
                  "safety_filter": us["env_hook_filter"] - us["env_hook"],
                  "policy_and_wrappers": us["rollout"] - us["env_hook_filter"],
                  "learner": us["appo_filter"] - us["rollout"]}
-        out.append({"num_envs": n, "total_us": us["appo_filter"],
-                    **{k: round(v, 4) for k, v in parts.items()}})
+        row = {"num_envs": n, "total_us": us["appo_filter"],
+               **{k: round(v, 4) for k, v in parts.items()}}
+        if "appo_online" in us:
+            row["online_shield"] = round(us["appo_online"] - us["appo_filter"], 4)
+            if "ppo" in us:
+                row["safety_share"] = round(1 - us["ppo"] / us["appo_online"], 3)
+        out.append(row)
     return out
 
 
