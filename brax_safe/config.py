@@ -106,8 +106,9 @@ class EnvConfig:
         None, "with a safety filter, the geodesic progress goes round the filter's unsafe "
               "set instead of through the holes; with --shield online round its U as it "
               "grows (default: on with --shield online where the safe route is longer than "
-              "12 m: narrow, field, large, zigzag, big; off elsewhere, where results/mazes "
-              "found it cost the default maze two seeds' eval success)")
+              "12 m: narrow, field, large, zigzag, big, and with 1024 envs or more; off "
+              "elsewhere, where results/mazes found it cost CPU mode's default maze two "
+              "seeds' eval success)")
     timestep: float = _field(TIMESTEP, "MJX substep, s; a 0.02 s env step takes 0.02 / timestep "
                                     "substeps", gt=0, le=0.02)
     start_curriculum: StartCurriculumMode = _field(
@@ -154,10 +155,10 @@ class ShieldConfig:
     shield_refit_every: int = _field(1, "--shield online: PPO iterations between refit "
                                         "checks; a check refits if D got a new fall since "
                                         "the last refit", ge=1)
-    shield_refit_idle: int | None = _field(
-        None, "--shield online: without a new fall, refit after this many checks (1: at "
-              "every check; a GPU's fleet refits on its falls and every 8th check, since "
-              "each refit's Adam steps run one after another)", ge=1, mode=True)
+    shield_refit_idle: int = _field(
+        16, "--shield online: without a new fall, refit after this many checks (1: at "
+            "every check, the default until 2026-12-24: a refit's Adam steps took about "
+            "half of CPU mode's training step and 40 of a GPU iteration's 49 ms)", ge=1)
     shield_refit_steps: int = _field(200, "--shield online: Adam steps per refit", ge=1)
     shield_refit_batch: int = _field(256, "--shield online: records per refit step, half "
                                           "of them falls", ge=2)
@@ -511,7 +512,6 @@ _MACHINE = {
     "num_eval_envs": (256, 32),
     "eval_episodes": (256, 32),
     "explore_envs": (4096, 2048),
-    "shield_refit_idle": (8, 1),
 }
 assert set(_MACHINE) == {f.name for sec in SECTIONS.values() for f in dataclasses.fields(sec)
                          if f.metadata["mode"]}

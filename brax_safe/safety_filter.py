@@ -621,15 +621,17 @@ PASS_SPEED = 0.25
 def reward_around(cfg, maze) -> bool:
     """Whether the progress reward goes round the filter's unsafe set
     (``--reward_around_filter``; ``cfg`` a ``RunConfig``): as given; by default on with
-    ``--shield online`` where the safe route is longer than
-    ``curriculum.AUTO_ROUTE_M``, 12 m (the long routes, whose doors flanked by holes the online
-    shield's U closes while the reward through the holes still leads there:
-    results/mazes), off elsewhere."""
+    ``--shield online`` where ``--start_curriculum auto`` draws the starts
+    (``curriculum.resolve``): the routes longer than ``curriculum.AUTO_ROUTE_M``, 12 m,
+    whose doors flanked by holes the online shield's U closes while the reward through the
+    holes still leads there (results/mazes), and a fleet of ``curriculum.FLEET_ENVS`` or
+    more, whose policy otherwise leaned on the filter (results/speed); off elsewhere."""
     if cfg.env.reward_around_filter is not None:
         return bool(cfg.env.reward_around_filter)
     from brax_safe import curriculum
 
-    return cfg.shield.shield == "online" and curriculum.wanted("auto", maze)
+    return (cfg.shield.shield == "online"
+            and curriculum.resolve("auto", maze, cfg.ppo.num_envs or 1) != "off")
 
 
 def route_width(env, f: FilterConfig) -> float:

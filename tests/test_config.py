@@ -80,7 +80,7 @@ def test_machine_defaults_fill_only_what_is_not_given():
     assert cfg.ppo.num_envs == 128 and cfg.ppo.num_timesteps == 6_144_000
     cpu = C.resolve(C.DEFAULTS, "cpu")
     assert cpu.ppo.num_envs == 64 and cpu.eval.eval_episodes == 32
-    assert cpu.ppo.num_timesteps == 3_276_800 and cpu.shield.shield_refit_idle == 1
+    assert cpu.ppo.num_timesteps == 3_276_800
 
 
 def test_a_gpu_fleet_updates_its_policy_as_often_per_env_step_as_cpu_mode():
@@ -91,7 +91,6 @@ def test_a_gpu_fleet_updates_its_policy_as_often_per_env_step_as_cpu_mode():
     assert gpu.ppo.steps_per_iteration == cpu.ppo.steps_per_iteration == 20_480
     assert gpu.ppo.steps_per_iteration // gpu.ppo.num_envs == gpu.ppo.unroll_length == 10
     assert gpu.ppo.num_eval_envs == gpu.eval.eval_episodes == 256
-    assert gpu.shield.shield_refit_idle == 8
     for n in (4096, 8192, 16384):
         big = C.resolve(C.DEFAULTS.replace(num_envs=n), "gpu")
         assert big.ppo.batch_size * big.ppo.num_minibatches == n  # one unroll per env
