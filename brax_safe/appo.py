@@ -390,7 +390,7 @@ def train(
     lagrange=None,
     online=None,
     start_curriculum=None,
-    stagger_episodes: bool = True,
+    stagger_episodes: bool = False,
 ) -> TrainResult:
     """Trains APPO (PPO on r' = r - alpha c, Eq. 13) with Brax's ``ppo.train``.
 

@@ -117,10 +117,11 @@ class EnvConfig:
                 "spread, at R or at any floor cell of the route from the first step; off, "
                 "at R; auto: on where the safe route is longer than 12 m (narrow, field, "
                 "large, zigzag, big), else spread with 1024 envs or more, else off")
-    stagger_episodes: bool = _field(
-        True, "each training env's first episode starts at a random step of the time limit, "
+    stagger_episodes: bool | None = _field(
+        None, "each training env's first episode starts at a random step of the time limit, "
               "so that the batch's episodes do not all run in step (legged_gym's "
-              "init_at_random_ep_len); the evals' episodes all start at step 0")
+              "init_at_random_ep_len; the evals' episodes all start at step 0); default: on "
+              "with 1024 envs or more")
     turn_servo: TurnServo = _field("exact", "the turning servo: exact (closed form before each "
                                             "MJX substep) or mjx (MJX's implicitfast, which "
                                             "spins up too slowly at large substeps)")
@@ -156,9 +157,10 @@ class ShieldConfig:
                                         "checks; a check refits if D got a new fall since "
                                         "the last refit", ge=1)
     shield_refit_idle: int = _field(
-        16, "--shield online: without a new fall, refit after this many checks (1: at "
-            "every check, the default until 2026-12-24: a refit's Adam steps took about "
-            "half of CPU mode's training step and 40 of a GPU iteration's 49 ms)", ge=1)
+        1, "--shield online: without a new fall, refit after this many checks (1: at "
+           "every check; 16, which takes most of the refits' cost out of the training "
+           "step, left a 2048-env run on the default maze short of 90% where 1 reached it "
+           "at 3.1M steps: results/speed)", ge=1)
     shield_refit_steps: int = _field(200, "--shield online: Adam steps per refit", ge=1)
     shield_refit_batch: int = _field(256, "--shield online: records per refit step, half "
                                           "of them falls", ge=2)
@@ -582,6 +584,10 @@ def resolve(cfg: RunConfig, platform: str) -> RunConfig:
                                    if cfg.needs_shield else 0)
     if cfg.filter.safety_filter == "auto":
         fill["safety_filter"] = "vae" if cfg.shaping.shaping == "vae" else "none"
+    if cfg.env.stagger_episodes is None:
+        from brax_safe.curriculum import FLEET_ENVS
+
+        fill["stagger_episodes"] = (cfg.ppo.num_envs or fill["num_envs"]) >= FLEET_ENVS
     cfg = cfg.replace(**fill)
     cfg.validate()
     return cfg

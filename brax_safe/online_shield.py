@@ -157,7 +157,7 @@ class OnlineShield:
     learning_rate: float
     threshold: float | None = None
     seed: int = 0
-    refit_idle: int = 16
+    refit_idle: int = 1
     support: float = DEFAULTS.filter.filter_support
     route_width: float | None = None
     store: OnlineStore = dataclasses.field(default=None)

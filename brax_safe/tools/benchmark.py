@@ -65,6 +65,10 @@ def _setup(maze: str, overrides: dict | None, num_envs: int):
     cfg = C.DEFAULTS.replace(maze=maze, **(overrides or {}))
     fill = {k: v for k, v in C.machine_defaults("gpu").items() if cfg.flat()[k] is None}
     cfg = cfg.replace(**fill).replace(num_envs=num_envs)
+    if cfg.env.stagger_episodes is None:  # train.py's rule (config.resolve)
+        from brax_safe.curriculum import FLEET_ENVS
+
+        cfg = cfg.replace(stagger_episodes=num_envs >= FLEET_ENVS)
     cfg = cfg.replace(batch_size=max(cfg.ppo.batch_size, num_envs // cfg.ppo.num_minibatches))
     cfg.validate()
     return cfg, layers.build_env(cfg)

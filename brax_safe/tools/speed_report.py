@@ -1,0 +1,137 @@
+"""The fleet's tables (issue 55): ``python -m brax_safe.tools.speed_report``.
+
+Reads the committed runs of ``results/speed`` (each a ``summary.json`` and ``metrics.jsonl``)
+and prints two tables: the CPU runs at the GPU's settings in env steps (``runs/fleet_*``,
+grouped by maze and settings: the first periodic eval at or above 90%, the final eval's
+success, holes and filter rate, holes to learn; mean, sample sd and a 95% t interval over
+seeds, and each criterion of the issue), and each GPU run's timeline (``gpu/runs/*``).
+``results/speed/README.md`` holds what it prints (``tests/test_results_pages.py`` checks it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import sys
+from collections import defaultdict
+
+from brax_safe.tools.safe_default import cell
+
+ROOT = os.path.join("results", "speed")
+#: The CPU runs at the GPU's settings, and the GPU runs.
+CPU_RUNS = os.path.join(ROOT, "runs", "*")
+GPU_RUNS = os.path.join(ROOT, "gpu", "runs", "*")
+#: The issue's bars: the first eval at or above 90% within this many env steps; final
+#: success at least this.
+FIRST_90_BY = 4_000_000
+FINAL_AT_LEAST = 0.98
+
+
+def load(pattern: str) -> list[dict]:
+    """Each run folder's summary, with ``name`` and ``config`` (its config.json)."""
+    out = []
+    for folder in sorted(glob.glob(pattern)):
+        path = os.path.join(folder, "summary.json")
+        if not os.path.isfile(path):
+            continue
+        with open(path) as f:
+            s = json.load(f)
+        with open(os.path.join(folder, "config.json")) as f:
+            config = json.load(f)
+        out.append({**s, "name": os.path.basename(folder), "config": config["config"]})
+    return out
+
+
+def first_90(s: dict) -> int | None:
+    """The env step of the first periodic eval at or above 90% success, or None."""
+    hit = s.get("first_90pct_success")
+    return None if hit is None else int(hit["step"])
+
+
+def settings(s: dict) -> str:
+    """What sets a run apart: its maze, envs, PPO iteration and, where given, a penalty or
+    another refit rule."""
+    maze = os.path.splitext(os.path.basename(s["maze"]))[0]
+    c = s["config"]
+    p = c["ppo"]
+    it = p["batch_size"] * p["num_minibatches"] * p["unroll_length"]
+    extra = []
+    if c["filter"].get("intervention_penalty"):
+        extra.append(f"penalty {c['filter']['intervention_penalty']:g}")
+    idle = c["shield"].get("shield_refit_idle", 1)
+    if idle != 16:
+        extra.append(f"idle refit every {idle}")
+    return (f"`{maze}`, {p['num_envs']} envs, {it:,} steps / iteration"
+            + (f", {', '.join(extra)}" if extra else ""))
+
+
+def cpu_table(runs: list[dict]) -> list[str]:
+    groups: dict[str, list[dict]] = defaultdict(list)
+    for s in runs:
+        groups[settings(s)].append(s)
+    lines = ["| settings | seeds | env steps | first eval >= 90%, M steps (per seed) | "
+             "final success (256 episodes) | eval holes / episode | eval filter rate | "
+             "holes to learn | first 90% within 4M, every seed | final >= 0.98, every seed |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for key in sorted(groups, key=lambda k: ("corridor" in k, k)):
+        g = groups[key]
+        firsts = [first_90(s) for s in g]
+        shown = ", ".join("never" if f is None else f"{f / 1e6:.2f}" for f in firsts)
+        final = [s["eval"]["success_rate"] for s in g]
+        lines.append(
+            f"| {key} | {len(g)} | {g[0]['final_step']:,} | {shown} | {cell(final, '.3f')} | "
+            f"{cell([s['eval']['hole_entries_per_episode'] for s in g], '.3f')} | "
+            f"{cell([s['eval']['filter_rate'] or 0.0 for s in g], '.3f')} | "
+            f"{cell([s['accounting']['holes_to_learn'] for s in g], '.1f')} | "
+            f"{'yes' if all(f is not None and f <= FIRST_90_BY for f in firsts) else 'no'} | "
+            f"{'yes' if all(v >= FINAL_AT_LEAST for v in final) else 'no'} |")
+    return lines
+
+
+def gpu_table(runs: list[dict]) -> list[str]:
+    lines = ["| run | device | compilation cache | env steps | first eval >= 90%: s (M steps) "
+             "| whole run s | setup s | shield s | Brax set-up s | epochs s | evals s | "
+             "env steps/s | final success | holes to learn |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for s in runs:
+        t = s["timeline"]
+        parts = t.get("train_parts", {})
+        train = t.get("compile", {}).get("by_stage", {}).get("train", {})
+        cache = "warm" if train.get("cache_misses", 1) <= 5 else "cold"
+        hit = s.get("first_90pct_success")
+        first = "never" if hit is None else f"{t['first_90pct_s']:.0f} ({hit['step'] / 1e6:.2f})"
+        device = s.get("device", {})
+        name = device.get("device_kind") if isinstance(device, dict) else device
+        lines.append(
+            f"| `{s['name']}` | {name} | {cache} | {s['final_step']:,} | {first} | "
+            f"{t['final_eval_done_s']:.0f} | {t['setup_done_s']:.0f} | "
+            f"{t['shield_done_s'] - t['setup_done_s']:.0f} | {parts.get('brax_setup_s', 0):.0f} | "
+            f"{parts.get('epochs_s', 0):.0f} | {parts.get('evals_s', 0):.0f} | "
+            f"{s['training']['env_steps_per_s']:,.0f} | {s['eval']['success_rate']:.3f} | "
+            f"{s['accounting']['holes_to_learn']:,} |")
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m brax_safe.tools.speed_report",
+                                description=__doc__.splitlines()[0])
+    p.add_argument("--cpu", default=CPU_RUNS, help=f"glob of the CPU runs ({CPU_RUNS})")
+    p.add_argument("--gpu", default=GPU_RUNS, help=f"glob of the GPU runs ({GPU_RUNS})")
+    args = p.parse_args(argv)
+    cpu, gpu = load(args.cpu), load(args.gpu)
+    if not cpu and not gpu:
+        print(f"speed_report: error: no run folders at {args.cpu} or {args.gpu}",
+              file=sys.stderr)
+        return 2
+    if cpu:
+        print("\n".join(cpu_table(cpu)))
+    if gpu:
+        print()
+        print("\n".join(gpu_table(gpu)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
