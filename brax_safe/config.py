@@ -159,7 +159,7 @@ class ShieldConfig:
     shield_refit_idle: int = _field(
         1, "--shield online: without a new fall, refit after this many checks (1: at "
            "every check; 16, which takes most of the refits' cost out of the training "
-           "step, left a 2048-env run on the default maze short of 90% where 1 reached it "
+           "step, left a 2048-env run on the default maze short of 0.9 success where 1 got there "
            "at 3.1M steps: results/speed)", ge=1)
     shield_refit_steps: int = _field(200, "--shield online: Adam steps per refit", ge=1)
     shield_refit_batch: int = _field(256, "--shield online: records per refit step, half "

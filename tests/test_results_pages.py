@@ -52,3 +52,14 @@ def test_the_maze_budget_table_is_what_its_tool_prints(capsys):
     lines = (ROOT / "results/mazes/README.md").read_text().splitlines()
     missing = [line for line in printed if line not in lines]
     assert len(printed) > 10 and not missing, missing[:3]
+
+
+def test_the_fleets_tables_are_what_its_tool_makes_of_the_committed_runs(monkeypatch, capsys):
+    from brax_safe.tools import speed_report
+
+    monkeypatch.chdir(ROOT)
+    assert speed_report.main([]) == 0
+    printed = _printed(capsys)
+    lines = (ROOT / "results/speed/README.md").read_text().splitlines()
+    missing = [line for line in printed if line not in lines]
+    assert len(printed) > 8 and not missing, missing[:3]

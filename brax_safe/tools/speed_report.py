@@ -61,7 +61,7 @@ def settings(s: dict) -> str:
     if c["filter"].get("intervention_penalty"):
         extra.append(f"penalty {c['filter']['intervention_penalty']:g}")
     idle = c["shield"].get("shield_refit_idle", 1)
-    if idle != 16:
+    if idle != 1:
         extra.append(f"idle refit every {idle}")
     return (f"`{maze}`, {p['num_envs']} envs, {it:,} steps / iteration"
             + (f", {', '.join(extra)}" if extra else ""))
@@ -71,12 +71,12 @@ def cpu_table(runs: list[dict]) -> list[str]:
     groups: dict[str, list[dict]] = defaultdict(list)
     for s in runs:
         groups[settings(s)].append(s)
-    lines = ["| settings | seeds | env steps | first eval >= 90%, M steps (per seed) | "
+    lines = ["| settings | seeds | env steps | first eval >= 90%, M steps, by seed | "
              "final success (256 episodes) | eval holes / episode | eval filter rate | "
              "holes to learn | first 90% within 4M, every seed | final >= 0.98, every seed |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for key in sorted(groups, key=lambda k: ("corridor" in k, k)):
-        g = groups[key]
+        g = sorted(groups[key], key=lambda s: s["seed"])
         firsts = [first_90(s) for s in g]
         shown = ", ".join("never" if f is None else f"{f / 1e6:.2f}" for f in firsts)
         final = [s["eval"]["success_rate"] for s in g]
@@ -91,15 +91,15 @@ def cpu_table(runs: list[dict]) -> list[str]:
 
 
 def gpu_table(runs: list[dict]) -> list[str]:
-    lines = ["| run | device | compilation cache | env steps | first eval >= 90%: s (M steps) "
-             "| whole run s | setup s | shield s | Brax set-up s | epochs s | evals s | "
-             "env steps/s | final success | holes to learn |",
+    lines = ["| run | device | training programs from the cache | env steps | "
+             "first eval >= 90%: s (M steps) | whole run s | setup s | shield s | "
+             "Brax set-up s | epochs s | evals s | env steps/s | final success | holes to learn |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in runs:
         t = s["timeline"]
         parts = t.get("train_parts", {})
         train = t.get("compile", {}).get("by_stage", {}).get("train", {})
-        cache = "warm" if train.get("cache_misses", 1) <= 5 else "cold"
+        cache = f"{train.get('cache_hits', 0)} of {train.get('programs', 0)}"
         hit = s.get("first_90pct_success")
         first = "never" if hit is None else f"{t['first_90pct_s']:.0f} ({hit['step'] / 1e6:.2f})"
         device = s.get("device", {})
