@@ -502,8 +502,9 @@ def check_range(f: dataclasses.Field, v) -> None:
 #: The GPU's (2026-12-24, results/speed): one unroll of 10 steps per env per PPO iteration
 #: (20,480 steps at 2048 envs, CPU mode's iteration), so that a fleet's policy is updated as
 #: often per env step as CPU mode's; the budget a few times the default maze's steps to
-#: its first 90% (1.2M-2.9M); one eval program of 256 episodes for the periodic and the final
-#: evals. Until then: batch 256 x 32 minibatches, 30M steps, 21 evals of 128 episodes.
+#: its first 90% (1.2M-3.7M on the CPU); one eval program of 256 episodes for the periodic
+#: and the final evals. Until then: batch 256 x 32 minibatches, 30M steps, 21 evals of 128
+#: episodes.
 _MACHINE = {
     "num_envs": (2048, 64),
     "num_timesteps": (6_144_000, 3_276_800),

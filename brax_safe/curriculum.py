@@ -75,7 +75,7 @@ MAX_WINDOW = 64
 #: many training envs: ``spread``, the starts over the whole route from the first step
 #: (:func:`resolve`). Each of a fleet's envs lives through few episodes of a run, so with
 #: every episode from R most of the batch is robots far into stale episodes, and the
-#: states near R that the eval starts from are rare (results/safe_default: at 2048 envs on
+#: states near R that the eval starts from are rare (results/speed: at 2048 envs on
 #: the default maze, first 90% at 2.9M steps with spread starts, never by 4.1M from R).
 FLEET_ENVS = 1024
 #: The modes ``--start_curriculum`` resolves to: none (every start at R), the reverse
