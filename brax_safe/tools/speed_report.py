@@ -1,10 +1,11 @@
 """The fleet's tables (issue 55): ``python -m brax_safe.tools.speed_report``.
 
 Reads the committed runs of ``results/speed`` (each a ``summary.json`` and ``metrics.jsonl``)
-and prints two tables: the CPU runs at the GPU's settings in env steps (``runs/fleet_*``,
+and prints three tables: the CPU runs at the GPU's settings in env steps (``runs/fleet_*``,
 grouped by maze and settings: the first periodic eval at or above 90%, the final eval's
 success, holes and filter rate, holes to learn; mean, sample sd and a 95% t interval over
-seeds, and each criterion of the issue), and each GPU run's timeline (``gpu/runs/*``).
+seeds, and each criterion of the issue), each GPU run's timeline (``gpu/runs/*``), and CPU
+mode's own runs (``cpu_mode/*``: env steps/s against plain PPO's).
 ``results/speed/README.md`` holds what it prints (``tests/test_results_pages.py`` checks it).
 """
 
@@ -23,6 +24,8 @@ ROOT = os.path.join("results", "speed")
 #: The CPU runs at the GPU's settings, and the GPU runs.
 CPU_RUNS = os.path.join(ROOT, "runs", "*")
 GPU_RUNS = os.path.join(ROOT, "gpu", "runs", "*")
+#: CPU mode's own runs (64 envs), each alone on the VM: its speed against plain PPO's.
+CPU_MODE_RUNS = os.path.join(ROOT, "cpu_mode", "*")
 #: The issue's bars: the first eval at or above 90% within this many env steps; final
 #: success at least this.
 FIRST_90_BY = 4_000_000
@@ -63,6 +66,10 @@ def settings(s: dict) -> str:
     idle = c["shield"].get("shield_refit_idle", 1)
     if idle != 1:
         extra.append(f"idle refit every {idle}")
+    if c["shaping"]["shaping"] == "none":
+        extra.append("plain PPO")
+    elif c["shield"].get("shield_refit_steps", 200) != 200:
+        extra.append(f"{c['shield']['shield_refit_steps']} Adam steps a refit")
     return (f"`{maze}`, {p['num_envs']} envs, {it:,} steps / iteration"
             + (f", {', '.join(extra)}" if extra else ""))
 
@@ -87,6 +94,28 @@ def cpu_table(runs: list[dict]) -> list[str]:
             f"{cell([s['accounting']['holes_to_learn'] for s in g], '.1f')} | "
             f"{'yes' if all(f is not None and f <= FIRST_90_BY for f in firsts) else 'no'} | "
             f"{'yes' if all(v >= FINAL_AT_LEAST for v in final) else 'no'} |")
+    return lines
+
+
+def cpu_mode_table(runs: list[dict]) -> list[str]:
+    """CPU mode's runs by settings: env steps/s (the median of Brax's training/sps), and
+    what the run learnt."""
+    groups: dict[str, list[dict]] = defaultdict(list)
+    for s in runs:
+        groups[settings(s)].append(s)
+    lines = ["| settings | seeds | env steps | env steps/s | first eval >= 90%, M steps, by "
+             "seed | final success | eval holes / episode | holes to learn |",
+             "|---|---|---|---|---|---|---|---|"]
+    for key in sorted(groups):
+        g = sorted(groups[key], key=lambda s: s["seed"])
+        firsts = ", ".join("never" if first_90(s) is None else f"{first_90(s) / 1e6:.2f}"
+                           for s in g)
+        lines.append(
+            f"| {key} | {len(g)} | {g[0]['final_step']:,} | "
+            f"{cell([s['training']['env_steps_per_s'] for s in g], ',.0f')} | {firsts} | "
+            f"{cell([s['eval']['success_rate'] for s in g], '.3f')} | "
+            f"{cell([s['eval']['hole_entries_per_episode'] for s in g], '.3f')} | "
+            f"{cell([s['accounting']['holes_to_learn'] for s in g], '.1f')} |")
     return lines
 
 
@@ -119,9 +148,11 @@ def main(argv: list[str] | None = None) -> int:
                                 description=__doc__.splitlines()[0])
     p.add_argument("--cpu", default=CPU_RUNS, help=f"glob of the CPU runs ({CPU_RUNS})")
     p.add_argument("--gpu", default=GPU_RUNS, help=f"glob of the GPU runs ({GPU_RUNS})")
+    p.add_argument("--cpu_mode", default=CPU_MODE_RUNS,
+                   help=f"glob of CPU mode's runs ({CPU_MODE_RUNS})")
     args = p.parse_args(argv)
-    cpu, gpu = load(args.cpu), load(args.gpu)
-    if not cpu and not gpu:
+    cpu, gpu, mode = load(args.cpu), load(args.gpu), load(args.cpu_mode)
+    if not cpu and not gpu and not mode:
         print(f"speed_report: error: no run folders at {args.cpu} or {args.gpu}",
               file=sys.stderr)
         return 2
@@ -130,6 +161,9 @@ def main(argv: list[str] | None = None) -> int:
     if gpu:
         print()
         print("\n".join(gpu_table(gpu)))
+    if mode:
+        print()
+        print("\n".join(cpu_mode_table(mode)))
     return 0
 
 
