@@ -74,16 +74,22 @@ def settings(s: dict) -> str:
             + (f", {', '.join(extra)}" if extra else ""))
 
 
-def cpu_table(runs: list[dict]) -> list[str]:
+def by_settings(runs: list[dict]) -> dict[str, list[dict]]:
+    """The runs grouped by :func:`settings`, each group in seed order."""
     groups: dict[str, list[dict]] = defaultdict(list)
     for s in runs:
         groups[settings(s)].append(s)
+    return {k: sorted(g, key=lambda s: s["seed"]) for k, g in groups.items()}
+
+
+def cpu_table(runs: list[dict]) -> list[str]:
+    groups = by_settings(runs)
     lines = ["| settings | seeds | env steps | first eval >= 90%, M steps, by seed | "
              "final success (256 episodes) | eval holes / episode | eval filter rate | "
              "holes to learn | first 90% within 4M, every seed | final >= 0.98, every seed |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for key in sorted(groups, key=lambda k: ("corridor" in k, k)):
-        g = sorted(groups[key], key=lambda s: s["seed"])
+        g = groups[key]
         firsts = [first_90(s) for s in g]
         shown = ", ".join("never" if f is None else f"{f / 1e6:.2f}" for f in firsts)
         final = [s["eval"]["success_rate"] for s in g]
@@ -100,14 +106,12 @@ def cpu_table(runs: list[dict]) -> list[str]:
 def cpu_mode_table(runs: list[dict]) -> list[str]:
     """CPU mode's runs by settings: env steps/s (the median of Brax's training/sps), and
     what the run learnt."""
-    groups: dict[str, list[dict]] = defaultdict(list)
-    for s in runs:
-        groups[settings(s)].append(s)
+    groups = by_settings(runs)
     lines = ["| settings | seeds | env steps | env steps/s | first eval >= 90%, M steps, by "
              "seed | final success | eval holes / episode | holes to learn |",
              "|---|---|---|---|---|---|---|---|"]
     for key in sorted(groups):
-        g = sorted(groups[key], key=lambda s: s["seed"])
+        g = groups[key]
         firsts = ", ".join("never" if first_90(s) is None else f"{first_90(s) / 1e6:.2f}"
                            for s in g)
         lines.append(
