@@ -586,9 +586,9 @@ def resolve(cfg: RunConfig, platform: str) -> RunConfig:
     if cfg.filter.safety_filter == "auto":
         fill["safety_filter"] = "vae" if cfg.shaping.shaping == "vae" else "none"
     if cfg.env.stagger_episodes is None:
-        from brax_safe.curriculum import FLEET_ENVS
+        from brax_safe import curriculum
 
-        fill["stagger_episodes"] = (cfg.ppo.num_envs or fill["num_envs"]) >= FLEET_ENVS
+        fill["stagger_episodes"] = curriculum.fleet(cfg.ppo.num_envs or fill["num_envs"])
     cfg = cfg.replace(**fill)
     cfg.validate()
     return cfg

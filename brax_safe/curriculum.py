@@ -78,9 +78,6 @@ MAX_WINDOW = 64
 #: states near R that the eval starts from are rare (results/speed: at 2048 envs on
 #: the default maze, first 90% at 2.9M steps with spread starts, never by 4.1M from R).
 FLEET_ENVS = 1024
-#: The modes ``--start_curriculum`` resolves to: none (every start at R), the reverse
-#: curriculum that walks back from the goal, the starts over the whole route at once.
-MODES = ("off", "on", "spread")
 
 
 def route_distances(maze: Maze) -> dict[tuple[int, int], int]:
@@ -94,16 +91,22 @@ def window_for(num_envs: int) -> int:
     return min(int(num_envs), MAX_WINDOW)
 
 
+def fleet(num_envs: int) -> bool:
+    """Whether ``num_envs`` training envs are a fleet (:data:`FLEET_ENVS` or more), whose
+    defaults are spread starts, the reward round U and staggered first episodes."""
+    return num_envs >= FLEET_ENVS
+
+
 def resolve(mode: str, maze: Maze, num_envs: int = 1) -> str:
     """``--start_curriculum`` (``auto``, ``on``, ``spread``, ``off``) for ``maze`` and
-    ``num_envs`` training envs, one of :data:`MODES`: ``auto`` is ``on`` where the safe
-    route is longer than :data:`AUTO_ROUTE_M`, else ``spread`` for a fleet of at least
-    :data:`FLEET_ENVS` envs, else ``off``."""
+    ``num_envs`` training envs, as ``on``, ``spread`` or ``off``: ``auto`` is ``on`` where
+    the safe route is longer than :data:`AUTO_ROUTE_M`, else ``spread`` for a
+    :func:`fleet`, else ``off``."""
     if mode != "auto":
         return mode
     if maze.route_length(safe=True) > AUTO_ROUTE_M:
         return "on"
-    return "spread" if num_envs >= FLEET_ENVS else "off"
+    return "spread" if fleet(num_envs) else "off"
 
 
 def wanted(mode: str, maze: Maze, num_envs: int = 1) -> bool:

@@ -56,21 +56,13 @@ def _peak_memory_bytes() -> int | None:
 
 
 def _setup(maze: str, overrides: dict | None, num_envs: int):
-    """(cfg, env) at train.py's GPU defaults with ``overrides`` (train.py's flags).
-
-    batch_size grows with num_envs where needed, so that num_envs divides
-    the batch (PPO's rollout fills whole minibatches)."""
+    """(cfg, env) at train.py's GPU defaults with ``overrides`` (train.py's flags), resolved
+    as train.py resolves them (``config.resolve``: the batch grows with num_envs where it is
+    not given, so that each env fills one unroll)."""
     from brax_safe import layers
 
-    cfg = C.DEFAULTS.replace(maze=maze, **(overrides or {}))
-    fill = {k: v for k, v in C.machine_defaults("gpu").items() if cfg.flat()[k] is None}
-    cfg = cfg.replace(**fill).replace(num_envs=num_envs)
-    if cfg.env.stagger_episodes is None:  # train.py's rule (config.resolve)
-        from brax_safe.curriculum import FLEET_ENVS
-
-        cfg = cfg.replace(stagger_episodes=num_envs >= FLEET_ENVS)
-    cfg = cfg.replace(batch_size=max(cfg.ppo.batch_size, num_envs // cfg.ppo.num_minibatches))
-    cfg.validate()
+    cfg = C.resolve(C.DEFAULTS.replace(maze=maze, **(overrides or {}))
+                    .replace(num_envs=num_envs), "gpu")
     return cfg, layers.build_env(cfg)
 
 
