@@ -82,13 +82,16 @@ class TrainingTotals:
     episode counts and successes of the episodes that ended."""
 
     def __init__(self, hole_entries: int = 0, episodes: int = 0, successes: int = 0,
-                 steps: int = 0, interventions: int = 0, cost: float = 0.0):
+                 steps: int = 0, interventions: int = 0, cost: float = 0.0,
+                 memory_refusals: int = 0):
         self.hole_entries = int(hole_entries)
         self.episodes = int(episodes)
         self.successes = int(successes)
         self.steps = int(steps)  # training env steps so far
         self.interventions = int(interventions)  # safety-filter interventions in them
         self.cost = float(cost)  # the env's cost summed over every training step
+        #: Interventions whose proposal led at a remembered fall (``filter_memory``).
+        self.memory_refusals = int(memory_refusals)
         self.recent: dict[str, float] = {}
         #: With --cost_limit: the multiplier's PID state at the last epoch's end.
         self.lagrange: dict[str, float] | None = None
@@ -100,7 +103,8 @@ class TrainingTotals:
         """The totals saved with a checkpoint (:meth:`as_meta`)."""
         totals = cls(round(meta.get("train_hole_entries", 0)), meta.get("train_episodes", 0),
                      round(meta.get("train_successes", 0)), round(meta.get("train_steps", 0)),
-                     round(meta.get("train_interventions", 0)), meta.get("train_cost", 0.0))
+                     round(meta.get("train_interventions", 0)), meta.get("train_cost", 0.0),
+                     round(meta.get("train_memory_refusals", 0)))
         totals.lagrange = meta.get("lagrange")
         totals.curriculum_reach = meta.get("curriculum_reach")
         return totals
@@ -108,7 +112,8 @@ class TrainingTotals:
     def as_meta(self) -> dict:
         meta = {"train_hole_entries": self.hole_entries, "train_episodes": self.episodes,
                 "train_successes": self.successes, "train_steps": self.steps,
-                "train_interventions": self.interventions, "train_cost": self.cost}
+                "train_interventions": self.interventions, "train_cost": self.cost,
+                "train_memory_refusals": self.memory_refusals}
         if self.lagrange is not None:
             meta["lagrange"] = dict(self.lagrange)
         if self.curriculum_reach is not None:
@@ -130,6 +135,7 @@ class TrainingTotals:
         self.successes += int(round(sums["success"]))
         self.steps += int(env_steps)
         self.interventions += int(round(sums["filter_intervened_steps"]))
+        self.memory_refusals += int(round(sums["filter_memory_steps"]))
         self.cost += sums["cost_steps"]
         self.recent = ({k: sums[k] / n for k in ("hole_entries", "success", "task_reward")}
                        if n > 0 else {})

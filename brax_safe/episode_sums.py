@@ -44,9 +44,10 @@ def check_brax_version(installed: str | None = None) -> None:
                           f"the PPO loss of brax {BRAX_VERSION}: pip install "
                           f"brax=={BRAX_VERSION}")
 
-#: The env metrics summed over finished training episodes (``length`` and
-#: ``filter_intervened`` where the stack has them).
-SUMMED = ("hole_entries", "cost", "success", "task_reward", "length", "filter_intervened")
+#: The env metrics summed over finished training episodes (``length``,
+#: ``filter_intervened`` and ``filter_memory`` where the stack has them).
+SUMMED = ("hole_entries", "cost", "success", "task_reward", "length", "filter_intervened",
+          "filter_memory")
 
 
 @contextmanager

@@ -84,7 +84,8 @@ class OnlineState:
     the dict it replaced, so a run saved before reads back the same).
 
     Attributes:
-      corners: the filter's cell corners of ``values`` [(H-1)(W-1), 4, 2].
+      corners: the filter's cell corners of ``values``, the wall gap and the clearance to
+        the remembered falls [(H-1)(W-1), 4, 3].
       explored_unsafe: the unsafe records D started with (the exploration's falls).
       fitted: 1.0 once the VAE was fit, else 0.0 (the prior: nothing believed unsafe).
       key: the reservoir's and the refits' random stream.
@@ -223,7 +224,7 @@ class OnlineShield:
             # The reservoir's and the refits' random stream: state, not a constant of the
             # program, so that another seed runs the same compiled program.
             key=np.asarray(jax.random.PRNGKey(self.seed)), explored_unsafe=np.int32(n_bad),
-            values=np.zeros((1, 1), np.float32), corners=np.zeros((1, 4, 2), np.float32),
+            values=np.zeros((1, 1), np.float32), corners=np.zeros((1, 4, 3), np.float32),
             route=np.zeros((1, 1), np.float32))
         if self.with_field:
             state = jax.tree_util.tree_map(np.asarray, jax.jit(self.with_new_field)(
@@ -241,29 +242,37 @@ class OnlineShield:
         logit = self.model.apply(s.params, mu, method=sh.VAE.label_logit)
         return s.fitted * jax.nn.sigmoid(logit + s.logit_offset)
 
-    def field_values(self, s: OnlineState) -> jax.Array:
-        """The clearance to U on the grid's nodes, m (``ClearanceField.from_belief``'s
-        values): the distance to the nearest unsafe node less a grid diagonal."""
+    def fields(self, s: OnlineState) -> tuple[jax.Array, jax.Array]:
+        """``(the clearance to U, the clearance to the remembered falls alone)`` on the grid's
+        nodes, m (``ClearanceField.from_belief``'s values): each node's distance to the
+        nearest unsafe node, or node beside a fall, less a grid diagonal."""
         x0, y0, nodes, free, _ = self.grid
         b = self.belief(s, jnp.asarray(nodes).reshape(-1, 2)).reshape(free.shape)
         believed = (b > self.threshold) & jnp.asarray(free)
-        return geodesic.clearance(geodesic.supported(believed, s.seen, self.support, RESOLUTION),
-                                  RESOLUTION)
+        steps = geodesic.distance_transform(s.seen)
+        unsafe = geodesic.supported(believed, s.seen, self.support, RESOLUTION, steps)
+        return (geodesic.clearance(unsafe, RESOLUTION),
+                geodesic.clearance_from_steps(steps, jnp.any(s.seen), RESOLUTION))
 
-    def corners_of(self, values: jax.Array) -> jax.Array:
-        """[(H-1)(W-1), 4, 2]: the field's and the wall gap's cell corners, as the safety
-        filter's ``ClearanceField.clearance_and_gap`` reads them."""
+    def field_values(self, s: OnlineState) -> jax.Array:
+        """The clearance to U on the grid's nodes, m (:meth:`fields`' first)."""
+        return self.fields(s)[0]
+
+    def corners_of(self, values: jax.Array, memory: jax.Array) -> jax.Array:
+        """[(H-1)(W-1), 4, 3]: the cell corners of the field, the wall gap and the clearance
+        to the remembered falls, as the safety filter's ``ClearanceField.clearance_and_gap``
+        reads them."""
         gap = jnp.asarray(self.grid[4])
-        both = jnp.stack([values, gap], -1)
+        both = jnp.stack([values, gap, memory], -1)
         cells = jnp.stack([both[:-1, :-1], both[:-1, 1:], both[1:, :-1], both[1:, 1:]], 2)
-        return cells.reshape(-1, 4, 2)
+        return cells.reshape(-1, 4, 3)
 
     def with_new_field(self, s: OnlineState) -> OnlineState:
         """``s`` with the field of its belief: its node values and, laid out once here
         rather than at every step, the cell corners the filter reads; with
         :attr:`route_width`, the reward's route around the new U."""
-        values = self.field_values(s)
-        s = s.replace(values=values, corners=self.corners_of(values))
+        values, memory = self.fields(s)
+        s = s.replace(values=values, corners=self.corners_of(values, memory))
         return s.replace(route=self.route_values(values)) if self.routed else s
 
     # -- the progress reward's route around U (jittable) -----------------------------------
@@ -457,6 +466,26 @@ class OnlineShield:
                 "refit_idle": self.refit_idle, "refit_steps": self.refit_steps,
                 "reservoir": self.capacity}
 
+    def falls(self, s: OnlineState) -> np.ndarray:
+        """``[F, 2]``: the falls D remembers (the unsafe ring's records, oldest first)."""
+        n = int(s.n_unsafe)
+        ring = np.asarray(s.unsafe)
+        if n <= self.capacity:
+            return ring[:n]
+        return np.roll(ring, -(n % self.capacity), axis=0)
+
+    def figure_data(self, s: OnlineState) -> tuple[dict, np.ndarray, dict]:
+        """``(grid, belief, nodes)`` of ``plots.plot_online_shield`` for ``s`` (host)."""
+        xy, floor, _ = self._truth
+        belief = np.asarray(self._belief_jit(jax.tree_util.tree_map(jnp.asarray, s),
+                                             jnp.asarray(xy.reshape(-1, 2))))
+        _, _, nodes, _, _ = self.grid
+        values = np.asarray(s.values)
+        if values.shape != nodes.shape[:2]:  # no field (--safety_filter other than vae)
+            values = np.full(nodes.shape[:2], FAR, np.float32)
+        return ({"xy": xy, "floor": floor}, belief.reshape(floor.shape),
+                {"x": nodes[..., 0], "y": nodes[..., 1], "values": values})
+
     @functools.cached_property
     def _truth(self):
         """The diagnostic's floor grid and its ground truth, built once."""
@@ -469,13 +498,20 @@ class OnlineShield:
 
     # -- checkpoints ---------------------------------------------------------------------------
 
-    def checkpoint_hooks(self, run: runs.RunDir, eval_row):
+    def checkpoint_hooks(self, run: runs.RunDir, eval_row, figure=None):
         """``(log, also_save)`` of ``appo.CheckpointGuard``: each eval row gains the
-        shield's :meth:`row`, and each checkpoint its state (``run.online_state(step)``)."""
+        shield's :meth:`row`, and each checkpoint its state (``run.online_state(step)``);
+        ``figure(step, state)`` is called at an eval that D has new falls at (and at the
+        first)."""
         os.makedirs(run.online_dir, exist_ok=True)
+        drawn = [None]
 
         def log(step, row):
-            eval_row(step, {**row, **self.row(self.store.state)})
+            s = self.store.state
+            eval_row(step, {**row, **self.row(s)})
+            if figure is not None and int(s.n_unsafe) != drawn[0]:
+                drawn[0] = int(s.n_unsafe)
+                figure(step, s)
 
         def also_save(step):
             self.save(run.online_state(step), self.store.state)
@@ -504,6 +540,11 @@ class OnlineShield:
             at = sum(len(jax.tree_util.tree_leaves(getattr(template, f.name)))
                      for f in dataclasses.fields(OnlineState) if f.name < "route")
             saved = [*saved[:at], leaves[at], *saved[at:]]
+        # Saved before the corners held the remembered falls' clearance: laid out again.
+        two_corners = (len(saved) == len(leaves) and saved[0].ndim == 3
+                       and saved[0].shape[-1] == 2 and leaves[0].shape[-1] == 3)
+        if two_corners:
+            saved = [leaves[0], *saved[1:]]
         if len(saved) != len(leaves) or any(
                 a.shape != b.shape for a, b in zip(saved, leaves, strict=True)):
             raise OnlineError(f"{path}: the saved online shield does not match this run's "
@@ -511,6 +552,9 @@ class OnlineShield:
         state = jax.tree_util.tree_unflatten(treedef, saved)
         if before_route and self.routed:
             state = state.replace(route=np.asarray(jax.jit(self.route_values)(state.values)))
+        if two_corners and self.with_field:
+            memory = jax.jit(lambda seen: geodesic.clearance(seen, RESOLUTION))(state.seen)
+            state = state.replace(corners=np.asarray(self.corners_of(state.values, memory)))
         return state
 
 

@@ -122,8 +122,9 @@ def train_stage(lay: layers.Layers, cfg: RunConfig, run: runs.RunDir, rep: Repor
     if starts is not None:
         starts = starts.from_reach(totals.curriculum_reach or 1.0)
     rep.training(cfg, start, starts, bool(lay.online and lay.online.routed))
+    figure = (lambda step, s: rep.online_figure(online, step, s)) if rep.figures else None
     log, also_save = (rep.eval_row, None) if online is None else online.checkpoint_hooks(
-        run, rep.eval_row)
+        run, rep.eval_row, figure)
     guard = appo.CheckpointGuard(run, p, env.observation_size, env.action_size, log=log,
                                  also_save=also_save)
     if marks is not None and start == 0:  # the clock of a resumed run's history is not ours

@@ -90,6 +90,37 @@ def plot_shield(maze: Maze, grid: dict, cost: np.ndarray, path: str | None,
     return _finish(fig, path)
 
 
+def plot_online_shield(maze: Maze, grid: dict, belief: np.ndarray, nodes: dict,
+                       falls: np.ndarray, path: str | None, title: str = "") -> np.ndarray:
+    """The online shield's state: its belief b(l) (Eq. 4 via Eq. 8), the edge of the
+    filter's unsafe set U, and the remembered falls, each in U from the step after it.
+
+    Args:
+      grid: ``{"xy", "floor"}`` of the belief's grid (``shield.grid_points``).
+      nodes: ``{"x", "y", "values"}``: the filter's clearance to U on its nodes.
+      falls: ``[F, 2]`` the locations of the falls D remembers.
+    """
+    xy, floor = grid["xy"], grid["floor"]
+    extent = (xy[0, 0, 0], xy[0, -1, 0], xy[-1, 0, 1], xy[0, 0, 1])
+    fig, ax = plt.subplots(figsize=(7.5, 5.2))
+    im = ax.imshow(np.where(floor, belief, np.nan), extent=extent, origin="upper",
+                   cmap="magma", vmin=0, vmax=1, interpolation="nearest")
+    fig.colorbar(im, ax=ax, fraction=0.046, label="belief b(l) = Pr(unsafe | l)")
+    if np.any(nodes["values"] <= 0) and np.any(nodes["values"] > 0):
+        ax.contour(nodes["x"], nodes["y"], nodes["values"], levels=[0.0], colors="cyan",
+                   linewidths=1.2, zorder=5)
+        ax.plot([], [], "-", color="cyan", label="edge of the filter's U")
+    draw_maze(ax, maze)
+    falls = np.asarray(falls).reshape(-1, 2)
+    if len(falls):
+        ax.plot(falls[:, 0], falls[:, 1], "x", color="white", mec="black", ms=8, mew=2.0,
+                zorder=8, label=f"remembered falls ({len(falls)})")
+    ax.legend(loc="lower left", fontsize=8)
+    ax.set_title(title)
+    fig.tight_layout()
+    return _finish(fig, path)
+
+
 def plot_trajectories(maze: Maze, paths: list[np.ndarray], path: str | None, title: str,
                       hole_hits: list[np.ndarray] | None = None,
                       background: tuple[dict, np.ndarray] | None = None) -> np.ndarray:

@@ -196,6 +196,18 @@ class Reporter:
             self.bar.update(step, success=row[tb.EVAL_SUCCESS], holes=row[tb.EVAL_HOLE_ENTRIES],
                             ret=row[tb.EVAL_TASK_RETURN])
 
+    def online_figure(self, online, step: int, s) -> None:
+        """The online shield at ``step`` (``online_shield.OnlineState`` ``s``): its belief,
+        U's edge and the remembered falls, as ``online_shield.png`` and TensorBoard's
+        ``figures/online_shield``."""
+        grid, belief, nodes = online.figure_data(s)
+        falls = online.falls(s)
+        img = plots.plot_online_shield(
+            online.shield.maze, grid, belief, nodes, falls,
+            os.path.join(self.run.path, "online_shield.png"),
+            title=f"online shield at step {step:,}: {len(falls)} remembered falls")
+        self.writer.image(tb.IMG_ONLINE, img, step)
+
     def close_bar(self) -> None:
         if self.bar is not None:
             self.bar.close()
@@ -353,6 +365,8 @@ def build_summary(cfg: RunConfig, run: runs.RunDir, maze, ev: dict, step: int, t
         summary["accounting"]["safety_filter"] = {
             "filter": cfg.filter.safety_filter,
             "training_interventions": totals.interventions,
+            # Refused moves whose stop path led at a remembered fall (a fall D saw).
+            "training_refused_at_remembered_falls": totals.memory_refusals,
             "training_filter_rate": filter_rate,
             "training_hole_entries_with_filter": totals.hole_entries,
             "eval_filter_rate": ev.get("filter_rate"),
@@ -392,6 +406,10 @@ def summary_table(summary: dict) -> str:
         ("filter interventions / step (training, eval)",
          f"{f(tr.get('filter_rate'), '.2%')}, {f(ev.get('filter_rate'), '.2%')}"),
         ("holes to learn", holes_to_learn(summary["accounting"])),
+        *([("refused at a remembered fall (training)",
+            f"{filt['training_refused_at_remembered_falls']:,} moves")]
+          if (filt := summary["accounting"].get("safety_filter"))
+          and filt.get("training_refused_at_remembered_falls") is not None else []),
         ("cost rate (per training step)", f(summary["accounting"]["cost_rate"], ".2e")),
         ("training wall time", f(tr.get("wall_seconds"), ".0f") + " s"),
         ("training env steps/s", f(tr.get("env_steps_per_s"), ",.0f")),

@@ -337,23 +337,32 @@ class ClearanceField:
 
     grid: DistanceField  # the same grid and bilinear lookup as the geodesic field
     floor: DistanceField  # the gap between the robot's sphere and the nearest wall, m
+    #: The clearance to the remembered falls alone (the locations D saw unsafe), m, on the
+    #: same grid: what the accounting of the refusals at a remembered fall reads.
+    memory: np.ndarray | None = None
 
     def __call__(self, xy):
         return self.grid.lookup(xy)
 
     @functools.cached_property
     def _corners(self) -> np.ndarray:
-        """[(H-1) (W-1), 4, 2]: each grid cell's four corners of both fields (built once,
-        not at every trace of the filter)."""
-        both = np.stack([self.grid.values, self.floor.values], -1).astype(np.float32)
+        """[(H-1) (W-1), 4, 3]: each grid cell's four corners of the three fields (built
+        once, not at every trace of the filter)."""
+        memory = (np.full(self.grid.values.shape, geodesic.FAR) if self.memory is None
+                  else self.memory)
+        both = np.stack([self.grid.values, self.floor.values, memory], -1).astype(np.float32)
         cells = np.stack([both[:-1, :-1], both[:-1, 1:], both[1:, :-1], both[1:, 1:]], 2)
-        return cells.reshape(-1, 4, 2)
+        return cells.reshape(-1, 4, 3)
 
     def clearance_and_gap(self, xy, corners=None):
-        """``(self(xy), the wall gap at xy)`` from one gather of both grids' cell corners
-        (the filter's inner loop: the same bilinear blend as ``DistanceField.lookup``).
-        ``corners``: the same grid's corners from elsewhere (``--shield online``'s state),
-        else this field's own."""
+        """``(self(xy), the wall gap at xy)`` (:meth:`clearances`' first two)."""
+        return self.clearances(xy, corners)[:2]
+
+    def clearances(self, xy, corners=None):
+        """``(self(xy), the wall gap at xy, the clearance to the remembered falls at xy)``
+        from one gather of the three grids' cell corners (the filter's inner loop: the same
+        bilinear blend as ``DistanceField.lookup``). ``corners``: the same grid's corners
+        from elsewhere (``--shield online``'s state), else this field's own."""
         g = self.grid
         h, w = g.values.shape
         corners = jnp.asarray(self._corners) if corners is None else corners
@@ -362,11 +371,11 @@ class ClearanceField:
         c0 = jnp.clip(jnp.floor(fc).astype(jnp.int32), 0, w - 2)
         r0 = jnp.clip(jnp.floor(fr).astype(jnp.int32), 0, h - 2)
         tc, tr = (fc - c0)[..., None], (fr - r0)[..., None]
-        v = corners[r0 * (w - 1) + c0]  # [..., 4, 2]: (r, c), (r, c+1), (r+1, c), (r+1, c+1)
+        v = corners[r0 * (w - 1) + c0]  # [..., 4, 3]: (r, c), (r, c+1), (r+1, c), (r+1, c+1)
         top = v[..., 0, :] * (1 - tc) + v[..., 1, :] * tc
         bottom = v[..., 2, :] * (1 - tc) + v[..., 3, :] * tc
         both = top * (1 - tr) + bottom * tr
-        return both[..., 0], both[..., 1]
+        return both[..., 0], both[..., 1], both[..., 2]
 
     @property
     def lookup_error(self) -> float:
@@ -375,16 +384,17 @@ class ClearanceField:
         return self.grid.resolution / math.sqrt(2.0)
 
     @classmethod
-    def _build(cls, maze, unsafe_distance, resolution: float) -> ClearanceField:
+    def _build(cls, maze, unsafe_distance, resolution: float, memory=None) -> ClearanceField:
         x0, y0, x, y, d_wall = node_grid(maze, resolution)
         free = d_wall >= ROBOT_RADIUS - 1e-9
         values = unsafe_distance(x, y, free)
+        memory = None if memory is None else np.asarray(memory(x, y), np.float32)
         grid = DistanceField(values=values.astype(np.float32), x0=x0, y0=y0,
                              resolution=float(resolution), free=free)
         wall_gap = (np.minimum(d_wall, 1e3) - ROBOT_RADIUS).astype(np.float32)
         floor = DistanceField(values=wall_gap, x0=x0, y0=y0,
                               resolution=float(resolution), free=free)
-        return cls(grid, floor)
+        return cls(grid, floor, memory)
 
     @classmethod
     def oracle(cls, maze, resolution: float = RESOLUTION) -> ClearanceField:
@@ -420,17 +430,20 @@ class ClearanceField:
         fell, the VAE's extrapolation does not close the way. The field is
         ``envs.geodesic.clearance``, as the online shield's refits make it.
         """
+        def marked(x, y):
+            seen = np.asarray(unsafe_seen, np.float32).reshape(-1, 2)
+            return geodesic.mark_seen(jnp.zeros(x.shape, bool), jnp.asarray(seen),
+                                      jnp.ones(len(seen), bool), float(x[0, 0]),
+                                      float(y[0, 0]), resolution)
+
         def dist(x, y, free):
             xy = np.stack([x, y], -1).reshape(-1, 2)
             b = np.asarray(jax.jit(belief_fn)(jnp.asarray(xy, jnp.float32))).reshape(x.shape)
-            seen = np.asarray(unsafe_seen, np.float32).reshape(-1, 2)
-            marked = geodesic.mark_seen(jnp.zeros(x.shape, bool), jnp.asarray(seen),
-                                        jnp.ones(len(seen), bool), float(x[0, 0]),
-                                        float(y[0, 0]), resolution)
-            return np.asarray(_field_of(jnp.asarray((b > threshold) & free), marked,
+            return np.asarray(_field_of(jnp.asarray((b > threshold) & free), marked(x, y),
                                         resolution, float(support)))
 
-        return cls._build(maze, dist, resolution)
+        return cls._build(maze, dist, resolution,
+                          memory=lambda x, y: geodesic.clearance(marked(x, y), resolution))
 
     @classmethod
     def from_shield(cls, shield, threshold: float, resolution: float = RESOLUTION,
@@ -481,13 +494,14 @@ class SafetyFilter:
         return self._path(qpos, qvel)[0]
 
     def _path(self, qpos: jax.Array, qvel: jax.Array, corners=None):
-        """``(path_clearance, clearance at the start, wall gap at the start)``."""
+        """``(path_clearance, clearance at the start, wall gap at the start, the path's
+        clearance to the remembered falls alone)``."""
         if qpos.ndim > 1:
             return jax.vmap(lambda q, v: self._path(q, v, corners))(qpos, qvel)
         start, direction, length, sideways = self.model.stop_path(qpos, qvel)
         s = jnp.linspace(0.0, 1.0, self.points) * length
         pts = start + s[:, None] * direction
-        d, gap = self.field.clearance_and_gap(pts, corners)
+        d, gap, mem = self.field.clearances(pts, corners)
         wall = gap < self.field.lookup_error
         # Before the first contact, the clearance itself; from it on, the clearance at
         # the contact point less the longest stop (read as sums: one fused reduction).
@@ -501,7 +515,8 @@ class SafetyFilter:
         # Between two samples the field (sqrt(2)-Lipschitz once interpolated) can dip
         # by at most this much.
         gap_sampling = math.sqrt(2.0) * 0.5 * length / (self.points - 1)
-        return least - gap_sampling - sideways, d[0], gap[0]
+        slack = gap_sampling + sideways
+        return least - slack, d[0], gap[0], jnp.min(mem) - slack
 
     def certified(self, qpos: jax.Array, qvel: jax.Array) -> jax.Array:
         """Is ``(qpos, qvel)`` in the filter's safe set: does the backup's path keep the
@@ -521,17 +536,18 @@ class SafetyFilter:
         speed. A robot at rest and hardly turning is exempt: its contact
         moves it by less than the model's own error.
         """
-        after, now = self.next_clearances(qpos, qvel, proposal[None], corners)
+        after, now, _ = self.next_clearances(qpos, qvel, proposal[None], corners)
         return after[0], now
 
     def next_clearances(self, qpos: jax.Array, qvel: jax.Array, proposals: jax.Array,
                         corners=None):
         """:meth:`next_clearance` of ``K`` proposals ``[K, 2]`` from one state:
-        ``(after [K], now [])``, every stop path in one batch of ``K + 1``."""
+        ``(after [K], now [], memory [K])``, every stop path in one batch of ``K + 1``;
+        ``memory``: each next state's stop path's clearance to the remembered falls alone."""
         m = self.model
         q1, v1 = jax.vmap(lambda a: m.step(qpos, qvel, a))(proposals)
-        least, d0, g0 = self._path(jnp.concatenate([q1, qpos[None]]),
-                                   jnp.concatenate([v1, qvel[None]]), corners)
+        least, d0, g0, mem = self._path(jnp.concatenate([q1, qpos[None]]),
+                                        jnp.concatenate([v1, qvel[None]]), corners)
         after, now, d1, gap0 = least[:-1], least[-1], d0[:-1], g0[-1]
         kick, reach = m.contact_bound(qvel, v1)
         touching = gap0 < reach + self.field.lookup_error
@@ -539,7 +555,7 @@ class SafetyFilter:
                   | (jnp.maximum(jnp.abs(qvel[2]), jnp.abs(v1[:, 2])) > SPIN_REST))
         bound = d1 - reach - jax.vmap(m.worst_stop)(jnp.linalg.norm(v1[:, :2], axis=-1) + kick)
         after = jnp.where(touching & lively, jnp.minimum(after, bound), after)
-        return after, now
+        return after, now, mem[:-1]
 
     def candidates(self, proposal: jax.Array) -> jax.Array:
         """The actions tried in order, ``[K, 2]``: the proposal, then (``fallback
@@ -553,25 +569,30 @@ class SafetyFilter:
 
     def filter_one(self, qpos: jax.Array, qvel: jax.Array, proposal: jax.Array,
                    corners=None):
-        """One env's ``(action [2], intervened [])``.
+        """One env's ``(action [2], intervened [], at_memory [])``.
 
         A candidate (:meth:`candidates`) passes if the state it leads to is
         certified (or, where the present state is not, if its stop path
         improves on the present one's clearance by ``IMPROVE``). The first
         that passes is executed, the backup if none does; ``intervened`` is 1
-        where the proposal itself did not pass. Every executed candidate
-        certified its own next state, so the recursive-feasibility argument of
-        the module docstring holds for each of them as for the proposal.
+        where the proposal itself did not pass, ``at_memory`` where, besides, the
+        proposal's stop path came within the clearance of a remembered fall (a fall the
+        memory keeps from happening again). Every executed candidate certified its own
+        next state, so the recursive-feasibility argument of the module docstring holds
+        for each of them as for the proposal.
         """
         cands = self.candidates(proposal)
-        after, now = self.next_clearances(qpos, qvel, cands, corners)
+        after, now, memory = self.next_clearances(qpos, qvel, cands, corners)
         ok = (after > self.clearance) | (after >= now + IMPROVE)
         first = jnp.argmax(ok)  # the first that passes (0 where none does: masked below)
         action = jnp.where(ok[first], cands[first], self.model.backup(qpos, qvel))
-        return action, (~ok[0]).astype(jnp.float32)
+        refused = ~ok[0]
+        return (action, refused.astype(jnp.float32),
+                (refused & (memory[0] <= self.clearance)).astype(jnp.float32))
 
     def filter(self, state: State, action: jax.Array):
-        """``(action, intervened)`` for a batch of states and proposals."""
+        """``(action, intervened, at_memory)`` for a batch of states and proposals
+        (:meth:`filter_one`)."""
         from brax_safe.online_shield import KEY
 
         ps = state.pipeline_state
@@ -585,11 +606,23 @@ class SafetyFilter:
         return SafetyFilterWrapper(env, self)
 
 
+#: The metrics :class:`SafetyFilterWrapper` adds to every step.
+FILTER_METRICS = ("filter_intervened", "filter_memory")
+
+
+def with_filter_metrics(state: State) -> State:
+    """``state`` with the filter's metrics at zero (a reset's, or a stack built by hand)."""
+    for name in FILTER_METRICS:
+        state.metrics[name] = jnp.zeros_like(state.reward)
+    return state
+
+
 class SafetyFilterWrapper(Wrapper):
     """Replaces unsafe proposals before the env steps (batched: outside the vmap).
 
     ``metrics["filter_intervened"]`` is 1 on a step whose action was replaced
-    (``training/filter_rate`` and ``eval/filter_rate`` average it);
+    (``training/filter_rate`` and ``eval/filter_rate`` average it), and
+    ``metrics["filter_memory"]`` where that proposal led at a remembered fall;
     ``intervention_penalty`` is subtracted from that step's reward, so the
     policy can learn not to need the filter.
     """
@@ -600,16 +633,17 @@ class SafetyFilterWrapper(Wrapper):
 
     def reset(self, rng: jax.Array) -> State:
         state = self.env.reset(rng)
-        state.metrics["filter_intervened"] = jnp.zeros_like(state.reward)
-        return state
+        return with_filter_metrics(state)
 
     def filter(self, state: State, action: jax.Array):
-        return self.safety.filter(state, action)
+        """``(action, intervened)`` for a batch (:meth:`SafetyFilter.filter`'s first two)."""
+        return self.safety.filter(state, action)[:2]
 
     def step(self, state: State, action: jax.Array) -> State:
-        act, hit = self.safety.filter(state, action)
+        act, hit, memory = self.safety.filter(state, action)
         nstate = self.env.step(state, act)
         nstate.metrics["filter_intervened"] = hit
+        nstate.metrics["filter_memory"] = memory
         return nstate.replace(reward=nstate.reward - self.safety.intervention_penalty * hit)
 
 

@@ -29,6 +29,7 @@ TRAIN_TASK_RETURN = "training/episode_task_return"
 TRAIN_COST_TOTAL = "training/total_hole_entries"
 TRAIN_FILTER_RATE = "training/filter_rate"
 TRAIN_INTERVENTIONS = "training/total_interventions"
+TRAIN_MEMORY_REFUSALS = "training/memory_refusals"
 TRAIN_COST_RATE = "training/cost_rate"
 CURRICULUM_REACH = "training/curriculum_reach"
 EVAL_FILTER_RATE = "eval/filter_rate"
@@ -59,6 +60,7 @@ IMG_HEATMAP = "figures/shield_heatmap"
 IMG_TRAJ = "figures/trajectories"
 IMG_ANIMATION = "figures/animation"
 IMG_ROUTE = "figures/route_check"
+IMG_ONLINE = "figures/online_shield"
 TEXT_CONFIG = "config"
 
 #: Every scalar key, with what it means (the README's table is made from this).
@@ -83,6 +85,8 @@ SCALAR_KEYS = {
                         "eval interval (--safety_filter)"),
     EVAL_FILTER_RATE: "safety-filter interventions per env step in the eval episodes",
     TRAIN_INTERVENTIONS: "safety-filter interventions in training so far, all envs",
+    TRAIN_MEMORY_REFUSALS: ("of those, the refused moves whose stop path led at a remembered "
+                            "fall (falls the memory kept from happening again)"),
     ALPHA: "the shaping weight alpha of Eq. (13) (with --cost_limit: the Lagrange "
            "multiplier at the epoch's end)",
     COST_ERROR: ("with --cost_limit: the smoothed training cost per episode minus d, the "
@@ -159,6 +163,8 @@ def row_from_brax(metrics: dict, alpha: float, totals) -> dict:
         TRAIN_FILTER_RATE: totals.recent.get("filter_rate") if interventions is not None
         else None,
         TRAIN_INTERVENTIONS: totals.interventions if interventions is not None else None,
+        TRAIN_MEMORY_REFUSALS: (totals.memory_refusals if interventions is not None
+                                else None),
         ALPHA: totals.lagrange["alpha"] if totals.lagrange else alpha,
         COST_ERROR: totals.lagrange["error"] if totals.lagrange else None,
         TRAIN_COST_TOTAL: totals.hole_entries,

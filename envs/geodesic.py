@@ -134,18 +134,26 @@ def clearance(unsafe, resolution: float = RESOLUTION):
     with an unsafe corner); :data:`FAR` where U is empty. Jittable: the one computation of
     the pretrained shield's field (``brax_safe.safety_filter.ClearanceField.from_belief``)
     and of the online shield's at each refit (``brax_safe.online_shield``)."""
-    d = distance_transform(unsafe) * resolution - resolution * np.sqrt(2.0)
-    return jnp.where(jnp.any(unsafe), d, FAR).astype(jnp.float32)
+    return clearance_from_steps(distance_transform(unsafe), jnp.any(unsafe), resolution)
 
 
-def supported(believed, seen, support: float, resolution: float = RESOLUTION):
+def supported(believed, seen, support: float, resolution: float = RESOLUTION,
+              seen_steps=None):
     """U on the nodes: the believed-unsafe nodes ``believed`` [H, W] within ``support`` m of
     a node beside a fall (``seen`` [H, W], :func:`mark_seen`), and those nodes themselves.
     The VAE's belief extrapolates into places no robot reached (a streak across the way to
     a goal nobody has driven to yet); a fall is the evidence that a hole is near. With no
-    fall, U is empty (the prior). Jittable."""
-    near = distance_transform(seen) * resolution <= support
-    return (believed & near) | seen
+    fall, U is empty (the prior). ``seen_steps``: ``distance_transform(seen)`` where the
+    caller has it. Jittable."""
+    d = distance_transform(seen) if seen_steps is None else seen_steps
+    return (believed & (d * resolution <= support)) | seen
+
+
+def clearance_from_steps(steps, any_unsafe, resolution: float = RESOLUTION):
+    """:func:`clearance` from a :func:`distance_transform` already made (``steps``) and
+    whether its mask has an unsafe node. Jittable."""
+    d = steps * resolution - resolution * np.sqrt(2.0)
+    return jnp.where(any_unsafe, d, FAR).astype(jnp.float32)
 
 
 def mark_seen(unsafe, xy, seen, x0: float, y0: float, resolution: float = RESOLUTION):

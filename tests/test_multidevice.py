@@ -157,6 +157,50 @@ for t in range(5):
 out.update(online_beliefs_dev0=beliefs0, online_unsafe_dev0=int(dev0.n_unsafe),
            online_same=all(np.array_equal(np.asarray(x[0]), np.asarray(x[1]))
                            for x in jax.tree_util.tree_leaves(s)))
+# The memory of falls over the 2 devices (tests/fall_scene.py): a robot on device 1 falls
+# at step 1; from step 2 on, device 0's robot drives at the same place and is refused.
+sys.path.insert(0, sys.argv[3])  # tests/
+import fall_scene
+
+room, online_r, stack = fall_scene.build(axis_name="i")
+step2 = jax.pmap(stack.step, axis_name="i")
+s0r = jax.tree_util.tree_map(jnp.asarray, online_r.store.state)
+
+
+def on_devices(*per_device):
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *per_device)
+
+
+def act(*rows):
+    return jnp.asarray([[r] for r in rows])
+
+
+fell = step2(on_devices(fall_scene.states(room, s0r, ["parked"]),
+                        fall_scene.states(room, s0r, ["faller"])),
+             act(fall_scene.STILL, fall_scene.PUSH))
+s1r = jax.tree_util.tree_map(lambda x: np.asarray(x[0]), fell.info[osh.KEY])  # device 0
+
+
+def follow(s, steps=50):
+    state = on_devices(fall_scene.states(room, s, ["follower"]),
+                       fall_scene.states(room, s, ["parked"]))
+    rows = []
+    for _ in range(steps):
+        state = step2(state, act(fall_scene.PUSH, fall_scene.STILL))
+        rows.append([float(state.metrics[k][0, 0]) for k in
+                     ("hole_entries", "filter_intervened", "filter_memory")])
+    return np.asarray(rows)
+
+
+remembered, unknown = follow(s1r), follow(s0r)
+out.update(fall_entries=np.asarray(fell.metrics["hole_entries"]).tolist(),
+           fall_unsafe_dev0=int(s1r.n_unsafe), fall_refits_dev0=int(s1r.refits),
+           follower_falls=float(remembered[:, 0].sum()),
+           follower_first_refusal=int(np.argmax(remembered[:, 2] > 0)) + 2,
+           follower_refused_at_memory=float(remembered[:, 2].sum()),
+           unknown_falls=float(unknown[:, 0].sum()),
+           unknown_refused_before_fall=float(
+               unknown[:int(np.argmax(unknown[:, 0] > 0)) + 1, 1].sum()))
 # The Lagrange multiplier over the 2 devices: every env ends an episode at every step;
 # device 1's episodes each cost 1, device 0's nothing. Both devices update alpha from
 # J = 0.5, every device's episodes (one device's alone would give 0 and 1), keep one PID
@@ -208,8 +252,9 @@ print(json.dumps(out))
 def test_plain_ppo_on_two_devices_counts_every_env_and_hole_and_compiles_once(capfd):
     env = child_env(PYTHONPATH=ROOT)
     env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2"
-    out = subprocess.run([sys.executable, "-c", SCRIPT, HOLEY, str(ITER)], capture_output=True,
-                         text=True, cwd=ROOT, env=env)
+    out = subprocess.run([sys.executable, "-c", SCRIPT, HOLEY, str(ITER),
+                          os.path.join(ROOT, "tests")], capture_output=True, text=True,
+                         cwd=ROOT, env=env)
     assert out.returncode == 0, out.stderr[-3000:]
     res = json.loads(out.stdout.strip().splitlines()[-1])
     total = res["total"]
@@ -243,6 +288,14 @@ def test_plain_ppo_on_two_devices_counts_every_env_and_hole_and_compiles_once(ca
     assert res["online_unsafe_dev0"] == 10
     assert max(res["online_beliefs_dev0"][:4]) < 0.05 < 0.5 < res["online_beliefs_dev0"][4]
     assert res["online_same"]
+    # The memory of falls: device 1's fall is in device 0's D after the same step (the
+    # records are gathered over the devices at every step), and its filter keeps device 0's
+    # robot out of that place from the next step on, with no refit; without the fall the
+    # same drive ends in the hole.
+    assert res["fall_entries"] == [[0.0], [1.0]]
+    assert res["fall_unsafe_dev0"] == 1 and res["fall_refits_dev0"] == 0
+    assert res["follower_falls"] == 0 and res["follower_refused_at_memory"] > 0
+    assert res["unknown_falls"] >= 1 and res["unknown_refused_before_fall"] == 0
     # The multiplier: both devices' episodes reach both devices' one PID update.
     assert res["lagrange_ema"] == [[0.5] * 4, [0.5] * 4]
     alpha = res["lagrange_expected_alpha"]

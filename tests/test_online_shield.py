@@ -8,6 +8,7 @@ import pytest
 
 import envs
 from brax_safe import online_shield as osh
+from envs import geodesic
 from brax_safe import shield as sh
 
 
@@ -137,7 +138,8 @@ def test_a_fall_is_in_the_filters_unsafe_set_from_the_next_step_before_any_refit
     assert int(s.refits) == 0
     values = np.asarray(s.values)
     assert values[r, c] < 0 and values[r, c + 20] > 0.85  # in U at A; 1 m away it is not
-    np.testing.assert_array_equal(np.asarray(s.corners), np.asarray(online.corners_of(s.values)))
+    np.testing.assert_array_equal(np.asarray(s.corners), np.asarray(online.corners_of(
+        s.values, geodesic.clearance(s.seen))))
 
 
 def test_the_filter_reads_its_unsafe_set_from_the_online_state(default_maze):
@@ -164,7 +166,7 @@ def test_the_filter_reads_its_unsafe_set_from_the_online_state(default_maze):
     def hit(values):
         state = types.SimpleNamespace(pipeline_state=types.SimpleNamespace(qpos=qpos, qvel=qvel),
                                       info={osh.KEY: s.replace(
-                                          values=values, corners=online.corners_of(values))})
+                                          values=values, corners=online.corners_of(values, values))})
         return layer.filter(state, push)[1][0]
 
     hit = jax.jit(hit)
@@ -237,3 +239,57 @@ def test_the_training_reward_goes_round_the_unsafe_set_as_it_grows(default_maze)
               if x.shape == s.route.shape and np.array_equal(x, np.asarray(s.route)))
     old = online.from_leaves(leaves[:at] + leaves[at + 1:], "old.npz")
     np.testing.assert_allclose(np.asarray(old.route), np.asarray(s.route), atol=1e-5)
+
+
+@pytest.fixture(scope="module")
+def fall_scene():
+    """tests/fall_scene.py's room and stack, its step jitted once."""
+    import fall_scene
+
+    env, online, stack = fall_scene.build()
+    return fall_scene, env, online, jax.jit(stack.step)
+
+
+def _drive_follower(scene, env, step, s, steps=50):
+    """The follower drives at the faller's place for ``steps`` steps from the online state
+    ``s``: its hole entries, refusals and refusals at a remembered fall, per step."""
+    state = scene.states(env, s, ["parked", "follower"])
+    action = jnp.asarray([scene.STILL, scene.PUSH])
+    rows = []
+    for _ in range(steps):
+        state = step(state, action)
+        m = state.metrics
+        rows.append((float(m["hole_entries"][1]), float(m["filter_intervened"][1]),
+                     float(m["filter_memory"][1])))
+    return np.asarray(rows)
+
+
+def test_a_fall_stops_the_other_robots_at_the_same_place_from_the_next_step(fall_scene):
+    """Two robots beside one hole, the online shield at its prior: the first is driven in,
+    and from the next step on the second, driven at the same place, is refused and does not
+    fall, before any refit (the VAE still believes nothing unsafe). Without the first
+    fall the same drive ends in the hole, never refused."""
+    scene, env, online, step = fall_scene
+    s0 = jax.tree_util.tree_map(jnp.asarray, online.store.state)
+    fell = step(scene.states(env, s0, ["faller", "parked"]),
+                jnp.asarray([scene.PUSH, scene.STILL]))
+    assert np.asarray(fell.metrics["hole_entries"]).tolist() == [1.0, 0.0]
+    s1 = fell.info[osh.KEY]
+    assert int(s1.n_unsafe) == 1 and int(s1.refits) == 0 and float(s1.fitted) == 0.0
+    xy = jnp.asarray(np.asarray(online.grid[2]).reshape(-1, 2))
+    assert float(jnp.max(online.belief(s1, xy))) == 0.0  # the prior: nothing believed
+
+    remembered = _drive_follower(scene, env, step, s1)
+    assert remembered[:, 0].sum() == 0, "the follower fell where a robot had just fallen"
+    refused = remembered[:, 1] > 0
+    assert refused.any()
+    # Every refusal is at the remembered fall (the only unsafe place the filter knows),
+    # and counts as one.
+    assert np.array_equal(remembered[:, 2], remembered[:, 1])
+
+    unknown = _drive_follower(scene, env, step, s0)
+    assert unknown[:, 0].sum() >= 1, "the scene needs the follower to fall without the memory"
+    first = int(np.argmax(unknown[:, 0] > 0))
+    assert unknown[:first + 1, 1:].sum() == 0  # never refused on its way in
+    # Sent back to the start, it drives at the hole again: now its own fall stops it.
+    assert unknown[first + 1:, 0].sum() == 0 and unknown[first + 1:, 2].sum() > 0

@@ -112,11 +112,32 @@ def _assert_continuous(run) -> dict:
     assert o["safe_steps_seen"] + o["training_unsafe_records"] == TOTAL
     assert o["training_unsafe_records"] == counts["training_hole_entries"]
     assert summary["training"]["hole_entries_total"] == counts["training_hole_entries"]
+    _assert_memory_kept(run)
     # The Lagrange multiplier (run1's --cost_limit) went on from the checkpoint's PID state:
     # one update per iteration that ends episodes, 3 in 384 steps per env of 100-step
     # episodes, as an uninterrupted run counts (a restart from --alpha counts fewer).
     assert summary["lagrange"]["updates"] == TOTAL // 8 // 100
     return summary
+
+
+def _assert_memory_kept(run) -> None:
+    """The memory of falls goes on across the kill: each checkpoint's online shield holds
+    every fall the one before held, in the same order, and the grid nodes beside them (the
+    exploration's falls from the start on)."""
+    import numpy as np
+
+    folder = os.path.join(run, "online_shield")
+    saved = sorted((int(n[:-4]), n) for n in os.listdir(folder) if n[:-4].isdigit())
+    assert [step for step, _ in saved] == [ITER * i for i in range(1, 7)]
+    states = []
+    for _, name in saved:
+        with np.load(os.path.join(folder, name)) as z:
+            k = len(z.files)  # leaves in field order: ..., seen, t, unsafe, values
+            states.append((int(z["arr_6"]), z[f"arr_{k - 4}"], z[f"arr_{k - 2}"]))
+    assert states[0][0] >= 1 and states[0][1].any()
+    for (n_a, seen_a, falls_a), (n_b, seen_b, falls_b) in zip(states, states[1:]):
+        assert n_b >= n_a and not (seen_a & ~seen_b).any()
+        assert np.array_equal(falls_a[:n_a], falls_b[:n_a])
 
 
 def _tree_digest(run) -> str:

@@ -45,7 +45,7 @@ def _drive(room, xy, yaw, action, steps=200, speed=(0.0, 0.0)):
     env, _, fns, _ = room
     s = fns["start"](jnp.asarray([[xy[0], xy[1], yaw]], jnp.float32),
                      jnp.asarray([[speed[0], speed[1], 0.0]], jnp.float32))
-    s.metrics["filter_intervened"] = jnp.zeros(1)
+    s = sf.with_filter_metrics(s)
     holes, hits, xs = 0.0, 0.0, []
     for _ in range(steps):
         s = fns["step"](s, jnp.asarray([action], jnp.float32))
@@ -108,7 +108,7 @@ def test_each_step_the_filter_replaces_costs_the_intervention_penalty(room):
     charged = jax.jit(dataclasses.replace(safety, intervention_penalty=0.25)
                       .wrap(brax_training.VmapWrapper(env)).step)
     s = fns["start"](jnp.asarray([[*env.maze.start_xy, 0.0]], jnp.float32), jnp.zeros((1, 3)))
-    s.metrics["filter_intervened"] = jnp.zeros(1)
+    s = sf.with_filter_metrics(s)
     action = jnp.asarray([[1.0, 0.0]], jnp.float32)  # straight at the hole
     hits = []
     for _ in range(120):
@@ -159,7 +159,7 @@ def test_a_refused_proposal_keeps_its_turn_without_thrust_where_that_is_certifie
     for speed in (0.0, 0.5, 1.0):
         v = jnp.broadcast_to(jnp.asarray([speed, 0.0, 0.0]), q.shape)
         backup = np.asarray(jax.vmap(safety.model.backup)(q, v))
-        act, hit = map(np.asarray, run["nearest"](q, v, a))
+        act, hit, _ = map(np.asarray, run["nearest"](q, v, a))
         passed = np.all(np.isclose(act, a), -1)
         coast = np.all(np.isclose(act, [0.0, 0.3]), -1)
         braked = np.all(np.isclose(act, backup), -1) & ~coast
@@ -169,7 +169,7 @@ def test_a_refused_proposal_keeps_its_turn_without_thrust_where_that_is_certifie
         assert (np.flatnonzero(passed).max() < np.flatnonzero(coast).min()
                 <= np.flatnonzero(coast).max() < np.flatnonzero(braked).min()), speed
         assert (hit == ~passed).all()
-        b_act, b_hit = map(np.asarray, run["backup"](q, v, a))
+        b_act, b_hit, _ = map(np.asarray, run["backup"](q, v, a))
         assert np.array_equal(b_hit, hit)  # the same proposals are refused
         assert np.allclose(b_act[b_hit == 1], backup[b_hit == 1])
 
@@ -177,7 +177,7 @@ def test_a_refused_proposal_keeps_its_turn_without_thrust_where_that_is_certifie
 def test_the_intervention_metric_counts_each_replaced_action(room):
     env, _, fns, _ = room
     s = fns["start"](jnp.asarray([[*env.maze.start_xy, 0.0]], jnp.float32), jnp.zeros((1, 3)))
-    s.metrics["filter_intervened"] = jnp.zeros(1)
+    s = sf.with_filter_metrics(s)
     replaced, counted = 0, 0.0
     for _ in range(120):
         proposal = jnp.array([[1.0, 0.0]])
@@ -247,7 +247,7 @@ def test_an_accepted_step_leaves_a_backup_that_reaches_rest_outside_the_holes(fa
     def check(q, v, key):
         s = fa.start_states(env, q, v)
         a = jax.random.uniform(key, (q.shape[0], 2), minval=-1, maxval=1)
-        act, hit = safety.filter(s, a)
+        act, hit, _ = safety.filter(s, a)
         backup = jax.vmap(safety.model.backup)(s.pipeline_state.qpos, s.pipeline_state.qvel)
         backed = (hit > 0) & jnp.all(act == backup, axis=-1)
         s = jax.vmap(env.step)(s, act)

@@ -106,7 +106,7 @@ def make_drive(env, safety: sf.SafetyFilter, steps: int):
     wrapped = safety.wrap(brax_training.VmapWrapper(env))
 
     def drive(state, key, kind):
-        state.metrics["filter_intervened"] = jnp.zeros_like(state.reward)
+        state = sf.with_filter_metrics(state)
         kind = jnp.asarray(kind)
 
         def body(carry, k):

@@ -42,7 +42,7 @@ def main(maze: str, steps: int, n: int) -> None:
 
     @jax.jit
     def drive(state, key, mode):
-        state.metrics["filter_intervened"] = jnp.zeros_like(state.reward)
+        state = sf.with_filter_metrics(state)
 
         def body(carry, k):
             s, holes, held = carry
