@@ -55,7 +55,7 @@ def poses(env, which):
     table = {"faller": ([hx - r - 0.005, hy, 0.0], [1.0, 0.0, 0.0]),
              "follower": ([hx - r - 0.3, hy, 0.0], [0.5, 0.0, 0.0]),
              "parked": ([*env.maze.start_xy, 0.0], [0.0, 0.0, 0.0])}
-    q, v = zip(*(table[w] for w in which))
+    q, v = zip(*(table[w] for w in which), strict=True)
     return jnp.asarray(q, jnp.float32), jnp.asarray(v, jnp.float32)
 
 

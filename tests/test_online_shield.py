@@ -8,8 +8,8 @@ import pytest
 
 import envs
 from brax_safe import online_shield as osh
-from envs import geodesic
 from brax_safe import shield as sh
+from envs import geodesic
 
 
 @pytest.fixture(scope="module")
@@ -166,7 +166,8 @@ def test_the_filter_reads_its_unsafe_set_from_the_online_state(default_maze):
     def hit(values):
         state = types.SimpleNamespace(pipeline_state=types.SimpleNamespace(qpos=qpos, qvel=qvel),
                                       info={osh.KEY: s.replace(
-                                          values=values, corners=online.corners_of(values, values))})
+                                          values=values,
+                                          corners=online.corners_of(values, values))})
         return layer.filter(state, push)[1][0]
 
     hit = jax.jit(hit)

@@ -135,7 +135,7 @@ def _assert_memory_kept(run) -> None:
             k = len(z.files)  # leaves in field order: ..., seen, t, unsafe, values
             states.append((int(z["arr_6"]), z[f"arr_{k - 4}"], z[f"arr_{k - 2}"]))
     assert states[0][0] >= 1 and states[0][1].any()
-    for (n_a, seen_a, falls_a), (n_b, seen_b, falls_b) in zip(states, states[1:]):
+    for (n_a, seen_a, falls_a), (n_b, seen_b, falls_b) in zip(states, states[1:], strict=False):
         assert n_b >= n_a and not (seen_a & ~seen_b).any()
         assert np.array_equal(falls_a[:n_a], falls_b[:n_a])
 
