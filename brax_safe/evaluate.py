@@ -34,8 +34,8 @@ class Evaluator:
       make_policy: ``(params, deterministic) -> policy``.
       hook: the shaping hook (for the shaped return); ``alpha`` its weight.
       num_episodes: parallel episodes, one each.
-      act_filter: the safety filter, ``(batched state, actions) -> (actions,
-        intervened)``, through which the policy acts; None for none.
+      act_filter: the safety filter, ``(batched state, actions) -> (actions, intervened,
+        ...)``, through which the policy acts; None for none.
       deterministic: the policy's mode (True) or its samples (``--deterministic_eval``).
       record: how many episodes' paths to return for the trajectory figures.
       online: ``--shield online``: its ``OnlineShield``; every call then takes its state.
@@ -70,7 +70,7 @@ class Evaluator:
                 action, _ = policy(state.obs, keys[t])
                 hit = jnp.zeros(n)
                 if act_filter is not None:
-                    action, hit = act_filter(state, action)
+                    action, hit = act_filter(state, action)[:2]
                 nstate = step(online_shield.strip(state), action)
                 if online is not None:
                     nstate.info[online_shield.KEY] = shield_state
