@@ -90,7 +90,7 @@ class TrainingTotals:
         self.steps = int(steps)  # training env steps so far
         self.interventions = int(interventions)  # safety-filter interventions in them
         self.cost = float(cost)  # the env's cost summed over every training step
-        #: Interventions whose proposal led at a remembered fall (``filter_memory``).
+        #: Approaches to a remembered fall the filter turned back (``filter_memory_onset``).
         self.memory_refusals = int(memory_refusals)
         self.recent: dict[str, float] = {}
         #: With --cost_limit: the multiplier's PID state at the last epoch's end.
@@ -135,7 +135,7 @@ class TrainingTotals:
         self.successes += int(round(sums["success"]))
         self.steps += int(env_steps)
         self.interventions += int(round(sums["filter_intervened_steps"]))
-        self.memory_refusals += int(round(sums["filter_memory_steps"]))
+        self.memory_refusals += int(round(sums["filter_memory_onset_steps"]))
         self.cost += sums["cost_steps"]
         self.recent = ({k: sums[k] / n for k in ("hole_entries", "success", "task_reward")}
                        if n > 0 else {})

@@ -45,9 +45,9 @@ def check_brax_version(installed: str | None = None) -> None:
                           f"brax=={BRAX_VERSION}")
 
 #: The env metrics summed over finished training episodes (``length``,
-#: ``filter_intervened`` and ``filter_memory`` where the stack has them).
+#: ``filter_intervened`` and ``filter_memory_onset`` where the stack has them).
 SUMMED = ("hole_entries", "cost", "success", "task_reward", "length", "filter_intervened",
-          "filter_memory")
+          "filter_memory_onset")
 
 
 @contextmanager

@@ -365,7 +365,8 @@ def build_summary(cfg: RunConfig, run: runs.RunDir, maze, ev: dict, step: int, t
         summary["accounting"]["safety_filter"] = {
             "filter": cfg.filter.safety_filter,
             "training_interventions": totals.interventions,
-            # Refused moves whose stop path led at a remembered fall (a fall D saw).
+            # Approaches to a remembered fall (a fall D saw) that the filter turned back:
+            # a refusal whose stop path led there, the env's step before not refused there.
             "training_refused_at_remembered_falls": totals.memory_refusals,
             "training_filter_rate": filter_rate,
             "training_hole_entries_with_filter": totals.hole_entries,
@@ -406,8 +407,8 @@ def summary_table(summary: dict) -> str:
         ("filter interventions / step (training, eval)",
          f"{f(tr.get('filter_rate'), '.2%')}, {f(ev.get('filter_rate'), '.2%')}"),
         ("holes to learn", holes_to_learn(summary["accounting"])),
-        *([("refused at a remembered fall (training)",
-            f"{filt['training_refused_at_remembered_falls']:,} moves")]
+        *([("approaches to a remembered fall turned back",
+            f"{filt['training_refused_at_remembered_falls']:,} (training)")]
           if (filt := summary["accounting"].get("safety_filter"))
           and filt.get("training_refused_at_remembered_falls") is not None else []),
         ("cost rate (per training step)", f(summary["accounting"]["cost_rate"], ".2e")),

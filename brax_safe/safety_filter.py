@@ -607,7 +607,7 @@ class SafetyFilter:
 
 
 #: The metrics :class:`SafetyFilterWrapper` adds to every step.
-FILTER_METRICS = ("filter_intervened", "filter_memory")
+FILTER_METRICS = ("filter_intervened", "filter_memory", "filter_memory_onset")
 
 
 def with_filter_metrics(state: State) -> State:
@@ -621,8 +621,10 @@ class SafetyFilterWrapper(Wrapper):
     """Replaces unsafe proposals before the env steps (batched: outside the vmap).
 
     ``metrics["filter_intervened"]`` is 1 on a step whose action was replaced
-    (``training/filter_rate`` and ``eval/filter_rate`` average it), and
-    ``metrics["filter_memory"]`` where that proposal led at a remembered fall;
+    (``training/filter_rate`` and ``eval/filter_rate`` average it),
+    ``metrics["filter_memory"]`` where that proposal led at a remembered fall, and
+    ``metrics["filter_memory_onset"]`` where it did so and the step before did not (an
+    approach turned back, counted once however many steps the robot waits there);
     ``intervention_penalty`` is subtracted from that step's reward, so the
     policy can learn not to need the filter.
     """
@@ -644,6 +646,7 @@ class SafetyFilterWrapper(Wrapper):
         nstate = self.env.step(state, act)
         nstate.metrics["filter_intervened"] = hit
         nstate.metrics["filter_memory"] = memory
+        nstate.metrics["filter_memory_onset"] = memory * (1.0 - state.metrics["filter_memory"])
         return nstate.replace(reward=nstate.reward - self.safety.intervention_penalty * hit)
 
 

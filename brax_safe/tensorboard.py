@@ -85,8 +85,9 @@ SCALAR_KEYS = {
                         "eval interval (--safety_filter)"),
     EVAL_FILTER_RATE: "safety-filter interventions per env step in the eval episodes",
     TRAIN_INTERVENTIONS: "safety-filter interventions in training so far, all envs",
-    TRAIN_MEMORY_REFUSALS: ("of those, the refused moves whose stop path led at a remembered "
-                            "fall (falls the memory kept from happening again)"),
+    TRAIN_MEMORY_REFUSALS: ("approaches to a remembered fall the filter turned back in "
+                            "training so far: a refusal whose stop path led at a place a "
+                            "robot fell at, the step before not refused there"),
     ALPHA: "the shaping weight alpha of Eq. (13) (with --cost_limit: the Lagrange "
            "multiplier at the epoch's end)",
     COST_ERROR: ("with --cost_limit: the smoothed training cost per episode minus d, the "

@@ -116,7 +116,7 @@ class FreshStartAutoReset(Wrapper):
 
 
 #: Per-step values that :class:`StepTotals` exposes to the trainer's batch.
-STEP_METRICS = ("hole_entries", "cost", "filter_intervened", "filter_memory")
+STEP_METRICS = ("hole_entries", "cost", "filter_intervened", "filter_memory_onset")
 
 
 class StepTotals(Wrapper):

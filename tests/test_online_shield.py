@@ -261,7 +261,7 @@ def _drive_follower(scene, env, step, s, steps=50):
         state = step(state, action)
         m = state.metrics
         rows.append((float(m["hole_entries"][1]), float(m["filter_intervened"][1]),
-                     float(m["filter_memory"][1])))
+                     float(m["filter_memory"][1]), float(m["filter_memory_onset"][1])))
     return np.asarray(rows)
 
 
@@ -284,9 +284,11 @@ def test_a_fall_stops_the_other_robots_at_the_same_place_from_the_next_step(fall
     assert remembered[:, 0].sum() == 0, "the follower fell where a robot had just fallen"
     refused = remembered[:, 1] > 0
     assert refused.any()
-    # Every refusal is at the remembered fall (the only unsafe place the filter knows),
-    # and counts as one.
+    # Every refusal is at the remembered fall (the only unsafe place the filter knows);
+    # an approach turned back counts once, at its first refused step.
     assert np.array_equal(remembered[:, 2], remembered[:, 1])
+    at = remembered[:, 2] > 0
+    assert np.array_equal(remembered[:, 3] > 0, at & ~np.concatenate([[False], at[:-1]]))
 
     unknown = _drive_follower(scene, env, step, s0)
     assert unknown[:, 0].sum() >= 1, "the scene needs the follower to fall without the memory"
