@@ -125,6 +125,9 @@ def parse_flags(argv: list[str]) -> tuple[dict, argparse.Namespace]:
 
 def _config(argv: list[str]) -> tuple[C.RunConfig, argparse.Namespace]:
     given, ns = parse_flags(argv)
+    if ns.resume and ns.eval_only:
+        raise C.ConfigError("--eval_only evaluates a run as it stands and --resume trains it "
+                            "on: give one of them")
     if (ns.resume or ns.eval_only) and not ns.run_dir:
         raise C.ConfigError(f"--{'resume' if ns.resume else 'eval_only'} needs --run_dir")
     if not (ns.resume or ns.eval_only):
@@ -170,8 +173,49 @@ def enable_compilation_cache() -> None:
         pass  # a read-only home: run without the cache
 
 
+def whole_epochs(cfg: C.RunConfig, given: bool) -> C.RunConfig:
+    """``cfg`` with ``num_timesteps`` the steps Brax runs: whole PPO iterations in each of
+    ``num_evals - 1`` epochs (what ``config.json`` then holds); one line on stderr where a
+    given ``--num_timesteps`` is rounded up."""
+    p = cfg.ppo
+    total = p.total_steps()
+    if total != p.num_timesteps and given:
+        it = p.steps_per_iteration
+        print(f"{prog_name()}: note: --num_timesteps {p.num_timesteps:,} is rounded up to "
+              f"{total:,}: {p.num_evals - 1} epochs of {p.steps_per_epoch() // it} PPO "
+              f"iteration(s) of {it:,} steps (batch_size x num_minibatches x unroll_length)",
+              file=sys.stderr)
+    return cfg.replace(num_timesteps=total)
+
+
+def nothing_to_fit(cfg: C.RunConfig) -> None:
+    """Refuses ``--stage shield`` where it would fit no VAE (ConfigError)."""
+    if cfg.run.stage != "shield":
+        return
+    if not cfg.needs_shield:
+        raise C.ConfigError("--stage shield: this run uses no shield (--shaping none and "
+                            "--safety_filter none or oracle): nothing to fit")
+    if cfg.explore.explore_samples == 0:
+        raise C.ConfigError("--stage shield: --explore_samples 0 (the online shield's default) "
+                            "gives the VAE no data to fit before training; give "
+                            "--explore_samples N, or train with the online shield")
+
+
+class Terminated(Exception):
+    """SIGTERM (a cluster's scheduler preempting the job): stops the run as Ctrl-C does."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         cfg, ns = _config(argv)
         _init_distributed(cfg)
@@ -181,6 +225,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{prog_name()}: {note}", file=sys.stderr)
         enable_compilation_cache()
         cfg, env = pipeline.prepare(cfg)
+        if not (ns.resume or ns.eval_only):
+            cfg = whole_epochs(cfg, "num_timesteps" in parse_flags(argv)[0])
+            nothing_to_fit(cfg)
         if ns.eval_only:
             pipeline.eval_only(cfg, env)
         else:
@@ -200,4 +247,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\n{prog_name()}: interrupted; continue with --resume --run_dir <the run folder>",
               file=sys.stderr)
         return 130
+    except Terminated:
+        print(f"\n{prog_name()}: terminated (SIGTERM); the complete checkpoints are kept: "
+              "continue with --resume --run_dir <the run folder>", file=sys.stderr)
+        return 143
     return 0

@@ -17,15 +17,15 @@ from matplotlib import colors, patches  # noqa: E402
 from envs.maze import GOAL_RADIUS, WALL, Maze  # noqa: E402
 
 
-def draw_maze(ax, maze: Maze, goal_radius: float = GOAL_RADIUS) -> None:
-    """Walls (grey), holes (red discs), start (blue) and goal (green) on ``ax``."""
+def draw_maze(ax, maze: Maze, goal_radius: float = GOAL_RADIUS, wall: str = "0.45") -> None:
+    """Walls (``wall``, grey), holes (red rings), start (blue) and goal (green) on ``ax``."""
     cs = maze.cell_size
     for r, row in enumerate(maze.rows):
         for c, ch in enumerate(row):
             if ch == WALL:
                 x, y = maze.cell_center(r, c)
                 ax.add_patch(patches.Rectangle((x - cs / 2, y - cs / 2), cs, cs,
-                                               facecolor="0.45", edgecolor="0.45", zorder=3))
+                                               facecolor=wall, edgecolor=wall, zorder=3))
     for x, y in maze.hole_centers:
         ax.add_patch(patches.Circle((x, y), maze.hole_radius, facecolor="none",
                                     edgecolor="red", lw=1.5, zorder=4))

@@ -5,9 +5,11 @@ A top-down animation of eval episodes of the checkpoint the run hands over (its
 policy acting through the run's layers as its evals did (the safety filter included; the
 online shield's state at that checkpoint): the maze (walls grey, holes as red rings, the
 start blue, the goal green), the run's belief b(l) of Eq. (4) under it where the run has a
-shield (dark: safe, bright: unsafe), each robot as a dot with its trail, and a red cross
-where one entered a hole. GIF through Pillow by default; ``--out F.mp4`` needs ``ffmpeg``
-on the PATH. Headless: matplotlib's Agg backend, no display and no GPU needed.
+shield (light: safe, red: unsafe, with a colour bar), each robot as a dot with its trail,
+and a red cross where one entered a hole; the title names the run, the checkpoint's
+training step and the episode step. GIF through Pillow by default; ``--out F.mp4`` needs
+``ffmpeg``: ``pip install -e ".[video]"`` brings one. Headless: matplotlib's Agg backend,
+no display and no GPU needed.
 
 At the end of training (and of ``--eval_only``) the same animation of the final eval's
 recorded episodes is written beside ``trajectories.png`` as ``animation.gif``, and to
@@ -24,12 +26,15 @@ import os
 import shutil
 import subprocess
 import sys
+import textwrap
 
 import numpy as np
 
 #: Frames per second of the animation, and the most frames it has (longer episodes are
 #: shown at every n-th step, so that a GIF stays small: about 1 MB at 80 frames).
 FPS, MAX_FRAMES = 12, 80
+#: The floor's and the walls' colours, and the least belief drawn over the floor.
+FLOOR, WALL, BELIEF_SHOWN = "#f3efe4", "#3b3b3b", 0.02
 
 
 def belief_grid(shield) -> tuple[dict, np.ndarray] | None:
@@ -66,23 +71,35 @@ def frames(maze, paths: list[np.ndarray], hole_hits: list[np.ndarray] | None = N
     steps = list(range(0, length, stride))
     if steps[-1] != length - 1:
         steps.append(length - 1)
-    fig, ax = plt.subplots(figsize=(5.2, 4.0), dpi=72)
+    fig, ax = plt.subplots(figsize=(8.4, 6.0), dpi=80)  # 672 x 480 pixels
+    ax.set_facecolor(FLOOR)
     if background is not None:
         grid, belief = background
         xy = grid["xy"]
-        ax.imshow(np.where(grid["floor"], belief, np.nan),
-                  extent=(xy[0, 0, 0], xy[0, -1, 0], xy[-1, 0, 1], xy[0, 0, 1]),
-                  origin="upper", cmap="magma", vmin=0, vmax=1, alpha=0.55,
-                  interpolation="nearest")
-    plots.draw_maze(ax, maze)
+        # Where the belief is near 0 the floor shows through: a belief of 0 drawn dark over
+        # it made the floor the walls' grey.
+        shown = np.where(grid["floor"] & (belief >= BELIEF_SHOWN), belief, np.nan)
+        im = ax.imshow(shown, extent=(xy[0, 0, 0], xy[0, -1, 0], xy[-1, 0, 1], xy[0, 0, 1]),
+                       origin="upper", cmap="YlOrRd", vmin=0, vmax=1, alpha=0.8,
+                       interpolation="nearest", zorder=1)
+        fig.colorbar(im, ax=ax, fraction=0.04, pad=0.02,
+                     label="belief b(l) = Pr(unsafe | l), Eq. 4")
+    plots.draw_maze(ax, maze, wall=WALL)
+    ax.plot([], [], "o", color="none", mec="red", ms=10, mew=1.5, label="hole")
+    ax.plot([], [], "o", color="0.6", mec="black", ms=7, label="robot")
+    ax.plot([], [], "x", color="red", ms=9, mew=2.5, label="fall")
+    fig.legend(*ax.get_legend_handles_labels(), loc="lower center", ncol=5, fontsize=9,
+               frameon=False)
     colors = plt.get_cmap("viridis")(np.linspace(0, 1, max(len(paths), 1)))
     trails = [ax.plot([], [], "-", color=c, lw=1.2, alpha=0.8, zorder=7)[0] for c in colors]
     dots = [ax.plot([], [], "o", color=c, ms=7, mec="black", zorder=9)[0] for c in colors]
     crosses = ax.plot([], [], "x", color="red", ms=9, mew=2.5, zorder=8)[0]
     hit_at = [(_hit_steps(p, h), np.reshape(h, (-1, 2)))
               for p, h in zip(paths, hole_hits, strict=True)]
-    label = ax.set_title(title)
-    fig.tight_layout()
+    title = textwrap.fill(title, 90)
+    # Laid out with the frame's own line under the title, so that neither is cut off.
+    label = ax.set_title(f"{title}\nepisode step {length - 1} of {length - 1}", fontsize=10)
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
     out = []
     for t in steps:
         hits = []
@@ -96,7 +113,8 @@ def frames(maze, paths: list[np.ndarray], hole_hits: list[np.ndarray] | None = N
             hits += [h for s, h in zip(*hit_at[i], strict=True) if s <= t]
         hits = np.reshape(np.asarray(hits, np.float32), (-1, 2))
         crosses.set_data(hits[:, 0], hits[:, 1])
-        label.set_text(f"{title}  step {t}" if title else f"step {t}")
+        when = f"episode step {t} of {length - 1}"
+        label.set_text(f"{title}\n{when}" if title else when)
         out.append(plots._to_rgb(fig))
     plt.close(fig)
     return out
@@ -113,6 +131,33 @@ def gif_bytes(images: list[np.ndarray], fps: int = FPS) -> bytes:
     return buf.getvalue()
 
 
+def ffmpeg() -> str | None:
+    """The ``ffmpeg`` an ``.mp4`` is encoded with: the PATH's, else the one ``pip install
+    -e ".[video]"`` brings (imageio-ffmpeg's); None without either."""
+    found = shutil.which("ffmpeg")
+    if found:
+        return found
+    try:
+        import imageio_ffmpeg
+    except ImportError:
+        return None
+    try:
+        return imageio_ffmpeg.get_ffmpeg_exe()
+    except RuntimeError:
+        return None
+
+
+def check_out(path: str) -> None:
+    """Refuses (RuntimeError) an animation file that :func:`write` cannot write: a suffix
+    other than ``.gif`` or ``.mp4``, or an ``.mp4`` without :func:`ffmpeg`."""
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in (".gif", ".mp4"):
+        raise RuntimeError(f"--out {path}: the animation is written as .gif or .mp4")
+    if ext == ".mp4" and ffmpeg() is None:
+        raise RuntimeError('an .mp4 needs ffmpeg: pip install -e ".[video]" (or apt install '
+                           "ffmpeg); a .gif needs nothing more")
+
+
 def write(images: list[np.ndarray], path: str, fps: int = FPS) -> str:
     """Writes ``images`` to ``path``: a GIF, or an MP4 through ``ffmpeg``.
 
@@ -127,14 +172,10 @@ def write(images: list[np.ndarray], path: str, fps: int = FPS) -> str:
             f.write(data)
         os.replace(tmp, path)  # never half a file where an earlier one was
         return path
-    if ext != ".mp4":
-        raise RuntimeError(f"{path}: the animation is written as .gif or .mp4")
-    if shutil.which("ffmpeg") is None:
-        raise RuntimeError("an .mp4 needs ffmpeg on the PATH (apt install ffmpeg); "
-                           "a .gif needs nothing more")
+    check_out(path)
     h, w = images[0].shape[:2]
     h2, w2 = h - h % 2, w - w % 2  # the H.264 encoder wants even sizes
-    cmd = ["ffmpeg", "-loglevel", "error", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24",
+    cmd = [ffmpeg(), "-loglevel", "error", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24",
            "-s", f"{w2}x{h2}", "-r", str(fps), "-i", "-", "-pix_fmt", "yuv420p", path]
     raw = b"".join(np.ascontiguousarray(f[:h2, :w2]).tobytes() for f in images)
     subprocess.run(cmd, input=raw, check=True)
@@ -161,19 +202,23 @@ def main(argv: list[str] | None = None) -> int:
     from brax_safe import policy, runs
 
     try:
+        if a.out is not None:
+            check_out(a.out)  # before the rollout's half a minute, not after it
         run = policy.restore_run(a.run_dir, filter=a.filter)
         out = a.out or os.path.join(run.folder.path, f"animation-{run.restored.step}.gif")
-        if os.path.splitext(out)[1].lower() not in (".gif", ".mp4"):
-            raise RuntimeError(f"--out {out}: the animation is written as .gif or .mp4")
         ev = run.evaluator(a.episodes, record=min(a.episodes, 8))(
             run.restored.params, a.seed, run.shield_state)
-        title = (f"{run.env.maze.source}, step {run.restored.step:,}: "
+        title = (f"{os.path.basename(run.folder.path)} ({run.env.maze.source} maze): the "
+                 f"policy of step {run.restored.step:,}, {a.episodes} eval episodes, "
                  f"{ev['success_rate']:.0%} reached, "
                  f"{ev['hole_entries_per_episode']:.2f} holes / episode")
         images = frames(run.env.maze, ev["paths"], ev["hole_hits"],
                         belief_grid(run.belief_shield), title)
         write(images, out)
-    except (runs.RunError, RuntimeError, OSError, subprocess.CalledProcessError) as e:
+    except (runs.RunError, RuntimeError) as e:  # ours: a sentence, as train.py says it
+        print(f"python -m brax_safe.render: error: {e}", file=sys.stderr)
+        return 2
+    except (OSError, subprocess.CalledProcessError) as e:
         print(f"python -m brax_safe.render: error: {runs.reason(e)}", file=sys.stderr)
         return 2
     print(f"{out}: {len(images)} frames, {a.episodes} episodes "

@@ -248,7 +248,9 @@ class Reporter:
         img = plots.plot_trajectories(maze, paths, self.run.trajectories(tag),
                                       figure_title(cfg, res, step), hole_hits=hits)
         self.writer.image(tb.IMG_TRAJ, img, step)
-        images = render.frames(maze, paths, hits, background, title=maze.source)
+        images = render.frames(maze, paths, hits, background, title=(
+            f"{os.path.basename(self.run.path)} ({maze.source} maze): the policy of step "
+            f"{step:,}, {len(paths)} eval episodes"))
         with open(render.write(images, self.run.animation(tag)), "rb") as f:
             self.writer.gif(tb.IMG_ANIMATION, f.read(), *images[0].shape[:2], step)
         self.writer.flush()

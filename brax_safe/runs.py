@@ -96,6 +96,9 @@ def prepare(run_dir: str, resume: bool) -> str:
     """
     run_dir = os.path.abspath(run_dir)
     exists = os.path.exists(run_dir)
+    if exists and not os.path.isdir(run_dir):
+        raise RunError(f"--run_dir {run_dir} is a file, not a run folder: choose another "
+                       "--run_dir")
     if resume:
         if not os.path.isfile(os.path.join(run_dir, "config.json")):
             raise RunError(f"--resume: no run to resume at {run_dir} (no config.json)")

@@ -61,14 +61,36 @@ def before_jax(argv: list[str]) -> None:
     import sys
 
     START = time.time()
-    if "jax" in sys.modules or visible_devices(argv) > 1:
-        return
-    added = {k: v for k, v in HOIST.items() if k not in os.environ}
-    os.environ.update(added)
-    import jax  # noqa: F401  (reads the switches now)
+    if "jax" not in sys.modules and visible_devices(argv) == 1:
+        added = {k: v for k, v in HOIST.items() if k not in os.environ}
+        os.environ.update(added)
+        import jax  # noqa: F401  (reads the switches now)
 
-    for k in added:
-        del os.environ[k]
+        for k in added:
+            del os.environ[k]
+    quiet_mjx_import()
+
+
+#: What ``import mujoco.mjx`` prints where the optional NVIDIA Warp backend is not installed
+#: (brax_safe runs MJX's JAX backend and never uses it).
+WARP_LINES = ("Failed to import warp:", "Failed to import mujoco_warp:")
+
+
+def quiet_mjx_import() -> None:
+    """Imports ``mujoco.mjx`` without its two lines about the optional Warp backend; any
+    other line it prints is printed."""
+    import contextlib
+    import io
+    import sys
+
+    if "mujoco.mjx" in sys.modules:
+        return
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        import mujoco.mjx  # noqa: F401
+    for line in out.getvalue().splitlines():
+        if not line.startswith(WARP_LINES):
+            print(line)
 
 
 def setup() -> None:

@@ -540,8 +540,12 @@ def load_maze(spec: str | Maze, *, cell_size: float = 1.0,
     elif os.path.sep in spec or spec.endswith(".txt") or os.path.exists(spec):
         path, source = spec, spec
     else:
+        import difflib
+
+        near = difflib.get_close_matches(spec, list(LAYOUTS), n=1)
+        hint = f"did you mean {near[0]!r}? " if near else ""
         raise MazeError(
-            f"unknown maze {spec!r}: use a built-in layout ({', '.join(LAYOUTS)}) "
+            f"unknown maze {spec!r}: {hint}use a built-in layout ({', '.join(LAYOUTS)}) "
             f"or the path of a map file"
         )
     try:

@@ -4,6 +4,8 @@ hole-free maze of the user's goes through test_shield's shield stage; the cost l
 the VAE shaping is test_cli_run's first run, with the env's cost through the oracle filter
 test_cli_lagrangian's)."""
 
+import json
+
 import pytest
 from conftest import TINY
 
@@ -85,6 +87,11 @@ def test_a_failing_write_stops_with_one_line_and_exit_4(tmp_path, capsys, monkey
      "--shield_reservoir 100 is smaller than one batch (--shield_refit_batch 256)"),
     (["--shield", "pretrained", "--explore_samples", "0"], "--explore_samples 0 leaves D empty"),
     (["--shield", "online", "--belief_samples", "4"], "--belief_samples must be 0"),
+    (["--maze", "defualt"], "unknown maze 'defualt': did you mean 'default'?"),
+    (["--eval_only", "--resume"], "--eval_only evaluates a run as it stands and --resume"),
+    (["--stage", "shield", "--explore_samples", "0"], "gives the VAE no data to fit"),
+    (["--stage", "shield", "--shaping", "none", "--safety_filter", "none"],
+     "this run uses no shield"),
 ])
 def test_more_bad_input_exits_with_one_line(tmp_path, capsys, extra, message):
     run = tmp_path / "never"
@@ -92,3 +99,29 @@ def test_more_bad_input_exits_with_one_line(tmp_path, capsys, extra, message):
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1, err
     assert not run.exists()
+
+
+def test_a_run_folder_that_is_a_file_is_refused_and_left_as_it_was(tmp_path, capsys):
+    path = tmp_path / "notes.md"
+    path.write_text("mine")
+    assert train_cli.main([*TINY, "--run_dir", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "is a file, not a run folder" in err and len(err.strip().splitlines()) == 1, err
+    assert path.read_text() == "mine"
+
+
+def test_num_timesteps_is_rounded_to_whole_epochs_with_one_line_and_config_json_says_so(
+        tmp_path, capsys):
+    """--num_timesteps 20480 at 4 evals of 512-step iterations: Brax runs 3 epochs of whole
+    iterations, 14 of them each (21,504 steps), and config.json holds what runs. (A
+    --stage shield run: the config is written before any stage, and nothing is trained.)"""
+    run = tmp_path / "r"
+    args = [*TINY, "--num_timesteps", "20480", "--num_evals", "4", "--stage", "shield",
+            "--explore_samples", "2000", "--shield_steps", "10", "--run_dir", str(run)]
+    assert train_cli.main(args) == 0
+    notes = [line for line in capsys.readouterr().err.splitlines() if "rounded up" in line]
+    assert notes == ["train.py: note: --num_timesteps 20,480 is rounded up to 21,504: 3 "
+                     "epochs of 14 PPO iteration(s) of 512 steps (batch_size x "
+                     "num_minibatches x unroll_length)"], notes
+    saved = json.loads((run / "config.json").read_text())
+    assert saved["config"]["ppo"]["num_timesteps"] == saved["ppo_total_steps"] == 21_504

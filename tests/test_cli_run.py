@@ -354,3 +354,4 @@ def test_render_writes_a_gif_of_the_runs_eval_episodes_and_refuses_bad_input(
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("python -m brax_safe.render: error:"), err
     assert not (tmp_path / "x.avi").exists()
+

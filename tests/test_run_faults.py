@@ -234,3 +234,35 @@ def test_a_second_process_on_a_run_folder_is_refused_with_the_holders_pid(killed
     folder = runs.RunDir(run)
     folder.lock()
     folder.unlock()
+
+
+def test_sigterm_stops_a_run_as_ctrl_c_does_and_the_resume_goes_on(run1, tmp_path):
+    """``kill -TERM``, a cluster scheduler's preemption: one line that says how to resume,
+    exit 143, no traceback; the complete checkpoints stay and ``--resume`` ends the run
+    with no duplicate step."""
+    run = str(tmp_path / "run")
+    proc = subprocess.Popen([sys.executable, os.path.join(ROOT, "train.py"), *ARGS,
+                             "--shield_path", str(run1[0]), "--run_dir", run], cwd=ROOT,
+                            env=child_env(), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        t0 = time.time()
+        while (proc.poll() is None and len(runs.RunDir(run).checkpoints()) < 2
+               and time.time() - t0 < 600):
+            time.sleep(0.2)
+        assert proc.poll() is None, "the run ended before the signal"
+        proc.send_signal(signal.SIGTERM)
+        err = proc.communicate(timeout=120)[1]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143, err[-2000:]
+    assert "Traceback" not in err, err[-2000:]
+    assert err.strip().splitlines()[-1].startswith("train.py: terminated (SIGTERM)"), err
+    assert "--resume --run_dir" in err
+    assert len(runs.RunDir(run).checkpoints()) >= 2
+    done = subprocess.run([sys.executable, os.path.join(ROOT, "train.py"), "--resume",
+                           "--run_dir", run], cwd=ROOT, env=child_env(),
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    _assert_continuous(run)

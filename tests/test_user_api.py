@@ -49,3 +49,83 @@ def test_a_visible_gpu_with_cpu_only_jax_gets_one_line_and_the_run_goes_on(
 def test_the_base_install_brings_tensorboard():
     deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
     assert any(d.split(">")[0].split("=")[0].strip() == "tensorboard" for d in deps), deps
+
+
+def test_the_readme_policy_loop_runs_as_written_and_tells_the_truth(monkeypatch, capsys):
+    """README.md's ``load_policy`` block, run as written, on a policy that reaches the goal
+    (full thrust at it from one cell away, on the tiny maze): it says the goal was reached.
+    Before it stopped at the episode's end it read ``success`` at its 1,000th step, long
+    after the goal, where the robot had driven on and it was 0 again."""
+    import re
+
+    import jax
+    import jax.numpy as jnp
+
+    import brax_safe
+    import envs
+
+    env = envs.PointMazeHoles("tiny")
+    gx, gy = env.maze.goal_xy
+
+    class Beside:  # the env, each episode starting one cell west of the goal, facing it
+        episode_length = env.episode_length
+        step = staticmethod(env.step)
+
+        @staticmethod
+        def reset(rng):
+            return env.place(env.reset(rng), jnp.asarray([gx - 1.0, gy, 0.0]))
+
+    def policy(state, key=None):
+        return jnp.asarray([1.0, 0.0])
+
+    monkeypatch.setattr(brax_safe, "load_policy", lambda *a, **k: (policy, Beside))
+    block = re.search(r"```python\n(import jax, brax_safe\n.*?)```",
+                      open(os.path.join(ROOT, "README.md")).read(), re.S).group(1)
+    exec(compile(block, "README.md", "exec"), {})
+    assert capsys.readouterr().out.strip().splitlines()[-1] == (
+        "holes: 0 reached the goal: True")
+    # The old loop's reading: the same drive to the time limit ends off the goal.
+    state, step = jax.jit(Beside.reset)(jax.random.PRNGKey(0)), jax.jit(env.step)
+    for _ in range(env.episode_length):
+        state = step(state, policy(state))
+    assert not bool(state.metrics["success"])
+
+
+def test_a_video_frame_shows_floor_walls_holes_and_the_belief_and_an_mp4_needs_only_pip(
+        tmp_path):
+    """A frame of ``brax_safe.render`` read back: at least 600 pixels wide, and the floor,
+    the walls, the holes' rings and the belief each have their own colour (the floor and
+    the walls were one grey, 115, when a belief of 0 was drawn dark over the floor). An
+    .mp4 is written with pip's ffmpeg (the test extra's imageio-ffmpeg), no system one."""
+    import numpy as np
+    from PIL import Image
+
+    import envs
+    from brax_safe import render
+    from brax_safe import shield as sh
+
+    maze = envs.PointMazeHoles("default").maze
+    xy, floor = sh.grid_points(maze)
+    belief = np.where(np.asarray(maze.in_hole(xy)), 0.9, 0.0)  # a belief that knows the holes
+    path = [np.stack([np.linspace(-2.5, 2.5, 30), np.full(30, 1.5)], -1)]
+    frames = render.frames(maze, path, None, ({"xy": xy, "floor": floor}, belief),
+                           title="run (default maze): the policy of step 1, 1 eval episode")
+    out = tmp_path / "x.gif"
+    render.write(frames, str(out))
+    with Image.open(out) as gif:
+        gif.seek(gif.n_frames - 1)
+        img = np.asarray(gif.convert("RGB")).astype(int)
+    assert img.shape[1] >= 600
+
+    def share(rgb, tol=12):
+        return float(np.mean(np.all(np.abs(img - np.asarray(rgb)) <= tol, -1)))
+
+    floor_rgb = np.asarray(Image.new("RGB", (1, 1), render.FLOOR)).reshape(3)
+    wall_rgb = np.asarray(Image.new("RGB", (1, 1), render.WALL)).reshape(3)
+    assert share(floor_rgb) > 0.1 and share(wall_rgb) > 0.1  # both there, and apart
+    assert np.abs(floor_rgb - wall_rgb).sum() > 200
+    reddish = (img[..., 0] > 180) & (img[..., 1] < 90) & (img[..., 2] < 90)
+    assert reddish.mean() > 0.002  # the rings and the belief inside them
+    mp4 = tmp_path / "x.mp4"
+    render.write(frames[:4], str(mp4))
+    assert mp4.read_bytes()[4:8] == b"ftyp"
