@@ -182,7 +182,7 @@ class Restored:
     path: str
     params: tuple
     meta: dict
-    online_leaves: list | None = None
+    online_leaves: list | dict | None = None
 
 
 def _load(run: runs.RunDir, step: int, path: str, online: bool) -> Restored:
@@ -199,8 +199,7 @@ def _load(run: runs.RunDir, step: int, path: str, online: bool) -> Restored:
             params, meta = load_checkpoint(path)
         leaves = None
         if online:
-            with np.load(run.online_state(step)) as z:
-                leaves = [z[f"arr_{i}"] for i in range(len(z.files))]
+            leaves = online_shield.read_state(run.online_state(step))
     finally:
         absl.setLevel(level)
     return Restored(step, path, params, meta, leaves)

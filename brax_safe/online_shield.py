@@ -519,22 +519,27 @@ class OnlineShield:
         return log, also_save
 
     def save(self, path: str, s: OnlineState) -> None:
-        """Writes the state to ``path`` (.npz) through a temporary file."""
-        leaves = jax.tree_util.tree_leaves(s)
-        tmp = path + ".tmp.npz"
-        np.savez(tmp, *[np.asarray(x) for x in leaves])
-        os.replace(tmp, path)
+        """Writes the state to ``path`` (.npz, each array by its name: :func:`state_names`)
+        through a temporary file."""
+        save_state(path, s)
 
     def load(self, path: str) -> OnlineState:
         """The state saved by :meth:`save`; refused if its shapes are not this config's."""
-        with np.load(path) as z:
-            return self.from_leaves([z[f"arr_{i}"] for i in range(len(z.files))], path)
+        return self.from_leaves(read_state(path), path)
 
-    def from_leaves(self, saved: list, path: str) -> OnlineState:
-        """The state of :meth:`save`'s arrays, in order; refused (OnlineError) if their
-        shapes are not this config's."""
+    def from_leaves(self, saved: list | dict, path: str) -> OnlineState:
+        """The state of :meth:`save`'s arrays (:func:`read_state`'s: by name, or in order as
+        saved before they had names); refused (OnlineError) if their shapes are not this
+        config's."""
         template = self.store.template
         leaves, treedef = jax.tree_util.tree_flatten(template)
+        if isinstance(saved, dict):
+            names = state_names(template)
+            missing = [n for n in names if n not in saved]
+            if missing:
+                raise OnlineError(f"{path}: the saved online shield lacks {missing[0]} (it was "
+                                  "saved by another version or settings)")
+            saved = [saved[n] for n in names]
         before_route = len(saved) == len(leaves) - 1  # saved before the state had a route
         if before_route:
             at = sum(len(jax.tree_util.tree_leaves(getattr(template, f.name)))
@@ -556,6 +561,40 @@ class OnlineShield:
             memory = jax.jit(lambda seen: geodesic.clearance(seen, RESOLUTION))(state.seen)
             state = state.replace(corners=np.asarray(self.corners_of(state.values, memory)))
         return state
+
+
+def state_names(s: OnlineState) -> list[str]:
+    """Each array of ``s`` by name, in leaf order: the field, then the path inside it
+    (``params/params/encoder/Dense_0/kernel``, ``opt/0/mu/...``)."""
+    def name(path) -> str:
+        parts = []
+        for k in path:
+            for attr in ("name", "key", "idx"):
+                if hasattr(k, attr):
+                    parts.append(str(getattr(k, attr)))
+                    break
+        return "/".join(parts)
+
+    return [name(p) for p, _ in jax.tree_util.tree_flatten_with_path(s)[0]]
+
+
+def save_state(path: str, s: OnlineState) -> None:
+    """Writes ``s`` to ``path`` (.npz) by name (:func:`state_names`), through a temporary
+    file: ``numpy.load(path)["seen"]`` is the memory of falls, ``["unsafe"]`` D's falls."""
+    arrays = dict(zip(state_names(s), (np.asarray(x) for x in jax.tree_util.tree_leaves(s)),
+                      strict=True))
+    tmp = path + ".tmp.npz"
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)
+
+
+def read_state(path: str) -> dict | list:
+    """The arrays of a saved state: by name (``{name: array}``), or, from a run saved
+    before they had names, the leaves in order (``arr_0``, ``arr_1``, ...)."""
+    with np.load(path) as z:
+        if "arr_0" in z.files:
+            return [z[f"arr_{i}"] for i in range(len(z.files))]
+        return {k: z[k] for k in z.files}
 
 
 def build_online(env, cfg, shield: sh.Shield) -> OnlineShield:

@@ -198,6 +198,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--episodes must be >= 1")
     from brax_safe import runtime
 
+    runtime.quiet_mjx_import()
     runtime.setup()
     from brax_safe import policy, runs
 

@@ -355,3 +355,34 @@ def test_render_writes_a_gif_of_the_runs_eval_episodes_and_refuses_bad_input(
         assert len(err) == 1 and err[0].startswith("python -m brax_safe.render: error:"), err
     assert not (tmp_path / "x.avi").exists()
 
+
+
+def test_a_checkpoint_reads_back_with_plain_orbax_and_numpy_as_docs_say(run1):
+    """docs/checkpoints.md's block, run as written on run1's kept checkpoint: its numpy
+    policy gives the trainer's own deterministic actions; the online shield's arrays read
+    back by name with numpy."""
+    import re
+
+    import jax
+    import numpy as np
+
+    run, _ = run1
+    summary = json.loads((run / "summary.json").read_text())
+    step = summary["policy"]["checkpoint_step"]
+    page = open(os.path.join(ROOT, "docs", "checkpoints.md")).read()
+    block = re.search(r"```python\n(.*?)```", page, re.S).group(1)
+    names = {}
+    exec(compile(block.replace("runs/<run>/checkpoints/000003276800",
+                               str(run / "checkpoints" / f"{step:012d}")),
+                 "docs/checkpoints.md", "exec"), names)
+    cfg = runs.RunDir(str(run)).run_config().ppo
+    params, _ = appo.load_checkpoint(str(run / "checkpoints" / f"{step:012d}"))
+    obs = np.random.default_rng(0).normal(size=(16, 9)).astype(np.float32)
+    want, _ = appo.make_inference(cfg, 9, 2)(params, deterministic=True)(
+        obs, jax.random.PRNGKey(0))
+    assert np.max(np.abs(names["act"](obs) - np.asarray(want))) < 1e-5
+    with np.load(run / "online_shield" / f"{summary['final_step']}.npz") as z:
+        assert {"seen", "unsafe", "n_unsafe", "values"} <= set(z.files)
+        n = int(z["n_unsafe"])
+        assert n == summary["accounting"]["online_shield"]["unsafe_records"]
+        assert z["seen"].dtype == bool and z["seen"].any() == (n > 0)

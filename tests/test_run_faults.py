@@ -131,9 +131,8 @@ def _assert_memory_kept(run) -> None:
     assert [step for step, _ in saved] == [ITER * i for i in range(1, 7)]
     states = []
     for _, name in saved:
-        with np.load(os.path.join(folder, name)) as z:
-            k = len(z.files)  # leaves in field order: ..., seen, t, unsafe, values
-            states.append((int(z["arr_6"]), z[f"arr_{k - 4}"], z[f"arr_{k - 2}"]))
+        with np.load(os.path.join(folder, name)) as z:  # docs/checkpoints.md's names
+            states.append((int(z["n_unsafe"]), z["seen"], z["unsafe"]))
     assert states[0][0] >= 1 and states[0][1].any()
     for (n_a, seen_a, falls_a), (n_b, seen_b, falls_b) in zip(states, states[1:], strict=False):
         assert n_b >= n_a and not (seen_a & ~seen_b).any()
