@@ -142,6 +142,7 @@ class SafeMazeEnv:
 
     def step(self, action):
         """``(obs, reward, cost, terminated, truncated, info)``; ``cost``: holes entered."""
+        import jax
         import jax.numpy as jnp
 
         if self._state is None:
@@ -150,14 +151,18 @@ class SafeMazeEnv:
         nstate = self._step(self._state, jnp.asarray(np.clip(a, -1.0, 1.0)))
         self._t += 1
         m = nstate.metrics
-        reward = np.asarray(nstate.reward, np.float64)
-        cost = np.asarray(m["hole_entries"], np.float64)
-        terminated = np.asarray(nstate.done) > 0
+        # One transfer of what the step returns (each array alone cost a round trip).
+        host = jax.device_get({"reward": nstate.reward, "cost": m["hole_entries"],
+                               "done": nstate.done, "success": m["success"],
+                               "xy": nstate.info["xy"], "obs": nstate.obs})
+        reward = np.asarray(host["reward"], np.float64)
+        cost = np.asarray(host["cost"], np.float64)
+        terminated = host["done"] > 0
         truncated = (self._t >= self.episode_length) & ~terminated
-        info = {"success": np.asarray(m["success"]) > 0, "cost": cost,
-                "hole_entries": cost.copy(), "xy": np.asarray(nstate.info["xy"])}
-        obs = np.asarray(nstate.obs, np.float32)
-        self._path.append(np.asarray(nstate.info["xy"][0]))
+        info = {"success": host["success"] > 0, "cost": cost,
+                "hole_entries": cost.copy(), "xy": host["xy"]}
+        obs = np.asarray(host["obs"], np.float32)
+        self._path.append(host["xy"][0])
         ended = terminated | truncated
         if self.num_envs is not None and ended.any():
             # Reset the envs that ended in this same step (module docstring).
@@ -184,6 +189,13 @@ class SafeMazeEnv:
         path = np.asarray(self._path or [self.maze.start_xy], np.float32)
         return render.frames(self.maze, [path], max_frames=1)[-1]
 
+    @property
+    def state(self):
+        """The Brax state the env holds (a batch, of one without ``num_envs``): what
+        ``brax_safe.load_policy``'s ``Policy.for_gym`` and its filter read; None before
+        ``reset``."""
+        return self._state
+
     def close(self) -> None:
         self._state = None
 
@@ -194,6 +206,39 @@ class SafeMazeEnv:
     def __repr__(self) -> str:
         n = f", num_envs={self.num_envs}" if self.num_envs is not None else ""
         return f"SafeMazeEnv(maze={self.maze.source!r}{n})"
+
+
+def gymnasium_id(maze: str, safety: bool = False) -> str:
+    """The id ``gymnasium.make`` knows a built-in maze by: ``brax_safe/PointMaze-<maze>-v0``,
+    or Safety-Gymnasium's style, ``brax_safe/SafetyPointMaze<Maze>-v0``."""
+    if safety:
+        return f"brax_safe/SafetyPointMaze{maze.capitalize()}-v0"
+    return f"brax_safe/PointMaze-{maze}-v0"
+
+
+def _gymnasium_env(maze: str, **kwargs):
+    return SafetyGymnasium2Gymnasium(make(maze=maze, **kwargs))
+
+
+def register() -> list[str]:
+    """Registers every built-in maze with Gymnasium under both :func:`gymnasium_id`
+    forms (done on import where gymnasium is installed); returns the ids. Each is the
+    plain Gymnasium env (:func:`SafetyGymnasium2Gymnasium`: the cost in ``info["cost"]``)
+    with the maze's own time limit; ``gymnasium.make(id, **kwargs)`` passes ``kwargs`` on
+    (``render_mode``, ``episode_length``, ...)."""
+    import gymnasium
+
+    from envs.maze import LAYOUTS
+
+    ids = []
+    for maze in LAYOUTS:
+        for safety in (False, True):
+            name = gymnasium_id(maze, safety)
+            if name not in gymnasium.registry:
+                gymnasium.register(name, entry_point=f"{__name__}:_gymnasium_env",
+                                   kwargs={"maze": maze}, disable_env_checker=True)
+            ids.append(name)
+    return ids
 
 
 def make(maze: str = "default", num_envs: int | None = None, **kwargs) -> SafeMazeEnv:
@@ -235,3 +280,9 @@ def SafetyGymnasium2Gymnasium(env: SafeMazeEnv):  # noqa: N802 (Safety-Gymnasium
             self.safe.close()
 
     return _Gymnasium(env)
+
+
+try:
+    register()
+except ImportError:  # no gymnasium: the safe API needs only numpy and jax
+    pass

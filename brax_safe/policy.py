@@ -128,11 +128,44 @@ def load_policy(run_dir: str, filter: bool = True, deterministic: bool | None = 
         return jax.vmap(lambda q, v, a: safety.filter_one(q, v, a, corners)[0])(
             qpos, qvel, action)
 
-    def policy(state, key=None):
-        if key is None and not deterministic:
+    return Policy(act_filtered, deterministic), lay.env
+
+
+class Policy:
+    """A run's policy (:func:`load_policy`): ``policy(state, key=None) -> action`` on Brax
+    env states, and :meth:`for_gym` on a ``brax_safe.gym`` env's observations."""
+
+    def __init__(self, act, deterministic: bool):
+        self._act, self.deterministic = act, deterministic
+
+    def __call__(self, state, key=None):
+        if key is None and not self.deterministic:
             raise ValueError("load_policy: this policy samples its actions (the run's "
                              "evals did): pass a fresh key at every call, or load it with "
                              "deterministic=True")
-        return act_filtered(state, jax.random.PRNGKey(0) if key is None else key)
+        return self._act(state, jax.random.PRNGKey(0) if key is None else key)
 
-    return policy, lay.env
+    def for_gym(self, env, seed: int = 0):
+        """``act(obs) -> action`` (numpy) for ``env``, a ``brax_safe.gym`` env (one or a
+        batch; its Gymnasium adapter, or ``gymnasium.make``'s env of it): the action of
+        the state the env holds, whose observation ``obs`` is, through the run's filter,
+        which needs the robot's position and velocity as well. A sampled policy draws its
+        noise from ``seed``'s stream."""
+        import numpy as np
+
+        unwrapped = env.unwrapped
+        safe = getattr(unwrapped, "safe", unwrapped)  # SafeMazeEnv, under any wrapper
+        key = [jax.random.PRNGKey(seed)]
+
+        def act(obs):
+            state = safe.state
+            if state is None:
+                raise RuntimeError("for_gym: reset the env first")
+            if not np.allclose(np.asarray(state.obs).reshape(np.shape(obs)), obs, atol=1e-5):
+                raise ValueError("for_gym: obs is not the observation the env holds (pass "
+                                 "the last one its reset or step returned)")
+            key[0], k = jax.random.split(key[0])
+            a = np.asarray(self._act(state, k))
+            return a if safe.num_envs is not None else a[0]
+
+        return act

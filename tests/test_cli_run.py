@@ -386,3 +386,41 @@ def test_a_checkpoint_reads_back_with_plain_orbax_and_numpy_as_docs_say(run1):
         n = int(z["n_unsafe"])
         assert n == summary["accounting"]["online_shield"]["unsafe_records"]
         assert z["seen"].dtype == bool and z["seen"].any() == (n > 0)
+
+
+def test_a_trained_policy_drives_the_gymnasium_env_as_it_drives_the_brax_env(run1):
+    """``load_policy(...).for_gym``: run1's policy, through its filter, drives
+    ``gymnasium.make``'s env of the run's maze from the env's own observations; each
+    episode (seeds 0-2) ends as the same policy driving the Brax env from the same start
+    ends it, step for step: the same success, holes and length."""
+    import gymnasium
+    import jax
+    import numpy as np
+
+    import brax_safe
+    import brax_safe.gym as bgym
+
+    run, _ = run1
+    cfg = runs.RunDir(str(run)).run_config()
+    policy, env = brax_safe.load_policy(str(run), deterministic=True)
+    gym_env = gymnasium.make(bgym.gymnasium_id("tiny"), episode_length=cfg.ppo.episode_length)
+    act = policy.for_gym(gym_env)
+    safe = gym_env.unwrapped.safe
+    step = jax.jit(jax.vmap(safe.brax_env.step))
+    for seed in range(3):
+        obs, _ = gym_env.reset(seed=seed)
+        state, brax_path = safe.state, []
+        for _ in range(cfg.ppo.episode_length):
+            state = step(state, policy(state))
+            brax_path.append((float(state.metrics["hole_entries"][0]),
+                              bool(state.metrics["success"][0])))
+            if bool(state.done[0]):
+                break
+        gym_path, done = [], False
+        while not done:
+            obs, _, terminated, truncated, info = gym_env.step(act(obs))
+            gym_path.append((float(info["cost"]), bool(info["success"])))
+            done = terminated or truncated
+        assert gym_path == brax_path, seed
+    with __import__("pytest").raises(ValueError, match="not the observation the env holds"):
+        act(np.zeros_like(obs) + 7.0)
