@@ -94,6 +94,10 @@ def parser() -> argparse.ArgumentParser:
                         "and draw its trajectories")
     p.add_argument("--resume", action="store_true",
                    help="continue the run in --run_dir from its last checkpoint")
+    p.add_argument("--config", metavar="FILE",
+                   help="start a new run from FILE's settings: a run's config.json, or a JSON "
+                        "file of the same sections or of flag names; flags given as well "
+                        "override it (its run_dir does not carry over)")
     hints = {n: typing.get_type_hints(sec) for n, sec in C.SECTIONS.items()}
     gpu, cpu = C.machine_defaults("gpu"), C.machine_defaults("cpu")
     for name, sec in C.SECTIONS.items():
@@ -123,6 +127,35 @@ def parse_flags(argv: list[str]) -> tuple[dict, argparse.Namespace]:
     return given, ns
 
 
+def config_file(path: str) -> C.RunConfig:
+    """The settings of ``--config FILE`` (:func:`parser`'s help), without its run_dir.
+
+    Raises:
+      ConfigError: no such file, not JSON, or a setting this version does not know.
+    """
+    import json
+
+    try:
+        with open(path) as f:
+            data = json.load(f)
+    except OSError as e:
+        raise C.ConfigError(f"--config {path}: {runs.reason(e)}") from None
+    except ValueError as e:
+        raise C.ConfigError(f"--config {path}: not JSON ({e})") from None
+    if not isinstance(data, dict):
+        raise C.ConfigError(f"--config {path}: a JSON object of settings is needed")
+    data = data.get("config", data)  # a run's config.json, or its sections alone
+    try:
+        if set(data) <= set(C.SECTIONS):
+            cfg = C.RunConfig.from_json(data)
+        else:
+            cfg = C.DEFAULTS.replace(**{k: tuple(v) if isinstance(v, list) else v
+                                        for k, v in data.items()})
+    except (TypeError, ValueError) as e:
+        raise C.ConfigError(f"--config {path}: {e}") from None
+    return cfg.replace(run_dir=None)
+
+
 def _config(argv: list[str]) -> tuple[C.RunConfig, argparse.Namespace]:
     given, ns = parse_flags(argv)
     if ns.resume and ns.eval_only:
@@ -130,8 +163,12 @@ def _config(argv: list[str]) -> tuple[C.RunConfig, argparse.Namespace]:
                             "on: give one of them")
     if (ns.resume or ns.eval_only) and not ns.run_dir:
         raise C.ConfigError(f"--{'resume' if ns.resume else 'eval_only'} needs --run_dir")
+    if ns.config and (ns.resume or ns.eval_only):
+        raise C.ConfigError(f"--config starts a new run; --{'resume' if ns.resume else 'eval_only'}"
+                            " reads the run's own config.json")
     if not (ns.resume or ns.eval_only):
-        return C.DEFAULTS.replace(**given), ns
+        base = config_file(ns.config) if ns.config else C.DEFAULTS
+        return base.replace(**given), ns
     cfg = runs.RunDir(ns.run_dir).run_config()
     may = C.EVAL_MAY_CHANGE if ns.eval_only else C.RESUME_MAY_CHANGE
     ignored = sorted(set(given) - set(may) - {"run_dir"})

@@ -125,3 +125,29 @@ def test_num_timesteps_is_rounded_to_whole_epochs_with_one_line_and_config_json_
                      "num_minibatches x unroll_length)"], notes
     saved = json.loads((run / "config.json").read_text())
     assert saved["config"]["ppo"]["num_timesteps"] == saved["ppo_total_steps"] == 21_504
+
+
+def test_config_file_starts_a_new_run_from_its_settings_and_flags_override_it(tmp_path,
+                                                                           capsys):
+    """--config FILE: a file of flag names, or a run's config.json (its sections), gives a
+    new run's settings; flags given beside it win; its run_dir never carries over; a
+    missing file or an unknown setting is one line and exit 2."""
+    flat = tmp_path / "mine.json"
+    flat.write_text(json.dumps({"maze": "tiny", "num_envs": 8, "seed": 3, "run_dir": "x"}))
+    cfg, _ = train_cli._config(["--config", str(flat), "--seed", "5"])
+    assert (cfg.env.maze, cfg.ppo.num_envs, cfg.run.seed, cfg.run.run_dir) == (
+        "tiny", 8, 5, None)
+    saved = tmp_path / "config.json"
+    saved.write_text(json.dumps({"config": DEFAULTS.replace(maze="corridor", alpha=0.3)
+                                 .to_json(), "command": "python train.py"}))
+    cfg, _ = train_cli._config(["--config", str(saved)])
+    assert cfg == DEFAULTS.replace(maze="corridor", alpha=0.3)
+    for bad, message in (([str(tmp_path / "nope.json")], "No such file"),
+                         ([str(flat), "--resume", "--run_dir", "r"], "--config starts a new run")):
+        assert train_cli.main(["--config", *bad]) == 2
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1, err
+    flat.write_text(json.dumps({"num_env": 8}))
+    assert train_cli.main(["--config", str(flat)]) == 2
+    err = capsys.readouterr().err
+    assert "unknown setting 'num_env'" in err and len(err.strip().splitlines()) == 1, err
