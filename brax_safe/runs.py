@@ -81,7 +81,7 @@ def device_description() -> dict:
 
 
 def default_name(maze: str, stage: str, shaping: str, seed: int) -> str:
-    stem = os.path.splitext(os.path.basename(maze))[0]
+    stem = os.path.splitext(os.path.basename(maze))[0].replace(":", "-")  # gen:7 -> gen-7
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     tag = "shield" if stage == "shield" else shaping
     return f"{stem}-{tag}-seed{seed}-{stamp}"

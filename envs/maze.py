@@ -525,8 +525,9 @@ def load_maze(spec: str | Maze, *, cell_size: float = 1.0,
     """A built-in layout by name, or a user's map file by path.
 
     Args:
-      spec: a name from :data:`LAYOUTS`, a path to a map file, or a
-        :class:`Maze` (returned as is).
+      spec: a name from :data:`LAYOUTS`, a path to a map file, ``gen:SEED`` or
+        ``gen:SEED:WxH`` (a generated maze, ``envs.maze_gen``), or a :class:`Maze`
+        (returned as is).
       cell_size: width of a cell, metres.
       hole_radius: radius of a hole's disc, metres.
 
@@ -535,6 +536,14 @@ def load_maze(spec: str | Maze, *, cell_size: float = 1.0,
     """
     if isinstance(spec, Maze):
         return spec
+    if spec.startswith("gen:"):  # a generated maze (envs.maze_gen)
+        from envs import maze_gen
+
+        try:
+            text = maze_gen.generate(spec)
+        except ValueError as e:
+            raise MazeError(str(e)) from None
+        return parse_maze(text, cell_size=cell_size, hole_radius=hole_radius, source=spec)
     if spec in LAYOUTS:
         path, source = os.path.join(_ASSETS, f"{spec}.txt"), spec
     elif os.path.sep in spec or spec.endswith(".txt") or os.path.exists(spec):

@@ -204,3 +204,47 @@ def test_a_tiny_long_corridor_is_solved_in_cpu_mode_at_its_own_budget(tmp_path):
     assert summary["final_step"] == budget and summary["start_curriculum"] is True
     assert summary["route"]["open"], summary["route"]
     _assert_solved(summary)
+
+
+def test_a_generated_maze_is_the_same_from_its_seed_and_keeps_its_route_out_of_the_holes():
+    """``--maze gen:SEED``: the same text from the same seed, a valid map with R and G at
+    the ends of a route of 6-40 cells that no hole is on (a breadth-first search with the
+    holes as walls still reaches G), and at least one hole; ``python -m
+    brax_safe.tools.maze_gen SEED`` prints that map; a bad spec is one line."""
+    import collections
+    import io
+    from contextlib import redirect_stdout
+
+    from brax_safe.tools import maze_gen as tool
+    from envs import maze_gen
+
+    sizes = set()
+    for seed in range(40):
+        text = maze_gen.generate(f"gen:{seed}")
+        assert text == maze_gen.generate(f"gen:{seed}")
+        maze = load_maze(f"gen:{seed}")
+        assert maze.source == f"gen:{seed}" and len(maze.hole_centers) >= 1
+        rows = maze.rows
+        start = next((r, c) for r, row in enumerate(rows) for c, ch in enumerate(row)
+                     if ch == "R")
+        dist, queue = {start: 0}, collections.deque([start])
+        while queue:
+            r, c = queue.popleft()
+            for n in ((r + 1, c), (r - 1, c), (r, c + 1), (r, c - 1)):
+                if rows[n[0]][n[1]] not in "1H" and n not in dist:
+                    dist[n] = dist[(r, c)] + 1
+                    queue.append(n)
+        goal = next((r, c) for r, row in enumerate(rows) for c, ch in enumerate(row)
+                    if ch == "G")
+        assert goal in dist and 6 <= dist[goal] <= 40, (seed, dist.get(goal))
+        sizes.add((maze.nrows, maze.ncols))
+    assert len(sizes) > 5  # the seed draws the size too
+    big = load_maze("gen:3:31x25")
+    assert (big.ncols, big.nrows) == (31, 25)
+    out = io.StringIO()
+    with redirect_stdout(out):
+        assert tool.main(["3"]) == 0
+    assert out.getvalue() == maze_gen.generate("gen:3")
+    for bad in ("gen:x", "gen:3:4x4", "gen:3:9"):
+        with pytest.raises(MazeError, match="gen:SEED|WxH|odd"):
+            load_maze(bad)
