@@ -78,6 +78,13 @@ def cpu_only_note(gpus: str | None = None, backend: str | None = None) -> str | 
             "CUDA 13)")
 
 
+def _help_text(doc: str | None) -> str:
+    """A docstring's first paragraph as ``--help`` shows it: whole sentences on one line,
+    without reStructuredText's backticks."""
+    first = (doc or "").strip().split("\n\n")[0]
+    return " ".join(first.split()).replace("``", "").replace("`", "")
+
+
 def parser() -> argparse.ArgumentParser:
     """``train.py``'s parser, generated from ``brax_safe.config``. Every default is None:
     a flag that is not given leaves the config's field alone."""
@@ -101,7 +108,7 @@ def parser() -> argparse.ArgumentParser:
     hints = {n: typing.get_type_hints(sec) for n, sec in C.SECTIONS.items()}
     gpu, cpu = C.machine_defaults("gpu"), C.machine_defaults("cpu")
     for name, sec in C.SECTIONS.items():
-        g = p.add_argument_group(name, (sec.__doc__ or "").strip().splitlines()[0])
+        g = p.add_argument_group(name, _help_text(sec.__doc__))
         for f in dataclasses.fields(sec):
             if not f.metadata.get("flag", True):
                 continue

@@ -17,6 +17,9 @@ def test_python_m_brax_safe_is_train_py_and_names_itself():
     assert out.returncode == 0, out.stderr
     assert out.stdout.startswith("usage: python -m brax_safe")
     assert "--num_envs" in out.stdout and "--shield" in out.stdout
+    # Whole sentences, in plain text; and no line from MJX about its optional Warp backend.
+    assert "`" not in out.stdout and "warp" not in (out.stdout + out.stderr).lower()
+    assert "the policy sampled unless --deterministic_eval)." in " ".join(out.stdout.split())
     assert cli.prog_name("/usr/bin/brax-safe-train") == "brax-safe-train"
     assert cli.prog_name(os.path.join(ROOT, "train.py")) == "train.py"
     scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
