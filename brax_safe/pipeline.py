@@ -192,7 +192,8 @@ def _run(cfg: RunConfig, env, folder: runs.RunDir, resume: bool, command: str):
         shield = get_shield(env, cfg, folder, rep)
         online = make_online(env, cfg, folder, shield, restored)
         lay = layers.build(cfg, env, shield, online)
-        route = rep.route_checked(layers.route_check(lay), env.maze, RESOLUTION, "at the start")
+        route = rep.route_checked(layers.route_check(lay), env.maze, RESOLUTION, "at the start",
+                                  None if resume else 0)
         marks["shield"] = since_start()
         CLOCK.stage = "train"
         final_eval = lay.evaluator_for(cfg, cfg.eval.eval_episodes)
@@ -204,7 +205,7 @@ def _run(cfg: RunConfig, env, folder: runs.RunDir, resume: bool, command: str):
         if online is not None:  # the belief training left: saved, and is the way still open?
             belief.save(folder.online_shield_dir)
             route = rep.route_checked(layers.route_check(lay, online.store.state), env.maze,
-                                      RESOLUTION, "after training") or route
+                                      RESOLUTION, "after training", step) or route
         # The figures' background, made here: the final eval compiles none.
         background = render.belief_grid(belief) if cfg.run.figures else None
         marks["train"] = since_start()
@@ -260,13 +261,16 @@ def _eval_only(cfg: RunConfig, env, folder: runs.RunDir, command: str | None) ->
     lay = layers.build(cfg, env, shield, online)  # online: the state at that checkpoint
     path = folder.eval_only(step)  # a new file: an earlier evaluation stays
     name = os.path.splitext(os.path.basename(path))[0]
-    rep = Reporter(folder, events_dir=os.path.join(folder.path, "eval_only"),
+    # Its own TensorBoard run (eval_only/<file>): another evaluation of the same step is
+    # beside it, not a second point on the training's curves or on an earlier one's.
+    rep = Reporter(folder, events_dir=os.path.join(folder.path, "eval_only", name),
                    figures=cfg.run.figures)
     try:
         belief = shield if online is None else online.to_shield(online.store.state)
         background = render.belief_grid(belief) if cfg.run.figures else None
         ev = evaluate_stage(lay.evaluator_for(cfg, cfg.eval.eval_episodes), restored.params,
                             cfg, rep, env.maze, step, online, background, tag=f"_{name}")
+        rep.eval_scalars(step, ev)
     finally:
         rep.close()
     print(f"--eval_only: checkpoint {step:,} ({why})")

@@ -215,16 +215,19 @@ class Reporter:
 
     # -- evaluation and the summary --------------------------------------------------------
 
-    def route_checked(self, checked, maze, resolution: float, when: str) -> dict | None:
+    def route_checked(self, checked, maze, resolution: float, when: str,
+                      step: int | None = 0) -> dict | None:
         """The route check (``layers.route_check``'s ``(check, blocked)``, or None without a
-        filter): one line, the figure ``route_check.png`` and its TensorBoard image; returns
-        the check without its route's nodes (``summary.json``'s ``route``)."""
+        filter): one line, the figure ``route_check.png`` and its TensorBoard image at
+        ``step`` (none where None: a resume's, logged before); returns the check without
+        its route's nodes (``summary.json``'s ``route``)."""
         if checked is None:
             return None
         check, blocked = checked
         img = plots.plot_route(maze, check, blocked, resolution, self.run.route_check,
                                title=f"route check, {when}")
-        self.writer.image(tb.IMG_ROUTE, img, 0)
+        if step is not None:
+            self.writer.image(tb.IMG_ROUTE, img, step)
         if check["open"]:
             print(f"route ({when}): open, {check['length_m']:.1f} m from the start to the goal "
                   f"outside the filter's unsafe set (the maze's own {check['maze_route_m']:.1f} m)")
@@ -269,6 +272,16 @@ class Reporter:
                               self.run.curve(what), "env steps", ylabel, title=label)
         runs.write_json(self.run.summary, summary)
         print(summary_table(summary))
+
+    def eval_scalars(self, step: int, ev: dict) -> None:
+        """An ``--eval_only`` evaluation's numbers as TensorBoard scalars at ``step`` (the
+        checkpoint's), under the periodic evals' keys."""
+        self.writer.scalars(step, {k: v for k, v in {
+            tb.EVAL_SUCCESS: ev.get("success_rate"),
+            tb.EVAL_HOLE_ENTRIES: ev.get("hole_entries_per_episode"),
+            tb.EVAL_TASK_RETURN: ev.get("task_return"),
+            tb.EVAL_FILTER_RATE: ev.get("filter_rate")}.items() if v is not None})
+        self.writer.flush()
 
     def eval_only_done(self, path: str, out: dict, ev: dict) -> None:
         """Writes ``out`` to ``path`` (``RunDir.eval_only``'s new file) and prints it."""

@@ -194,6 +194,14 @@ def test_eval_only_loads_the_saved_policy(run1):
     assert ev["settings"]["filter_fallback"] == "backup"
     assert ev["settings"]["policy_checkpoint"] == "best" and ev["why"]
     assert (run / f"trajectories_eval-{kept}.2.png").exists()
+    # Its numbers are TensorBoard scalars too, in a TensorBoard run of its own.
+    from tensorboard.backend.event_processing import event_accumulator
+
+    acc = event_accumulator.EventAccumulator(str(run / "eval_only" / f"eval-{kept}.2"),
+                                             size_guidance={"scalars": 0})
+    acc.Reload()
+    point, = acc.Scalars(tb.EVAL_SUCCESS)
+    assert point.step == kept and abs(point.value - ev["success_rate"]) < 1e-6
     first.unlink()  # run1 as it was, for the tests after
 
 
@@ -217,6 +225,18 @@ def test_the_final_eval_evaluates_an_earlier_kept_checkpoint_with_its_own_shield
     summary = json.loads((run / "summary.json").read_text())
     assert summary["policy"]["checkpoint_step"] == ITER
     assert summary["final_step"] == 2 * ITER and "success_rate" in summary["eval"]
+    # TensorBoard, read as its UI reads the folder: one point per step on every curve and
+    # image, the resume's and the first part's together (a resumed run purges from its
+    # checkpoint's step on, and logs the route check at the start only once).
+    from tensorboard.backend.event_processing import event_accumulator
+
+    acc = event_accumulator.EventAccumulator(str(run), size_guidance={"scalars": 0,
+                                                                       "images": 0})
+    acc.Reload()
+    for kind, read in (("scalars", acc.Scalars), ("images", acc.Images)):
+        for tag in acc.Tags()[kind]:
+            steps = [e.step for e in read(tag)]
+            assert len(steps) == len(set(steps)), (tag, steps)
 
 
 @pytest.mark.parametrize(
