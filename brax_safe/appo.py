@@ -493,8 +493,7 @@ def train(
     devices = jax.local_device_count()
     if max_devices_per_host:
         devices = min(devices, max_devices_per_host)
-    sum_scale = cfg.num_minibatches * (epoch // cfg.steps_per_iteration) * devices * \
-        jax.process_count()
+    sum_scale = cfg.num_minibatches * (epoch // cfg.steps_per_iteration) * devices
     epochs_left = math.ceil(remaining / epoch)
     kw["num_timesteps"] = epochs_left * epoch
     kw["num_evals"] = epochs_left + 1

@@ -554,10 +554,12 @@ def check_devices(cfg: RunConfig, visible: int, processes: int = 1) -> int:
             raise ConfigError(f"--num_devices {cfg.run.num_devices}: only {visible} local "
                               "devices are visible")
         local = cfg.run.num_devices
-    cfg.ppo.validate(device_count=local * processes)
-    if cfg.shield.shield == "online" and processes > 1:
-        raise ConfigError("--shield online runs on one host (its records are gathered over "
-                          "the devices of one host only)")
+    if processes > 1:
+        raise ConfigError(f"{processes} hosts: brax-safe trains on the devices of one host (Brax "
+                          "averages the loss's metrics, whose sums are the training's hole "
+                          "and intervention totals, over one host's devices only, and the "
+                          "online shield gathers its records over them)")
+    cfg.ppo.validate(device_count=local)
     return local
 
 

@@ -333,10 +333,16 @@ class OnlineShield:
         key = jax.random.fold_in(s.key, s.t)
         j = jax.random.randint(key, k.shape, 0, jnp.maximum(k + 1, 1))
         j = jnp.where(k < n, k, j)
+        kept = jnp.where(good & (j < n), j, n)
+        # Two records of one batch that draw one slot: the later one is kept, as Algorithm
+        # R one record at a time keeps it (a scatter leaves the winner unspecified).
+        order = jnp.arange(kept.shape[0])
+        last = jnp.full((n + 1,), -1, order.dtype).at[kept].max(order)
+        kept = jnp.where(last[kept] == order, kept, n)
         x0, y0 = self.grid[:2]
         return s.replace(
             unsafe=s.unsafe.at[slot].set(xy, mode="drop"),
-            safe=s.safe.at[jnp.where(good & (j < n), j, n)].set(xy, mode="drop"),
+            safe=s.safe.at[kept].set(xy, mode="drop"),
             n_unsafe=s.n_unsafe + jnp.sum(bad).astype(jnp.int32),
             n_safe=s.n_safe + jnp.sum(good).astype(jnp.int32),
             seen=geodesic.mark_seen(s.seen, xy, bad, x0, y0, RESOLUTION))

@@ -29,7 +29,8 @@ def _fmt(x, fmt: str) -> str:
 
 
 def since_start() -> float:
-    """Seconds since the process imported brax-safe (the timeline's clock)."""
+    """Seconds since the run started (``runtime.before_jax``, else ``brax_safe.runtime``'s
+    import): the timeline's clock."""
     return runtime.since_start()
 
 

@@ -11,6 +11,7 @@ import sys
 
 import jax
 import numpy as np
+import pytest
 
 import envs  # noqa: F401
 from brax_safe import runtime
@@ -83,7 +84,7 @@ def test_patch_is_in_place_and_replicates_per_device():
 def test_without_the_patch_brax_ppo_cannot_start_on_this_jax():
     """Pins why the shim exists: where jax lacks the function, brax fails."""
     if jax.__version_info__ < (0, 10):
-        return  # an older jax that still has it: nothing to prove
+        pytest.skip("an older jax that still has device_put_replicated: nothing to prove")
     code = (
         "import jax, brax.training.pmap as p\n"
         "try:\n    p.bcast_local_devices(1)\nexcept AttributeError as e:\n"

@@ -253,3 +253,12 @@ def test_a_maze_with_the_start_curriculum_gets_at_least_2_5_times_the_default_bu
     assert route * base <= off.ppo.num_timesteps < route * base + it
     rooms = C.budget_for_maze(cpu, load_maze("rooms"), given=False).ppo.num_timesteps
     assert 1.5 * base <= rooms < 1.5 * base + it
+
+
+def test_several_hosts_are_refused_in_one_line_naming_why():
+    """On several hosts the training totals would be host 0's scaled up (Brax averages the
+    loss's metrics over one host's devices): the run is refused, not miscounted."""
+    cfg = C.resolve(C.DEFAULTS.replace(num_envs=64), "cpu")
+    assert C.check_devices(cfg, 1, 1) == 1
+    with pytest.raises(C.ConfigError, match="2 hosts: brax-safe trains on the devices of one"):
+        C.check_devices(cfg, 1, 2)

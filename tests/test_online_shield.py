@@ -97,6 +97,31 @@ def test_d_keeps_every_fall_and_a_uniform_reservoir_of_safe_steps(default_maze):
     assert per_batch.min() > 60 and per_batch.max() < 140, per_batch
 
 
+def test_two_safe_records_of_one_batch_that_draw_one_slot_keep_the_later(default_maze):
+    """A full reservoir of 4 and batches of 256 safe records: many draw the same slot. Each
+    slot a batch writes holds the last of its records that drew it, as Algorithm R one
+    record at a time leaves it (the draws are the same ones ``record`` makes)."""
+    online = osh.OnlineShield(shield=sh.prior_shield(default_maze), capacity=4,
+                              refit_every=10**6, refit_steps=1, batch_size=2,
+                              learning_rate=1e-3)
+    online.store.set(online.initial_state())
+    s = jax.tree_util.tree_map(jnp.asarray, online.store.state)
+    record = jax.jit(online.record)
+    s = record(s, jnp.zeros((4, 2)), jnp.zeros(4))  # the reservoir full
+    for t in range(3):  # each batch as the first after the reservoir filled
+        s = s.replace(t=jnp.int32(t), n_safe=jnp.int32(4))
+        xy = jnp.stack([jnp.arange(256.0), jnp.full(256, float(t))], -1)
+        k = s.n_safe + jnp.arange(256)
+        j = np.asarray(jax.random.randint(jax.random.fold_in(s.key, s.t), k.shape, 0, k + 1))
+        after = np.asarray(record(s, xy, jnp.zeros(256)).safe)
+        assert len(set(j[j < 4])) < (j < 4).sum()  # duplicates, or the test proves nothing
+        for slot in range(4):
+            drew = np.flatnonzero(j == slot)
+            want = np.asarray(s.safe)[slot] if not len(drew) else np.asarray(xy)[drew[-1]]
+            np.testing.assert_array_equal(after[slot], want)
+        s = record(s, xy, jnp.zeros(256))
+
+
 def test_a_new_fall_is_refit_at_the_next_check_and_no_fall_waits_the_idle_checks(
         default_maze):
     online = osh.OnlineShield(shield=sh.prior_shield(default_maze), capacity=1_000,
