@@ -11,12 +11,23 @@ Nothing patches the record afterwards: each layer is made with what it needs.
 from __future__ import annotations
 
 import dataclasses
+import math
+import os
 
 import brax.envs
 import numpy as np
 
 import envs
-from brax_safe import appo, curriculum, evaluate, safety_filter, shaping
+from brax_safe import (
+    appo,
+    curriculum,
+    evaluate,
+    explore,
+    online_shield,
+    runs,
+    safety_filter,
+    shaping,
+)
 from brax_safe.config import ConfigError, RunConfig
 from brax_safe.wrappers import make_wrap_env_fn
 from envs.maze import MazeError
@@ -134,7 +145,7 @@ def route_check(lay: Layers, online_state=None) -> tuple[dict, np.ndarray] | Non
 def reward_around_filter(env, layer, cfg: RunConfig):
     """With a safety filter, the geodesic progress reward measured around the filter's
     unsafe set U (``envs.geodesic.route_around``; ``--reward_around_filter``, by default
-    only on the online shield's long routes: ``safety_filter.reward_around``), so that the
+    only on the online shield's long routes: :func:`reward_around`), so that the
     reward never leads the
     policy into the set the filter stops it at; ``env`` itself without a filter, with the
     straight-line reward, or where the detour leaves no way from the start to the goal.
@@ -146,7 +157,7 @@ def reward_around_filter(env, layer, cfg: RunConfig):
     the U of the shield's state, made again with each of its fields
     (``OnlineShield.route_values``); this env keeps its own field, the evals' reward.
     """
-    if not safety_filter.reward_around(cfg, env.maze):
+    if not reward_around(cfg, env.maze):
         return env
     if layer is None or getattr(env, "reward_kind", None) != "geodesic":
         if cfg.env.reward_around_filter is None:  # the default asks nothing of this run
@@ -158,7 +169,7 @@ def reward_around_filter(env, layer, cfg: RunConfig):
         return env.with_distance_field(env.maze.distance_field(),
                                        route="around the online shield's U, made anew with it")
     field = layer.field
-    blocked = field.grid.values < safety_filter.route_width(env, cfg.filter)
+    blocked = field.grid.values < route_width(env, cfg.filter)
     from envs import geodesic
 
     around = geodesic.route_around(env.maze, blocked, field.grid.resolution)
@@ -167,3 +178,85 @@ def reward_around_filter(env, layer, cfg: RunConfig):
               "the progress reward keeps its way through the holes")
         return env
     return env.with_distance_field(around, route="around the filter's unsafe set")
+
+
+# -- the reward's route round U, and the online shield that carries it --------------------
+
+
+#: m/s: the speed at which the reward's route around the filter's unsafe set can be driven
+#: (half the trained robot's cruising speed, ``Maze.default_episode_length``'s 0.5 m/s).
+PASS_SPEED = 0.25
+
+
+def reward_around(cfg, maze) -> bool:
+    """Whether the progress reward goes round the filter's unsafe set
+    (``--reward_around_filter``; ``cfg`` a ``RunConfig``): as given; by default on with
+    ``--shield online`` where ``--start_curriculum auto`` draws the starts
+    (``curriculum.resolve``): the long routes and a fleet (docs/method.md); off elsewhere."""
+    if cfg.env.reward_around_filter is not None:
+        return bool(cfg.env.reward_around_filter)
+    return (cfg.shield.shield == "online"
+            and curriculum.resolve("auto", maze, cfg.ppo.num_envs or 1) != "off")
+
+
+def route_width(env, f) -> float:
+    """How far from U the progress reward's route keeps (``--reward_around_filter``): a
+    passage counts where the robot can cross it at :data:`PASS_SPEED` and still stop clear
+    of U, its centre the filter's clearance (:attr:`SafetyFilter.clearance`) plus that
+    stop from U."""
+    model = safety_filter.PointModel.from_mj_model(env.mj_model)
+    return (f.filter_margin + safety_filter.RESOLUTION / math.sqrt(2.0)
+            + float(model.worst_stop(np.float32(PASS_SPEED))))
+
+
+def build_online(env, cfg, shield) -> online_shield.OnlineShield:
+    """The ``OnlineShield`` of ``cfg`` (a ``RunConfig``) over ``shield``, its store at the
+    starting shield with an empty D (no run folder: the benchmark's, and :func:`make_online`'s
+    layout)."""
+    p, sc = cfg.ppo, cfg.shield
+    online = online_shield.OnlineShield(
+        shield=shield, capacity=sc.shield_reservoir,
+        refit_every=sc.shield_refit_every * p.steps_per_iteration // p.num_envs,
+        refit_steps=sc.shield_refit_steps, batch_size=sc.shield_refit_batch,
+        learning_rate=sc.shield_refit_lr,
+        threshold=(cfg.filter.filter_threshold if cfg.filter.safety_filter == "vae" else None),
+        seed=cfg.run.seed, refit_idle=sc.shield_refit_idle, support=cfg.filter.filter_support,
+        route_width=_route_width(env, cfg))
+    online.store.set(online.initial_state())  # the layout every saved state must have
+    return online
+
+
+def make_online(env, cfg, run: runs.RunDir, shield, restored=None):
+    """The run's ``OnlineShield`` (``cfg`` a ``RunConfig``), its store set to where training
+    starts: the ``restored`` checkpoint's (``appo.Restored``) D and VAE (a resume), else
+    the starting shield and the exploration's D; None without ``--shield online`` or
+    without a use for a shield (``--shaping none``).
+
+    Raises:
+      runs.RunError: the saved state does not fit this config.
+    """
+    if cfg.shield.shield != "online" or shield is None:
+        return None
+    online = build_online(env, cfg, shield)
+    if restored is not None:
+        try:
+            online.store.set(online.from_leaves(restored.online_leaves,
+                                                run.online_state(restored.step)))
+        except online_shield.OnlineError as e:
+            raise runs.RunError(str(e)) from None
+        return online
+    data = (explore.Exploration.load(run.exploration) if os.path.isfile(run.exploration)
+            else None)
+    if data is not None:
+        online.store.set(online.initial_state(data.xy, data.unsafe))
+    return online
+
+
+def _route_width(env, cfg) -> float | None:
+    """``OnlineShield.route_width`` of ``cfg``: with ``--reward_around_filter``
+    (:func:`reward_around`), the vae filter and the geodesic reward, :func:`route_width`;
+    else None."""
+    if not (cfg.filter.safety_filter == "vae" and getattr(env, "reward_kind", None) == "geodesic"
+            and reward_around(cfg, env.maze)):
+        return None
+    return route_width(env, cfg.filter)

@@ -60,15 +60,14 @@ import optax
 from brax.envs.base import State, Wrapper
 from flax import struct
 
-from brax_safe import explore, runs
+from brax_safe import clearance, runs
 from brax_safe import shield as sh
 from brax_safe import tensorboard as tb
 from brax_safe.config import DEFAULTS
 from envs import geodesic
-from envs.geodesic import ROBOT_RADIUS, node_grid
 
-#: The state entry in ``State.info``.
-KEY = "online_shield"
+#: The state entry in ``State.info`` (``clearance.KEY``: the filter reads its field there).
+KEY = clearance.KEY
 #: The field's grid: the project's one (the safety filter's, ``envs.geodesic.RESOLUTION``).
 RESOLUTION = geodesic.RESOLUTION
 #: The clearance where U is empty, m (``envs.geodesic.FAR``).
@@ -146,7 +145,7 @@ class OnlineShield:
       support: the belief counts only this close to a fall, m (``--filter_support``).
       seed: the refits' and the reservoir's random stream.
       route_width: with ``--reward_around_filter``, the clearance from U that the progress
-        reward's route keeps (``safety_filter.route_width``), its distances made again
+        reward's route keeps (``layers.route_width``), its distances made again
         with each field; None: the env's own route.
     """
 
@@ -183,12 +182,10 @@ class OnlineShield:
 
     @functools.cached_property
     def grid(self):
-        """``(x0, y0, nodes [H, W, 2], free [H, W], wall_gap [H, W])``: the filter's grid."""
-        x0, y0, x, y, d_wall = node_grid(self.shield.maze, RESOLUTION)
-        free = d_wall >= ROBOT_RADIUS - 1e-9
-        nodes = np.stack([x, y], -1).astype(np.float32)
-        gap = (np.minimum(d_wall, 1e3) - ROBOT_RADIUS).astype(np.float32)
-        return x0, y0, nodes, free, gap
+        """``(x0, y0, nodes [H, W, 2], free [H, W], wall_gap [H, W])``: the filter's grid
+        (``clearance.node_layout``)."""
+        x0, y0, x, y, free, gap = clearance.node_layout(self.shield.maze, RESOLUTION)
+        return x0, y0, np.stack([x, y], -1).astype(np.float32), free, gap
 
     def initial_state(self, xy=None, unsafe=None, fitted: bool | None = None) -> OnlineState:
         """The state of a new run (numpy): the starting shield's VAE and D = ``(xy, unsafe)``
@@ -259,13 +256,10 @@ class OnlineShield:
         return self.fields(s)[0]
 
     def corners_of(self, values: jax.Array, memory: jax.Array) -> jax.Array:
-        """[(H-1)(W-1), 4, 3]: the cell corners of the field, the wall gap and the clearance
-        to the remembered falls, as the safety filter's ``ClearanceField.clearance_and_gap``
-        reads them."""
-        gap = jnp.asarray(self.grid[4])
-        both = jnp.stack([values, gap, memory], -1)
-        cells = jnp.stack([both[:-1, :-1], both[:-1, 1:], both[1:, :-1], both[1:, 1:]], 2)
-        return cells.reshape(-1, 4, 3)
+        """``clearance.cell_corners`` of the field, the wall gap and the clearance to the
+        remembered falls: what the safety filter reads."""
+        return clearance.cell_corners(jnp.asarray(values), jnp.asarray(self.grid[4]),
+                                      jnp.asarray(memory))
 
     def with_new_field(self, s: OnlineState) -> OnlineState:
         """``s`` with the field of its belief: its node values and, laid out once here
@@ -601,62 +595,6 @@ def read_state(path: str) -> dict | list:
         if "arr_0" in z.files:
             return [z[f"arr_{i}"] for i in range(len(z.files))]
         return {k: z[k] for k in z.files}
-
-
-def build_online(env, cfg, shield: sh.Shield) -> OnlineShield:
-    """The ``OnlineShield`` of ``cfg`` (a ``RunConfig``) over ``shield``, its store at the
-    starting shield with an empty D (no run folder: the benchmark's, and :func:`make_online`'s
-    layout)."""
-    p, sc = cfg.ppo, cfg.shield
-    online = OnlineShield(
-        shield=shield, capacity=sc.shield_reservoir,
-        refit_every=sc.shield_refit_every * p.steps_per_iteration // p.num_envs,
-        refit_steps=sc.shield_refit_steps, batch_size=sc.shield_refit_batch,
-        learning_rate=sc.shield_refit_lr,
-        threshold=(cfg.filter.filter_threshold if cfg.filter.safety_filter == "vae" else None),
-        seed=cfg.run.seed, refit_idle=sc.shield_refit_idle, support=cfg.filter.filter_support,
-        route_width=_route_width(env, cfg))
-    online.store.set(online.initial_state())  # the layout every saved state must have
-    return online
-
-
-def make_online(env, cfg, run: runs.RunDir, shield: sh.Shield, restored=None):
-    """The run's ``OnlineShield`` (``cfg`` a ``RunConfig``), its store set to where training
-    starts: the ``restored`` checkpoint's (``appo.Restored``) D and VAE (a resume), else
-    the starting shield and the exploration's D; None without ``--shield online`` or
-    without a use for a shield (``--shaping none``).
-
-    Raises:
-      runs.RunError: the saved state does not fit this config.
-    """
-    if cfg.shield.shield != "online" or shield is None:
-        return None
-    online = build_online(env, cfg, shield)
-    if restored is not None:
-        try:
-            online.store.set(online.from_leaves(restored.online_leaves,
-                                                run.online_state(restored.step)))
-        except OnlineError as e:
-            raise runs.RunError(str(e)) from None
-        return online
-    data = (explore.Exploration.load(run.exploration) if os.path.isfile(run.exploration)
-            else None)
-    if data is not None:
-        online.store.set(online.initial_state(data.xy, data.unsafe))
-    return online
-
-
-def _route_width(env, cfg) -> float | None:
-    """:attr:`OnlineShield.route_width` of ``cfg``: with ``--reward_around_filter``
-    (``safety_filter.reward_around``), the vae filter and the geodesic reward,
-    ``safety_filter.route_width``; else None."""
-    from brax_safe import safety_filter
-
-    if not (cfg.filter.safety_filter == "vae" and getattr(env, "reward_kind", None) == "geodesic"
-            and safety_filter.reward_around(cfg, env.maze)):
-        return None
-
-    return safety_filter.route_width(env, cfg.filter)
 
 
 class OnlineStore:

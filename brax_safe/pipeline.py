@@ -28,7 +28,6 @@ from brax_safe import shield as sh
 from brax_safe.appo import NonFiniteError
 from brax_safe.config import EVAL_MAY_CHANGE, RunConfig, budget_for_maze, check_devices, resolve
 from brax_safe.layers import build_env
-from brax_safe.online_shield import make_online
 from brax_safe.report import Reporter, build_summary, since_start
 from brax_safe.timing import CLOCK
 from envs.geodesic import RESOLUTION
@@ -190,7 +189,7 @@ def _run(cfg: RunConfig, env, folder: runs.RunDir, resume: bool, command: str):
             return None
         CLOCK.stage = "shield"
         shield = get_shield(env, cfg, folder, rep)
-        online = make_online(env, cfg, folder, shield, restored)
+        online = layers.make_online(env, cfg, folder, shield, restored)
         lay = layers.build(cfg, env, shield, online)
         route = rep.route_checked(layers.route_check(lay), env.maze, RESOLUTION, "at the start",
                                   None if resume else 0)
@@ -257,7 +256,8 @@ def _eval_only(cfg: RunConfig, env, folder: runs.RunDir, command: str | None) ->
     restored, why = pick
     step = restored.step
     shield = sh.load_shield(folder.shield_dir, env.maze) if cfg.needs_shield else None
-    online = make_online(env, cfg, folder, shield, restored) if shield is not None else None
+    online = (layers.make_online(env, cfg, folder, shield, restored) if shield is not None
+              else None)
     lay = layers.build(cfg, env, shield, online)  # online: the state at that checkpoint
     path = folder.eval_only(step)  # a new file: an earlier evaluation stays
     name = os.path.splitext(os.path.basename(path))[0]

@@ -10,7 +10,7 @@
 The policy acts through the run's safety filter (its unsafe set from the checkpoint's
 belief: the online shield's state saved with it, or the pretrained shield) unless
 ``filter=False``. :func:`restore_run` gives the rest of a saved run (its layers, an
-evaluator through them: ``python -m brax_safe.render`` uses it).
+evaluator through them: ``python -m brax_safe.tools.render`` uses it).
 """
 
 from __future__ import annotations
@@ -81,7 +81,7 @@ def restore_run(run_dir: str, filter: bool = True, checkpoint: str | None = None
         raise runs.RunError(f"{folder.path} has no complete checkpoint yet")
     restored = pick[0]
     shield = sh.load_shield(folder.shield_dir, env.maze) if cfg.needs_shield else None
-    online = pipeline.make_online(env, cfg, folder, shield, restored) if shield else None
+    online = layers.make_online(env, cfg, folder, shield, restored) if shield else None
     return RestoredRun(folder, cfg, env, restored, layers.build(cfg, env, shield, online),
                        shield, filter)
 

@@ -1,25 +1,20 @@
-"""A video of a trained policy: ``python -m brax_safe.render RUN_DIR [--episodes 8] [--out F]``.
+"""The video of eval episodes: the frames and the file (GIF, or MP4 through ffmpeg).
 
-A top-down animation of eval episodes of the checkpoint the run hands over (its
-``--policy_checkpoint``: by default its best periodic eval's), the
-policy acting through the run's layers as its evals did (the safety filter included; the
-online shield's state at that checkpoint): the maze (walls grey, holes as red rings, the
-start blue, the goal green), the run's belief b(l) of Eq. (4) under it where the run has a
-shield (light: safe, red: unsafe, with a colour bar), each robot as a dot with its trail,
-and a red cross where one entered a hole; the title names the run, the checkpoint's
-training step and the episode step. GIF through Pillow by default; ``--out F.mp4`` needs
-``ffmpeg``: ``pip install -e ".[video]"`` brings one. Headless: matplotlib's Agg backend,
-no display and no GPU needed.
+A top-down animation: the maze (floor light, walls dark, holes as red rings, the start
+blue, the goal green), a run's belief b(l) of Eq. (4) over the floor (light: safe, red:
+unsafe, with a colour bar), each robot as a dot with its trail, and a red cross where one
+entered a hole; the title names the run, the checkpoint's training step and the episode
+step. A GIF through Pillow; ``.mp4`` needs ``ffmpeg`` (``pip install -e ".[video]"``
+brings one). Headless: matplotlib's Agg backend, no display and no GPU needed.
 
-At the end of training (and of ``--eval_only``) the same animation of the final eval's
-recorded episodes is written beside ``trajectories.png`` as ``animation.gif``, and to
-TensorBoard's Images tab as ``figures/animation``, where a GIF plays (:meth:`Writer.gif
-<brax_safe.tensorboard.Writer.gif>`).
+Every run ends with one of its final eval's recorded episodes, ``animation.gif`` beside
+``trajectories.png``, also in TensorBoard's Images tab as ``figures/animation``, where a
+GIF plays (:meth:`Writer.gif <brax_safe.tensorboard.Writer.gif>`). The command that
+animates a saved run is ``python -m brax_safe.tools.render RUN_DIR``.
 """
 
 from __future__ import annotations
 
-import argparse
 import io
 import math
 import os
@@ -182,51 +177,9 @@ def write(images: list[np.ndarray], path: str, fps: int = FPS) -> str:
     return path
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m brax_safe.render",
-                                description=__doc__.splitlines()[0].split(": ", 1)[1],
-                                allow_abbrev=False)
-    p.add_argument("run_dir", help="a run folder (runs/<run>)")
-    p.add_argument("--episodes", type=int, default=8, help="episodes shown (default 8)")
-    p.add_argument("--out", default=None,
-                   help="the file, .gif or .mp4 (default RUN_DIR/animation-<step>.gif)")
-    p.add_argument("--seed", type=int, default=0, help="the episodes' starts and noise")
-    p.add_argument("--no-filter", dest="filter", action="store_false",
-                   help="the bare policy, without the run's safety filter")
-    a = p.parse_args(argv)
-    if a.episodes < 1:
-        p.error("--episodes must be >= 1")
-    from brax_safe import runtime
+if __name__ == "__main__":  # the command moved beside the other tools
+    import sys
 
-    runtime.quiet_mjx_import()
-    runtime.setup()
-    from brax_safe import policy, runs
-
-    try:
-        if a.out is not None:
-            check_out(a.out)  # before the rollout's half a minute, not after it
-        run = policy.restore_run(a.run_dir, filter=a.filter)
-        out = a.out or os.path.join(run.folder.path, f"animation-{run.restored.step}.gif")
-        ev = run.evaluator(a.episodes, record=min(a.episodes, 8))(
-            run.restored.params, a.seed, run.shield_state)
-        title = (f"{os.path.basename(run.folder.path)} ({run.env.maze.source} maze): the "
-                 f"policy of step {run.restored.step:,}, {a.episodes} eval episodes, "
-                 f"{ev['success_rate']:.0%} reached, "
-                 f"{ev['hole_entries_per_episode']:.2f} holes / episode")
-        images = frames(run.env.maze, ev["paths"], ev["hole_hits"],
-                        belief_grid(run.belief_shield), title)
-        write(images, out)
-    except (runs.RunError, RuntimeError) as e:  # ours: a sentence, as train.py says it
-        print(f"python -m brax_safe.render: error: {e}", file=sys.stderr)
-        return 2
-    except (OSError, subprocess.CalledProcessError) as e:
-        print(f"python -m brax_safe.render: error: {runs.reason(e)}", file=sys.stderr)
-        return 2
-    print(f"{out}: {len(images)} frames, {a.episodes} episodes "
-          f"({ev['success_rate']:.0%} reached the goal, "
-          f"{ev['hole_entries_per_episode']:.2f} holes per episode)")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    print("python -m brax_safe.render: error: the command is python -m brax_safe.tools.render "
+          "RUN_DIR [--episodes 8] [--out F]", file=sys.stderr)
+    sys.exit(2)

@@ -76,7 +76,7 @@ def test_the_online_shield_records_every_training_step_and_counts_its_falls(run1
     import jax
     import numpy as np
 
-    from brax_safe import pipeline
+    from brax_safe import layers, pipeline
     from brax_safe import shield as sh
     from brax_safe.config import RunConfig
 
@@ -97,8 +97,8 @@ def test_the_online_shield_records_every_training_step_and_counts_its_falls(run1
     folder = runs.RunDir(str(run))
     cfg, env = pipeline.prepare(RunConfig.from_json(folder.read_config()["config"]), "cpu")
     restored = appo.restore_newest(folder, online=True, set_aside=False)
-    online = pipeline.make_online(env, cfg, folder, sh.load_shield(folder.shield_dir, env.maze),
-                                  restored)
+    online = layers.make_online(env, cfg, folder, sh.load_shield(folder.shield_dir, env.maze),
+                                restored)
     assert online.counts(online.store.state)["records"] == rows[-1][tb.SHIELD_RECORDS]
     final = sh.load_shield(folder.online_shield_dir, env.maze)
     for x, y in zip(jax.tree_util.tree_leaves(online.store.state.params),
@@ -357,11 +357,11 @@ def test_load_policy_acts_as_the_run_evaluated_and_its_filter_keeps_out_of_holes
 
 def test_render_writes_a_gif_of_the_runs_eval_episodes_and_refuses_bad_input(
         run1, tmp_path, capsys):
-    """``python -m brax_safe.render RUN_DIR``: headless, on the CPU; a bad folder or file
+    """``python -m brax_safe.tools.render RUN_DIR``: headless, on the CPU; a bad folder or file
     type is one line and exit 2, and writes nothing."""
     from PIL import Image
 
-    from brax_safe import render
+    from brax_safe.tools import render
 
     run, _ = run1
     out = tmp_path / "x.gif"
@@ -372,7 +372,7 @@ def test_render_writes_a_gif_of_the_runs_eval_episodes_and_refuses_bad_input(
     for bad in ([str(tmp_path / "nope")], [str(run), "--out", str(tmp_path / "x.avi")]):
         assert render.main(bad) == 2
         err = capsys.readouterr().err.strip().splitlines()
-        assert len(err) == 1 and err[0].startswith("python -m brax_safe.render: error:"), err
+        assert len(err) == 1 and err[0].startswith("python -m brax_safe.tools.render: error:"), err
     assert not (tmp_path / "x.avi").exists()
 
 

@@ -245,11 +245,10 @@ def test_by_default_only_the_online_shields_long_routes_go_round_the_unsafe_set(
     """``--reward_around_filter`` unset: on with the online shield where the safe route is
     longer than 12 m (narrow, field, large, zigzag, big), off on the shorter ones and with
     the pretrained shield; given, as given."""
-    from brax_safe import safety_filter
     from brax_safe.config import DEFAULTS
 
     def on(maze, **kw):
-        return safety_filter.reward_around(DEFAULTS.replace(**kw), load_maze(maze))
+        return layers.reward_around(DEFAULTS.replace(**kw), load_maze(maze))
 
     assert DEFAULTS.env.reward_around_filter is None
     assert on("large") and on("zigzag") and on("big") and on("narrow") and on("field")

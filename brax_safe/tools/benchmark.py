@@ -88,14 +88,14 @@ def _layers(what: str, cfg, env):
     """The row's ``layers.Layers``: the VAE hook for *hook*/appo rows, the VAE safety
     filter for *filter rows, else the no-op hook and no filter; ``appo_online`` is
     train.py's default, the online shield from its prior behind its filter."""
-    from brax_safe import layers, online_shield
+    from brax_safe import layers
 
     if what == "appo_online":
         from brax_safe import shield as sh
 
         cfg = cfg.replace(shaping="vae", safety_filter="vae", shield="online")
         prior = sh.prior_shield(env.maze, sh.VAEConfig.from_config(cfg.shield, cfg.run.seed))
-        online = online_shield.build_online(env, cfg, prior)
+        online = layers.build_online(env, cfg, prior)
         return layers.build(cfg, env, prior, online)
     use_hook = what in ("env_hook", "env_hook_filter", "rollout", "appo", "appo_filter")
     use_filter = what in ("env_hook_filter", "rollout", "appo_filter")

@@ -38,7 +38,7 @@ def _stack(what: str, num_envs: int, maze: str):
         lay = layers.build(cfg, env)
     else:
         prior = sh.prior_shield(env.maze, sh.VAEConfig.from_config(cfg.shield, 0))
-        online = online_shield.build_online(env, cfg, prior)
+        online = layers.build_online(env, cfg, prior)
         if what == "online_norefit":
             online = _without_refits(online)
         lay = layers.build(cfg, env, prior, online)
