@@ -23,9 +23,9 @@ extension points:
 
 With ``--shield online`` the shield's state lives in Brax's carried env state
 (``brax_safe.online_shield``). Brax hands no callback that state, so
-:func:`brax_env_state` reads it from ``ppo.train``'s own frame when it calls
+``brax_adapter.carried_env_state`` reads it from ``ppo.train``'s own frame when it calls
 ``policy_params_fn``: a read of a local variable of the pinned brax 0.14.2
-(``episode_sums.check_brax_version``), between two epochs, with no host callback
+(``brax_adapter.check``), between two epochs, with no host callback
 in any compiled program.
 
 The loss is Brax's PPO loss, which is the paper's Eqs. (16)-(19) with PPO's
@@ -53,7 +53,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import sys
 import time
 from collections.abc import Callable
 from typing import Any
@@ -66,7 +65,15 @@ from brax.training.agents.ppo import checkpoint as ppo_ckpt
 from brax.training.agents.ppo import networks as ppo_networks
 from brax.training.agents.ppo import train as ppo_train
 
-from brax_safe import _compat, curriculum, episode_sums, evaluate, lagrangian, online_shield, runs
+from brax_safe import (
+    brax_adapter,
+    curriculum,
+    episode_sums,
+    evaluate,
+    lagrangian,
+    online_shield,
+    runs,
+)
 from brax_safe import tensorboard as tb
 from brax_safe.config import PPOConfig
 from brax_safe.timing import CLOCK
@@ -274,17 +281,6 @@ def make_inference(cfg: PPOConfig, obs_size: int, action_size: int):
 # -- training ------------------------------------------------------------------------
 
 
-def brax_env_state():
-    """The env state Brax's ``ppo.train`` carries from epoch to epoch, read from its frame
-    (inside one of its callbacks: between two epochs, before the next one takes it)."""
-    frame = sys._getframe(1)
-    while frame is not None and frame.f_code is not ppo_train.train.__code__:
-        frame = frame.f_back
-    if frame is None or "env_state" not in frame.f_locals:
-        raise RuntimeError("brax_env_state is called from inside brax's ppo.train only")
-    return frame.f_locals["env_state"]
-
-
 def online_state_of(env_state) -> online_shield.OnlineState:
     """The online shield's state in Brax's (pmapped) env state: device 0's copy, which the
     gathered records keep equal to every other device's."""
@@ -430,7 +426,7 @@ def train(
       stagger_episodes: the first training episodes end at random points of the time
         limit (``--stagger_episodes``, ``wrappers.FreshStartAutoReset``).
     """
-    _compat.patch()  # brax 0.14.2 on jax >= 0.10 (a no-op where jax needs nothing)
+    brax_adapter.patch()  # the seams checked; brax 0.14.2 on jax >= 0.10 mended
     totals = totals or TrainingTotals()
     epoch = cfg.steps_per_epoch()
     remaining = cfg.total_steps() - start_step
@@ -477,10 +473,10 @@ def train(
         if step == 0:
             clock["setup"] = time.time() - t_start
         if online is not None and step > 0:
-            online.store.set(online_state_of(brax_env_state()))
+            online.store.set(online_state_of(brax_adapter.carried_env_state()))
         if start_curriculum is not None and step > 0:
             clock["reach"] = totals.curriculum_reach = float(np.asarray(
-                brax_env_state().info[curriculum.KEY]["reach"]).ravel()[0])
+                brax_adapter.carried_env_state().info[curriculum.KEY]["reach"]).ravel()[0])
         if step > 0 and on_params is not None:
             on_params(g, params)
         if step == 0 and skip_initial_eval:
@@ -509,7 +505,7 @@ def train(
         def lagrange_layer(inner):
             return lagrangian.LagrangeWrapper(
                 inner, pid, start, iteration_steps=cfg.steps_per_iteration // cfg.num_envs,
-                epoch_steps=epoch // cfg.num_envs, axis_name=_compat.PMAP_AXIS)
+                epoch_steps=epoch // cfg.num_envs, axis_name=brax_adapter.PMAP_AXIS)
 
     with episode_sums.summing_training_episodes():
         make_policy, params, _ = ppo_train.train(

@@ -6,8 +6,9 @@ duration of a ``ppo.train`` call so that its aux metrics also carry sums over
 the episodes that ended in each minibatch; the loss value and the gradients
 are untouched.
 
-It relies on two facts of brax 0.14.2 (:data:`BRAX_VERSION`; another release
-is refused with one line, :func:`check_brax_version`):
+It relies on two facts of brax 0.14.2 (``brax_adapter.BRAX_VERSION``; another release
+is refused with one line, ``brax_adapter.check``), both used through
+``brax_adapter.swapped_ppo_loss``:
 
 1. ``brax.training.agents.ppo.train`` looks the loss up as a module attribute,
    ``ppo_losses.compute_ppo_loss``, each time it builds its training step, so
@@ -24,25 +25,10 @@ persistent compilation cache can store it.
 from __future__ import annotations
 
 from contextlib import contextmanager
-from importlib import metadata
 
 import jax.numpy as jnp
-from brax.training.agents.ppo import losses as ppo_losses
 
-from brax_safe.config import ConfigError
-
-#: The brax release whose PPO this module's loss wrap was written for and checked on.
-BRAX_VERSION = "0.14.2"
-
-
-def check_brax_version(installed: str | None = None) -> None:
-    """Refuses a brax other than :data:`BRAX_VERSION` (ConfigError: one line, exit 2),
-    rather than let the loss wrap miss its target silently."""
-    installed = installed or metadata.version("brax")
-    if installed != BRAX_VERSION:
-        raise ConfigError(f"brax {installed} is installed, but brax_safe.episode_sums wraps "
-                          f"the PPO loss of brax {BRAX_VERSION}: pip install "
-                          f"brax=={BRAX_VERSION}")
+from brax_safe import brax_adapter
 
 #: The env metrics summed over finished training episodes (``length``,
 #: ``filter_intervened`` and ``filter_memory_onset`` where the stack has them).
@@ -62,32 +48,29 @@ def summing_training_episodes():
     devices, so an eval interval's total is that mean times minibatches x
     training steps x devices (:func:`epoch_sums`).
     """
-    check_brax_version()
-    base = ppo_losses.compute_ppo_loss
+    def wrap(base):
+        def loss(*args, **kwargs):
+            total, metrics = base(*args, **kwargs)
+            data = kwargs["data"] if "data" in kwargs else args[2]
+            extras = data.extras["state_extras"]
+            done = extras["episode_done"]
+            metrics = dict(metrics)
+            metrics["episodes_sum"] = jnp.sum(done)
+            em = extras["episode_metrics"]
+            for name in SUMMED:
+                if name in em:
+                    metrics[f"{name}_sum"] = jnp.sum(em[name] * done)
+                if f"step_{name}" in em:  # every step's own value (wrappers.StepTotals)
+                    metrics[f"{name}_steps"] = jnp.sum(em[f"step_{name}"])
+            for key in em:  # the multiplier's state (brax_safe.lagrangian), at epoch ends
+                if key.startswith("step_lagrange_"):
+                    metrics[f"{key[len('step_'):]}_steps"] = jnp.sum(em[key])
+            return total, metrics
 
-    def loss(*args, **kwargs):
-        total, metrics = base(*args, **kwargs)
-        data = kwargs["data"] if "data" in kwargs else args[2]
-        extras = data.extras["state_extras"]
-        done = extras["episode_done"]
-        metrics = dict(metrics)
-        metrics["episodes_sum"] = jnp.sum(done)
-        em = extras["episode_metrics"]
-        for name in SUMMED:
-            if name in em:
-                metrics[f"{name}_sum"] = jnp.sum(em[name] * done)
-            if f"step_{name}" in em:  # every step's own value (wrappers.StepTotals)
-                metrics[f"{name}_steps"] = jnp.sum(em[f"step_{name}"])
-        for key in em:  # the multiplier's state (brax_safe.lagrangian), at epoch ends
-            if key.startswith("step_lagrange_"):
-                metrics[f"{key[len('step_'):]}_steps"] = jnp.sum(em[key])
-        return total, metrics
+        return loss
 
-    ppo_losses.compute_ppo_loss = loss
-    try:
+    with brax_adapter.swapped_ppo_loss(wrap):
         yield
-    finally:
-        ppo_losses.compute_ppo_loss = base
 
 
 def epoch_sums(metrics: dict, scale: float) -> dict:

@@ -9,12 +9,12 @@ nothing in jax or the environment; the entry points do, once per process:
   compilation cache: jax's own switches ``JAX_USE_SIMPLIFIED_JAXPR_CONSTANTS`` and
   ``JAX_EMBEDDED_CONSTANTS_MAX_BYTES`` (0: arrays of any size are hoisted; jax embeds
   those up to 32 bytes by default), unless the user set them. jax reads them when it is
-  imported (``jax._src.array`` and ``mlir.LoweringParameters`` take them at import), so
+  imported (its array module and the MLIR lowering's parameters take them then), so
   they are environment variables, set for this process only: a process a run starts
   makes its own choice. One device only: on several, jax 0.10 refuses a hoisted constant
   that lives on one of them ("incompatible devices"; ``tests/test_multidevice.py``), so
   there jax's default stays.
-- **brax 0.14.2 on jax >= 0.10** (:func:`setup`, ``brax_safe._compat.patch``):
+- **brax 0.14.2 on jax >= 0.10** (:func:`setup`, ``brax_safe.brax_adapter.patch``):
   ``jax.device_put_replicated`` put back, and jax 0.10's pmap lowering mended for the
   hoisted constants.
 - **Where the time goes** (``brax_safe.timing.CLOCK.listen``): jax's compilation events
@@ -99,9 +99,9 @@ def setup() -> None:
     global _DONE
     if _DONE:
         return
-    from brax_safe import _compat, timing
+    from brax_safe import brax_adapter, timing
 
-    _compat.patch()
+    brax_adapter.patch()
     timing.CLOCK.listen()
     _DONE = True
 

@@ -31,7 +31,7 @@ from brax.envs.base import State, Wrapper
 from brax.envs.wrappers import training as brax_training
 
 from brax_safe import curriculum, online_shield
-from brax_safe._compat import PMAP_AXIS
+from brax_safe.brax_adapter import PMAP_AXIS
 
 
 class FreshStartAutoReset(Wrapper):

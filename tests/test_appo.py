@@ -89,11 +89,12 @@ def test_the_episode_sums_patch_is_for_this_brax_and_refuses_another():
     test_plain_ppo_trains_counts_every_hole...)."""
     from brax.training.agents.ppo import losses as ppo_losses
 
+    from brax_safe import brax_adapter
     from brax_safe.config import ConfigError
 
-    episode_sums.check_brax_version()  # the installed one
+    brax_adapter.check()  # the installed one
     with pytest.raises(ConfigError, match="pip install brax==0.14.2"):
-        episode_sums.check_brax_version("0.15.0")
+        brax_adapter.check("0.15.0")
     # Its third positional parameter is the data the wrap reads.
     assert list(inspect.signature(ppo_losses.compute_ppo_loss).parameters)[2] == "data"
     base = ppo_losses.compute_ppo_loss

@@ -1,4 +1,5 @@
-"""brax 0.14.2's PPO runs on jax >= 0.10 thanks to brax_safe._compat.
+"""The seams into Brax and jax (brax_safe.brax_adapter): brax 0.14.2's PPO runs on jax >=
+0.10 with its shim, and contract tests that fail if a name the seams use moves upstream.
 
 The tiny ``ppo.train`` run on the env lives in ``tests/test_multidevice.py`` (two
 devices, where the patch's layout matters most); this file pins the patch.
@@ -92,3 +93,39 @@ def test_without_the_patch_brax_ppo_cannot_start_on_this_jax():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert "AttributeError" in out.stdout and "device_put_replicated" in out.stdout
+
+
+def test_the_seams_contract_brax_still_has_every_name_they_use(monkeypatch):
+    """brax_adapter.check passes on the installed Brax and refuses, in one line naming it,
+    another release or one where a seam's name moved: the axis name, ppo.train and its
+    carried env_state, the loss the sums wrap."""
+    from brax.training.agents.ppo import losses as ppo_losses
+    from brax.training.agents.ppo import train as ppo_train
+
+    from brax_safe import brax_adapter
+    from brax_safe.config import ConfigError
+
+    brax_adapter.check()
+    assert brax_adapter.PMAP_AXIS == ppo_train._PMAP_AXIS_NAME
+    assert "env_state" in ppo_train.train.__code__.co_varnames
+    with pytest.raises(ConfigError, match="written for brax 0.14.2"):
+        brax_adapter.check("0.15.0")
+    for owner, name in ((ppo_losses, "compute_ppo_loss"), (ppo_train, "_PMAP_AXIS_NAME")):
+        with monkeypatch.context() as m:
+            m.delattr(owner, name)
+            with pytest.raises(ConfigError, match=f"{owner.__name__}.{name} is gone"):
+                brax_adapter.check()
+
+
+def test_only_the_adapter_reaches_into_frames_and_jax_internals():
+    """``grep -rn "f_locals|_getframe|jax._src" brax_safe`` finds the adapter alone."""
+    import re
+
+    hits = []
+    for folder, _, files in os.walk(os.path.join(ROOT, "brax_safe")):
+        for name in files:
+            if name.endswith(".py"):
+                path = os.path.join(folder, name)
+                if re.search(r"f_locals|_getframe|jax\._src", open(path).read()):
+                    hits.append(os.path.relpath(path, ROOT))
+    assert hits == [os.path.join("brax_safe", "brax_adapter.py")]

@@ -42,7 +42,7 @@ runtime.setup()  # what train.py sets first
 assert jax.local_device_count() == 2, jax.devices()
 out = {}
 
-# jax.device_put_replicated (brax_safe._compat on jax >= 0.10) lays one identical copy on each
+# jax.device_put_replicated (brax_safe.brax_adapter on jax >= 0.10) lays one identical copy on each
 # device: what Brax's pmapped training starts from, and keeps in step with its pmean.
 x = {"w": np.arange(6.0).reshape(2, 3), "b": np.float32(0.5)}
 rep = jax.device_put_replicated(x, jax.local_devices())
@@ -276,7 +276,7 @@ def test_plain_ppo_on_two_devices_counts_every_env_and_hole_and_compiles_once(ca
     assert abs(res["cost_rate"] - res["direct_holes"] / total) <= 1e-4 * res["cost_rate"]
     # Each program compiles once: the first epoch builds the training epoch (and the eval at
     # step 0 the eval), the second epoch and its eval compile nothing, and all evals share
-    # one program. (Before brax_safe._compat gave the initial state the trained state's
+    # one program. (Before brax_safe.brax_adapter gave the initial state the trained state's
     # dtypes and layout, the training epoch and Brax's eval compiled again in epoch 2;
     # the evals are brax_safe.evaluate's one program.)
     first, mid, last = res["lowered_at_evals"]

@@ -180,12 +180,12 @@ def bench_env(what: str, num_envs: int, steps: int = 1000, maze: str = "default"
         return state, total.sum()
 
     if what == "rollout":  # in Brax's pmap axis, one device: the curriculum sums over it
-        from brax_safe import _compat
+        from brax_safe import brax_adapter
 
         scan, one_device = run, lambda tree: jax.tree_util.tree_map(lambda x: x[None], tree)
 
         def run(state, key):
-            state, total = jax.vmap(scan, axis_name=_compat.PMAP_AXIS)(one_device(state),
+            state, total = jax.vmap(scan, axis_name=brax_adapter.PMAP_AXIS)(one_device(state),
                                                                        key[None])
             return jax.tree_util.tree_map(lambda x: x[0], state), total[0]
 

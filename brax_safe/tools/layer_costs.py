@@ -69,7 +69,7 @@ def measure(what: str, num_envs: int, steps: int, maze: str = "default") -> dict
     """``{what, num_envs, compile_s, us_per_env_step}`` of one row (median of 3 runs)."""
     import jax
 
-    from brax_safe import _compat
+    from brax_safe import brax_adapter
 
     wrapped, env = _stack(what, num_envs, maze)
 
@@ -81,7 +81,7 @@ def measure(what: str, num_envs: int, steps: int, maze: str = "default") -> dict
 
         return jax.lax.scan(body, state, jax.random.split(key, steps))
 
-    mapped = jax.pmap(run, axis_name=_compat.PMAP_AXIS)
+    mapped = jax.pmap(run, axis_name=brax_adapter.PMAP_AXIS)
     state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), num_envs))
     state = jax.tree_util.tree_map(lambda x: x[None], state)
     t0 = time.time()

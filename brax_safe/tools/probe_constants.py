@@ -18,7 +18,7 @@ def child(seed: int) -> None:
     import jax
     import jax.numpy as jnp
     import numpy as np
-    from jax._src import monitoring
+    from jax import monitoring
 
     events = []
     monitoring.register_event_listener(lambda e, **k: events.append(e))
