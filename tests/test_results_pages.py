@@ -22,6 +22,16 @@ def test_the_safe_by_default_table_is_what_its_tool_makes_of_the_committed_runs(
         assert not missing, (page, missing[:3])
 
 
+def test_the_fleet_table_is_what_its_tool_makes_of_the_committed_runs(monkeypatch, capsys):
+    monkeypatch.chdir(ROOT)
+    assert safe_default.main(["--fleet"]) == 0
+    printed = _printed(capsys)
+    assert len(printed) > 5
+    lines = (ROOT / "results/safe_default/README.md").read_text().splitlines()
+    missing = [line for line in printed if line not in lines]
+    assert not missing, missing[:3]
+
+
 def test_the_safety_pages_tables_are_what_its_tool_makes_of_the_committed_runs(
         monkeypatch, capsys):
     monkeypatch.chdir(ROOT)

@@ -10,7 +10,9 @@ holes entered in training and holes to learn (the exploration's unsafe records p
 training's falls), and how many times
 fewer holes to learn than plain PPO's training holes on that maze: its runs of the same
 step count where there are any, else all of its runs. ``results/safe_default/README.md``
-holds what it prints (``tests/test_results_pages.py`` checks it).
+holds what it prints (``tests/test_results_pages.py`` checks it). ``--fleet`` prints
+the table of holes to learn against the number of envs (issue 56) from
+``results/safe_default/fleet/runs`` and two GPU runs of ``results/speed/gpu/runs``.
 """
 
 from __future__ import annotations
@@ -110,18 +112,65 @@ def table(runs: list[dict]) -> list[str]:
     return lines
 
 
+#: The runs of the table against the number of envs (issue 56): CPU, and one GPU's.
+FLEET_RUNS = (os.path.join("results", "safe_default", "fleet", "runs", "*"),)
+FLEET_GPU_RUNS = (os.path.join("results", "speed", "gpu", "runs", "call2_gpu_default_s1"),
+                  os.path.join("results", "speed", "gpu", "runs", "call6_gpu_default_s2"))
+
+
+def fleet_table(runs: list[dict], gpu: list[dict] = ()) -> list[str]:
+    """Holes to learn against ``--num_envs`` at one budget of env steps: per maze and
+    number of envs, over seeds, with each one's ratio to 64 envs' mean."""
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for s in runs:
+        maze = os.path.splitext(os.path.basename(s["maze"]))[0]
+        groups[(maze, s["num_envs"], "CPU")].append(s)
+    for s in gpu:
+        maze = os.path.splitext(os.path.basename(s["maze"]))[0]
+        groups[(maze, s["num_envs"], "GPU")].append(s)
+    lines = ["| maze | envs | machine | seeds | env steps | first eval >= 90%, M steps, by seed | "
+             "final success | eval holes / episode | holes to learn | x the 64 envs' mean | "
+             "approaches to a remembered fall turned back |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for key in sorted(groups, key=lambda k: (k[0] != "default", k[0], k[2], k[1])):
+        maze, envs, machine = key
+        g = sorted(groups[key], key=lambda s: s["seed"])
+        learn = [s["accounting"]["holes_to_learn"] for s in g]
+        base = [b["accounting"]["holes_to_learn"] for b in groups.get((maze, 64, "CPU"), [])]
+        ratio = f"{(sum(learn) / len(learn)) / (sum(base) / len(base)):.2f}" if base else "-"
+        firsts = ", ".join("never" if not s.get("first_90pct_success") else
+                           f"{s['first_90pct_success']['step'] / 1e6:.2f}" for s in g)
+        turned = [s["accounting"].get("safety_filter", {}).get(
+            "training_refused_at_remembered_falls") for s in g]
+        turned = (cell([float(t) for t in turned], ",.0f") if None not in turned
+                  else "(not counted then)")
+        steps = sorted({s["final_step"] for s in g})
+        lines.append(
+            f"| `{maze}` | {envs:,} | {machine} | {len(g)} | "
+            f"{', '.join(f'{x:,}' for x in steps)} | "
+            f"{firsts} | {cell([s['final']['success_rate'] for s in g], '.3f')} | "
+            f"{cell([s['final']['hole_entries_per_episode'] for s in g], '.3f')} | "
+            f"{cell(learn, ',.1f')} | {ratio} | {turned} |")
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m brax_safe.tools.safe_default",
                                 description=__doc__.splitlines()[0])
-    p.add_argument("runs", nargs="*", default=list(RUNS),
-                   help="globs of run folders (default: " + " ".join(RUNS) + ")")
+    p.add_argument("runs", nargs="*", default=None,
+                   help="globs of run folders (default: " + " ".join(RUNS) + "; with "
+                        "--fleet, " + " ".join(FLEET_RUNS) + ")")
+    p.add_argument("--fleet", action="store_true",
+                   help="the table of holes to learn against --num_envs (with "
+                        + " ".join(FLEET_GPU_RUNS) + "' GPU runs)")
     args = p.parse_args(argv)
+    args.runs = args.runs or list(FLEET_RUNS if args.fleet else RUNS)
     runs = load(args.runs)
     if not runs:
         print(f"safe_default: error: no run folders at {' '.join(args.runs)}",
               file=sys.stderr)
         return 2
-    print("\n".join(table(runs)))
+    print("\n".join(fleet_table(runs, load(FLEET_GPU_RUNS)) if args.fleet else table(runs)))
     return 0
 
 
