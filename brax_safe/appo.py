@@ -235,6 +235,21 @@ def restore_policy(run: runs.RunDir, online: bool, which: str = "best",
     return None if restored is None else (restored, "the newest")
 
 
+def handed_over(run: runs.RunDir, cfg, online, step: int, params):
+    """The policy a run hands over after training, ``(step, params, why, online state)``:
+    ``--policy_checkpoint best``'s pick (:func:`restore_policy`) where it is an earlier
+    checkpoint, with its online shield's state; else training's last parameters (state
+    None: the one training left)."""
+    pick = (restore_policy(run, online=cfg.online_shield, cost_limit=cfg.shaping.cost_limit)
+            if cfg.eval.policy_checkpoint == "best" else None)
+    if pick is None or pick[0].step == step:
+        return step, params, "the newest" if pick is None else pick[1], None
+    restored, why = pick
+    state = (online.from_leaves(restored.online_leaves, run.online_state(restored.step))
+             if online is not None else None)
+    return restored.step, restored.params, why, state
+
+
 def restore_newest(run: runs.RunDir, online: bool, set_aside: bool = True,
                    say: Callable[[str], None] = print) -> Restored | None:
     """The newest complete checkpoint that reads back, or None where there is none.

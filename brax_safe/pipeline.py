@@ -3,6 +3,7 @@
     resolve      RunConfig + machine -> resolved RunConfig and the env
     explore      env -> D = {(x, y, u)}                          (Eq. 3)
     shield       D -> the VAE shield and its quality              (Eqs. 5-11)
+                 (these two: ``brax_safe.stages``)
     layers       the shield -> the hook, the filter, the online shield
                  (``brax_safe.layers.build``, the one place they are made)
     train        env + the layers -> the policy                   (Eqs. 2, 13-19)
@@ -23,12 +24,13 @@ import time
 
 import jax
 
-from brax_safe import appo, explore, lagrangian, layers, render, runs, runtime
+from brax_safe import appo, lagrangian, layers, render, runs, runtime
 from brax_safe import shield as sh
 from brax_safe.appo import NonFiniteError
 from brax_safe.config import EVAL_MAY_CHANGE, RunConfig, budget_for_maze, check_devices, resolve
 from brax_safe.layers import build_env
 from brax_safe.report import Reporter, build_summary, since_start
+from brax_safe.stages import get_shield, shield_stage
 from brax_safe.timing import CLOCK
 from envs.geodesic import RESOLUTION
 
@@ -45,60 +47,6 @@ def prepare(cfg: RunConfig, platform: str | None = None):
                           env.maze, given)
     check_devices(cfg, jax.local_device_count(), jax.process_count())
     return cfg, env
-
-
-# -- explore and the shield -------------------------------------------------------------
-
-
-def explore_stage(env, cfg: RunConfig, run: runs.RunDir, rep: Reporter) -> explore.Exploration:
-    """Collects D (Eq. 3) and saves it as ``exploration.npz``."""
-    e = cfg.explore
-    t0 = time.time()
-    bar = rep.progress(e.explore_samples, "explore")
-    data = explore.explore(env, e.explore_samples, e.explore_envs, seed=cfg.run.seed,
-                           horizon=e.explore_horizon, start=e.explore_start,
-                           progress=lambda d, n: bar.update(d))
-    data.save(run.exploration)
-    rep.explored(data, time.time() - t0)
-    return data
-
-
-def shield_stage(env, cfg: RunConfig, run: runs.RunDir, rep: Reporter) -> sh.Shield:
-    """Explores, trains the VAE (Eqs. 5-8) and measures it, all in the run folder."""
-    config = sh.VAEConfig.from_config(cfg.shield, cfg.run.seed)
-    if cfg.explore.explore_samples == 0:  # --shield online from the prior alone
-        shield = sh.prior_shield(env.maze, config)
-        shield.info.update(explore_seconds=0.0, explore_start="none", exploration_falls=0,
-                           command=run.read_config()["command"])
-        shield.save(run.shield_dir)
-        rep.shield_prior()
-        return shield
-    t0, data = time.time(), explore_stage(env, cfg, run, rep)
-    explore_s = round(time.time() - t0, 2)
-    rep.progress(config.steps, "shield ")
-    shield = sh.train_shield(data.xy, data.unsafe, env.maze, config, log_fn=rep.shield_step,
-                             log_every=min(250, config.steps))
-    rep.close_bar()
-    shield.info.update(explore_seconds=explore_s, explore_start=data.start,  # what made it
-                       exploration_falls=data.falls, command=run.read_config()["command"])
-    rep.shield_measured(shield, cfg, step=config.steps, data=data)
-    shield.save(run.shield_dir)  # last: its presence marks the stage done
-    return shield
-
-
-def get_shield(env, cfg: RunConfig, run: runs.RunDir, rep: Reporter) -> sh.Shield | None:
-    """The run's shield: its own (resume), a copy of ``--shield_path``, a new one, or None."""
-    if not cfg.needs_shield:
-        return None
-    if run.has_shield():
-        return sh.load_shield(run.shield_dir, maze=env.maze)
-    if cfg.shield.shield_path:
-        sh.load_shield(cfg.shield.shield_path, maze=env.maze).save(run.shield_dir)
-        shield = sh.load_shield(run.shield_dir, maze=env.maze)
-        rep.shield_copied(cfg.shield.shield_path)
-        rep.shield_measured(shield, cfg, step=0)
-        return shield
-    return shield_stage(env, cfg, run, rep)
 
 
 # -- train and evaluate ---------------------------------------------------------------------
@@ -209,17 +157,7 @@ def _run(cfg: RunConfig, env, folder: runs.RunDir, resume: bool, command: str):
         background = render.belief_grid(belief) if cfg.run.figures else None
         marks["train"] = since_start()
         CLOCK.stage = "final_eval"
-        kept, why, state = step, "the newest", None  # the checkpoint the run hands over
-        pick = (appo.restore_policy(folder, online=cfg.online_shield,
-                                    cost_limit=cfg.shaping.cost_limit)
-                if cfg.eval.policy_checkpoint == "best" else None)
-        if pick is not None:
-            restored_kept, why = pick
-            if restored_kept.step != step:  # an earlier one: its params, its shield's state
-                kept, params = restored_kept.step, restored_kept.params
-                if online is not None:
-                    state = online.from_leaves(restored_kept.online_leaves,
-                                               folder.online_state(kept))
+        kept, params, why, state = appo.handed_over(folder, cfg, online, step, params)
         rep.policy_kept(kept, step, why)
         ev = evaluate_stage(final_eval, params, cfg, rep, env.maze, kept, online, background,
                             state=state)

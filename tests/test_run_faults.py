@@ -46,11 +46,13 @@ def _incomplete(run) -> list[int]:
 @pytest.fixture(scope="module")
 def killed(tmp_path_factory, run1):
     """A run killed by SIGKILL while its third checkpoint or a later one is being written:
-    ``(folder, the step whose write was cut)``. It starts from run1's shield
-    (``--shield_path``: copied into the folder, not explored again)."""
+    ``(folder, the step whose write was cut)``. It explores as run1 does (run1's settings:
+    its programs are in the cache), so that its online shield starts with the exploration's
+    falls: the memory a resume must keep (a copied ``--shield_path`` brings no D, and
+    tiny's training here falls into no hole)."""
     run = str(tmp_path_factory.mktemp("faults") / "run")
     proc = subprocess.Popen([sys.executable, os.path.join(ROOT, "train.py"), *ARGS,
-                             "--shield_path", str(run1[0]), "--run_dir", run], cwd=ROOT,
+                             "--run_dir", run], cwd=ROOT,
                             env=child_env(),
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     cut, t0 = None, time.time()
@@ -105,11 +107,15 @@ def _assert_continuous(run) -> dict:
     acc = event_accumulator.EventAccumulator(run, size_guidance={"scalars": 0})
     acc.Reload()
     assert [e.step for e in acc.Scalars(tb.EVAL_SUCCESS)] == steps
-    # The online shield went on from the checkpoint's D and VAE: D holds every training
-    # step of both parts (a restart from the killed run's start would hold fewer), and its
-    # falls are the training's holes, counted across the kill.
+    # The online shield went on from the checkpoint's D and VAE: D holds the exploration's
+    # records and every training step of both parts (a restart from the killed run's start
+    # would hold fewer), and its falls are the exploration's and the training's holes,
+    # counted across the kill.
     o, counts = summary["accounting"]["online_shield"], summary["accounting"]
-    assert o["safe_steps_seen"] + o["training_unsafe_records"] == TOTAL
+    explored = int(TINY[TINY.index("--explore_samples") + 1])  # D's records at the start
+    assert o["safe_steps_seen"] + o["unsafe_records"] == TOTAL + explored
+    assert o["unsafe_records"] == counts["exploration_unsafe_records"] + counts[
+        "training_hole_entries"]
     assert o["training_unsafe_records"] == counts["training_hole_entries"]
     assert summary["training"]["hole_entries_total"] == counts["training_hole_entries"]
     _assert_memory_kept(run)
@@ -241,7 +247,7 @@ def test_sigterm_stops_a_run_as_ctrl_c_does_and_the_resume_goes_on(run1, tmp_pat
     with no duplicate step."""
     run = str(tmp_path / "run")
     proc = subprocess.Popen([sys.executable, os.path.join(ROOT, "train.py"), *ARGS,
-                             "--shield_path", str(run1[0]), "--run_dir", run], cwd=ROOT,
+                             "--run_dir", run], cwd=ROOT,
                             env=child_env(), stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)
     try:

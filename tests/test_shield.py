@@ -221,7 +221,8 @@ def test_cli_shield_stage_end_to_end_on_a_users_maze_with_no_holes(tmp_path, cap
     before = sorted(p.name for p in run.iterdir())
     from brax_safe import cli as train_cli
 
-    assert train_cli.main(["--stage", "shield", "--maze", "tiny", "--run_dir", str(run)]) == 2
+    assert train_cli.main([*TINY, "--maze", str(maze), "--stage", "shield",
+                           "--run_dir", str(run)]) == 2
     err = capsys.readouterr().err  # in-process: train.py's main
     assert "already exists" in err and len(err.strip().splitlines()) == 1, err
     assert sorted(p.name for p in run.iterdir()) == before

@@ -112,10 +112,17 @@ def table(runs: list[dict]) -> list[str]:
     return lines
 
 
-#: The runs of the table against the number of envs (issue 56): CPU, and one GPU's.
+#: The runs of the table against the number of envs (issue 56): CPU, and one GPU's, each
+#: GPU glob with its row's label (call 2 and 6 ran before the filter's remembered falls).
 FLEET_RUNS = (os.path.join("results", "safe_default", "fleet", "runs", "*"),)
-FLEET_GPU_RUNS = (os.path.join("results", "speed", "gpu", "runs", "call2_gpu_default_s1"),
-                  os.path.join("results", "speed", "gpu", "runs", "call6_gpu_default_s2"))
+_GPU = os.path.join("results", "speed", "gpu", "runs")
+FLEET_GPU_RUNS = {
+    os.path.join(_GPU, "call2_gpu_default_s1"): "GPU, code before",
+    os.path.join(_GPU, "call6_gpu_default_s2"): "GPU, code before",
+    os.path.join(_GPU, "call10_gpu_default_warm_s*"): "GPU",
+    os.path.join(_GPU, "call8_gpu_envs*"): "GPU",
+    os.path.join(_GPU, "call9_gpu_envs*"): "GPU",
+}
 
 
 def fleet_table(runs: list[dict], gpu: list[dict] = ()) -> list[str]:
@@ -127,7 +134,7 @@ def fleet_table(runs: list[dict], gpu: list[dict] = ()) -> list[str]:
         groups[(maze, s["num_envs"], "CPU")].append(s)
     for s in gpu:
         maze = os.path.splitext(os.path.basename(s["maze"]))[0]
-        groups[(maze, s["num_envs"], "GPU")].append(s)
+        groups[(maze, s["num_envs"], s.get("label", "GPU"))].append(s)
     lines = ["| maze | envs | machine | seeds | env steps | first eval >= 90%, M steps, by seed | "
              "final success | eval holes / episode | holes to learn | x the 64 envs' mean | "
              "approaches to a remembered fall turned back |",
@@ -170,7 +177,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"safe_default: error: no run folders at {' '.join(args.runs)}",
               file=sys.stderr)
         return 2
-    print("\n".join(fleet_table(runs, load(FLEET_GPU_RUNS)) if args.fleet else table(runs)))
+    gpu = [{**s, "label": label} for pattern, label in FLEET_GPU_RUNS.items()
+           for s in load([pattern])]
+    print("\n".join(fleet_table(runs, gpu) if args.fleet else table(runs)))
     return 0
 
 

@@ -15,6 +15,7 @@ import argparse
 import glob
 import json
 import os
+import re
 import sys
 from collections import defaultdict
 
@@ -35,7 +36,10 @@ FINAL_AT_LEAST = 0.98
 def load(pattern: str) -> list[dict]:
     """Each run folder's summary, with ``name`` and ``config`` (its config.json)."""
     out = []
-    for folder in sorted(glob.glob(pattern)):
+    def natural(folder):  # call2_... before call10_...
+        return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", folder)]
+
+    for folder in sorted(glob.glob(pattern), key=natural):
         path = os.path.join(folder, "summary.json")
         if not os.path.isfile(path):
             continue
