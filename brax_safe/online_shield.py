@@ -407,8 +407,14 @@ class OnlineShield:
                & (new_fall | idle))
         return jax.lax.cond(due, self.refit, lambda x: x, s)
 
-    def wrap(self, env, training: bool, axis_name: str | None = None) -> OnlineShieldWrapper:
-        return OnlineShieldWrapper(env, self, training, axis_name)
+    def wrap(self, env, training: bool, axis_name: str | None = None,
+             start: OnlineState | None = None) -> OnlineShieldWrapper:
+        """The wrapper whose resets start from ``start`` (default: the host's state now,
+        a copy: a later :class:`OnlineStore` update does not reach a program traced
+        after it)."""
+        start = self.store.state if start is None else start
+        return OnlineShieldWrapper(env, self, training, axis_name,
+                                   start=jax.tree_util.tree_map(np.array, start))
 
     # -- what the host reads -----------------------------------------------------------------
 
@@ -620,8 +626,8 @@ class OnlineShieldWrapper(Wrapper):
     """Carries the online shield's state through the batched stack, right outside the vmap.
 
     The state is one unbatched entry of ``info``: it is taken out before the vmapped env
-    step and put back after it. A reset starts from the host's state at the time the
-    program is traced (a constant, hoisted into an argument): training's first reset.
+    step and put back after it. A reset starts from ``start``, the state the wrapper was
+    made with (a constant, hoisted into an argument): training's first reset.
     :meth:`reset_with` takes it as an argument instead (the evals). In training
     (``training=True``) each step's locations and falls feed D (``OnlineShield.learn``,
     gathered over ``axis_name``), and with the shield's route (``--reward_around_filter``)
@@ -630,16 +636,17 @@ class OnlineShieldWrapper(Wrapper):
     """
 
     def __init__(self, env, online: OnlineShield, training: bool,
-                 axis_name: str | None = None):
+                 axis_name: str | None = None, *, start: OnlineState):
         super().__init__(env)
         self.online, self.training, self.axis_name = online, training, axis_name
+        self.start = start
 
     def reset(self, rng: jax.Array) -> State:
         # Each leaf enters with a leading axis of 1, taken off inside the program: jax
         # hoists only constants of one dimension or more into arguments, and the scalar
         # leaves (D's counts, the logit offset) differ from seed to seed.
         return self.reset_with(rng, jax.tree_util.tree_map(
-            lambda x: jnp.asarray(np.asarray(x)[None])[0], self.online.store.state))
+            lambda x: jnp.asarray(np.asarray(x)[None])[0], self.start))
 
     def reset_with(self, rng: jax.Array, s: OnlineState) -> State:
         state = self.env.reset(rng)

@@ -250,7 +250,7 @@ def test_the_training_reward_goes_round_the_unsafe_set_as_it_grows(default_maze)
     field = online.route_field(s)
     want = float(field.lookup(prev)[0] - field.lookup(now)[0]) + 2.0
     for training, expected in ((True, want), (False, own_step + 2.0)):
-        wrapper = osh.OnlineShieldWrapper(env, online, training=training)
+        wrapper = osh.OnlineShieldWrapper(env, online, training=training, start=s)
         wrapper.env = stub
         before = state(prev)
         before.info[osh.KEY] = s
