@@ -444,3 +444,26 @@ def test_a_trained_policy_drives_the_gymnasium_env_as_it_drives_the_brax_env(run
         assert gym_path == brax_path, seed
     with __import__("pytest").raises(ValueError, match="not the observation the env holds"):
         act(np.zeros_like(obs) + 7.0)
+    # docs/gym.md's block as written (run1's folder and maze): what it prints is seed 0's
+    # episode, driven above in the Brax env, at the gym env's own time limit.
+    import contextlib
+    import io
+    import re
+
+    page = open(os.path.join(ROOT, "docs", "gym.md")).read()
+    code = re.findall(r"```python\n(.*?)```", page, re.S)[2]
+    code = code.replace("runs/<run>", str(run)).replace('gymnasium_id("default")',
+                                                         'gymnasium_id("tiny")')
+    out, names = io.StringIO(), {}
+    with contextlib.redirect_stdout(out):
+        exec(compile(code, "docs/gym.md", "exec"), names)
+    env = names["env"]
+    env.reset(seed=0)
+    state, holes = env.unwrapped.safe.state, 0.0
+    for _ in range(env.unwrapped.safe.episode_length):
+        state = step(state, policy(state))
+        holes += float(state.metrics["hole_entries"][0])
+        if bool(state.done[0]):
+            break
+    assert out.getvalue().strip() == (f"reached the goal: {bool(state.metrics['success'][0])}"
+                                      f" holes: {int(holes)}")

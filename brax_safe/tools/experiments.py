@@ -492,13 +492,8 @@ def cmd_report(args) -> None:
     print(f"wrote {path} from {len(runs)} runs")
 
 
-def main(argv: list[str] | None = None) -> int:
-    runtime.setup()
-    argv = sys.argv[1:] if argv is None else argv
-    extra: list[str] = []
-    if "--" in argv:
-        i = argv.index("--")
-        argv, extra = argv[:i], argv[i + 1:]
+def parser() -> argparse.ArgumentParser:
+    """The ``run`` and ``report`` commands' flags."""
     p = argparse.ArgumentParser(prog="python -m brax_safe.tools.experiments", allow_abbrev=False)
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="train a grid of runs (flags after -- go to every train.py)")
@@ -523,12 +518,23 @@ def main(argv: list[str] | None = None) -> int:
     q.add_argument("--notes", default=None,
                    help="a markdown file put at the top of README.md (the reading of the "
                         "numbers; default: NOTES.md in --out, if there is one)")
+    p.commands = {"run": r, "report": q}  # main gives each its error
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    runtime.setup()
+    argv = sys.argv[1:] if argv is None else argv
+    extra: list[str] = []
+    if "--" in argv:
+        i = argv.index("--")
+        argv, extra = argv[:i], argv[i + 1:]
+    p = parser()
 
     def error(message):
         raise ExperimentError(message)
 
-    p.error = error
-    for s in (r, q):
+    for s in (p, *p.commands.values()):
         s.error = error
     try:
         args = p.parse_args(argv)
