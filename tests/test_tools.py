@@ -42,3 +42,24 @@ def test_the_jobs_runner_refuses_a_missing_jobs_file_in_one_line(tmp_path, capsy
     assert jobs.main([str(tmp_path / "nope.txt")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "nope.txt" in err[0]
+
+
+def test_the_gym_speed_table_has_a_row_for_each_env_and_writes_its_json(tmp_path, capsys):
+    """``python -m brax_safe.tools.gym_speed`` at a tiny size: the single env, both
+    Gymnasium forms of it and the batch, each with its own speed (no speed is asserted:
+    the table is a benchmark), and bad sizes refused in one line."""
+    import json
+
+    from brax_safe.tools import gym_speed
+
+    out = tmp_path / "gym.json"
+    assert gym_speed.main(["--maze", "tiny", "--steps", "5", "--repeats", "2", "--batch", "4",
+                           "--json", str(out)]) == 0
+    table = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| `")]
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["row"] for r in rows] == ["brax_safe.gym.make", "SafetyGymnasium2Gymnasium",
+                                        "gymnasium.make", "brax_safe.gym.make(num_envs=4)"]
+    assert len(table) == 4 and [r["envs"] for r in rows] == [1, 1, 1, 4]
+    assert all(r["steps_per_s"] > 0 and len(r["rounds"]) == 2 for r in rows)
+    assert gym_speed.main(["--steps", "0"]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
