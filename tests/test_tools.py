@@ -3,6 +3,8 @@
 import os
 import tarfile
 
+import pytest
+
 from brax_safe.tools import jobs
 
 
@@ -63,3 +65,21 @@ def test_the_gym_speed_table_has_a_row_for_each_env_and_writes_its_json(tmp_path
     assert all(r["steps_per_s"] > 0 and len(r["rounds"]) == 2 for r in rows)
     assert gym_speed.main(["--steps", "0"]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("name", ["benchmark", "budget_curve", "experiments", "filter_audit",
+                                  "gym_speed", "jobs", "layer_costs", "maze_budgets",
+                                  "maze_gen", "render", "safe_default", "safety_report",
+                                  "segment", "speed_report"])
+def test_every_tool_words_a_bad_flag_as_train_py_does(name, capsys):
+    """One line, ``python -m brax_safe.tools.<name>: error: ...``, exit 2: no usage block."""
+    import importlib
+
+    tool = importlib.import_module(f"brax_safe.tools.{name}")
+    with pytest.raises(SystemExit) as e:
+        code = tool.main(["run", "--no_such_flag"] if name == "experiments" else
+                         ["--no_such_flag"])
+        raise SystemExit(code)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and len(err) == 1, err
+    assert err[0].startswith(f"python -m brax_safe.tools.{name}: error: "), err

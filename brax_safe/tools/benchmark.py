@@ -42,7 +42,7 @@ import subprocess
 import time
 
 from brax_safe import config as C
-from brax_safe import runtime
+from brax_safe import runtime, tools
 
 
 def _peak_memory_bytes() -> int | None:
@@ -355,8 +355,7 @@ def _write(args, argv, device, rows, t_start) -> list[dict]:
 
 def main(argv=None) -> int:
     runtime.setup()
-    p = argparse.ArgumentParser(
-        prog="python -m brax_safe.tools.benchmark", allow_abbrev=False,
+    p = tools.Parser("benchmark",
         description="Throughput rows; any further flags are train.py's (e.g. --timestep 0.01 "
                     "--batch_size 1024) and apply to every row but the anchor.")
     p.add_argument("--what", nargs="+", choices=WHAT, default=WHAT[:-1])

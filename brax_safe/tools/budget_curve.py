@@ -11,11 +11,12 @@ mean belief inside the holes against the unsafe records in D) next to this file.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import subprocess
 import sys
+
+from brax_safe import tools
 
 #: The page, from the project root (run it from there).
 HERE = os.path.join("results", "shield")
@@ -41,7 +42,7 @@ def run_one(start: str, samples: int, seed: int, out: str) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0], allow_abbrev=False)
+    p = tools.Parser("budget_curve", description=__doc__.split("\n")[0])
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="runs/budget")
     a = p.parse_args(argv)

@@ -28,7 +28,7 @@ import os
 import shutil
 import warnings
 
-from brax_safe import cli, pipeline, runs, runtime
+from brax_safe import cli, pipeline, runs, runtime, tools
 from brax_safe.config import COST_FORMS, DEFAULT_MAX_COST, DEFAULTS, SHAPINGS, ConfigError
 from envs.maze import SUITE
 
@@ -494,7 +494,7 @@ def cmd_report(args) -> None:
 
 def parser() -> argparse.ArgumentParser:
     """The ``run`` and ``report`` commands' flags."""
-    p = argparse.ArgumentParser(prog="python -m brax_safe.tools.experiments", allow_abbrev=False)
+    p = tools.Parser("experiments")
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="train a grid of runs (flags after -- go to every train.py)")
     r.add_argument("--out", default="runs/paper", help="folder of the grid's run folders")
@@ -543,7 +543,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             cmd_report(args)
     except (ExperimentError, ConfigError) as e:
-        print(f"experiments: error: {e}", file=sys.stderr)
+        tools.fail("experiments", str(e))
         return 2
     return 0
 

@@ -34,7 +34,6 @@ smaller budget. ``results/safety/README.md`` has this run's numbers.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -45,6 +44,7 @@ import numpy as np
 from brax.envs.wrappers import training as brax_training
 
 from brax_safe import safety_filter as sf
+from brax_safe import tools
 from envs import geodesic
 from envs.geodesic import ROBOT_RADIUS
 
@@ -238,7 +238,7 @@ def audit_maze(maze: str, states: int, steps: int, stop_steps: int, margin: floa
 def main(argv=None) -> int:
     from envs.maze import SUITE
 
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0], allow_abbrev=False)
+    p = tools.Parser("filter_audit", description=__doc__.split("\n")[0])
     p.add_argument("--mazes", nargs="+", default=["default", *SUITE])
     p.add_argument("--states", type=int, default=1000)
     p.add_argument("--steps", type=int, default=300)

@@ -9,11 +9,12 @@ median of the rounds. Prints a table and writes ``--json`` (rows, machine, versi
 
 from __future__ import annotations
 
-import argparse
 import json
 import platform
 import sys
 import time
+
+from brax_safe import tools
 
 
 def _time(env, steps: int, seed: int, safe_api: bool, batch: bool) -> float:
@@ -58,8 +59,7 @@ def measure(maze: str, steps: int, repeats: int, batch: int) -> list[dict]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m brax_safe.tools.gym_speed",
-                                description=__doc__.splitlines()[0])
+    p = tools.Parser("gym_speed", description=__doc__.splitlines()[0])
     p.add_argument("--maze", default="corridor")
     p.add_argument("--steps", type=int, default=1000, help="steps per row and round")
     p.add_argument("--repeats", type=int, default=5, help="rounds, rows in turn")
@@ -67,8 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", default=None, help="write the rows here")
     args = p.parse_args(argv)
     if min(args.steps, args.repeats, args.batch) < 1:
-        print("gym_speed: error: --steps, --repeats and --batch must be >= 1", file=sys.stderr)
-        return 2
+        return tools.fail("gym_speed", "--steps, --repeats and --batch must be >= 1")
     from brax_safe import runtime
 
     runtime.quiet_mjx_import()

@@ -23,7 +23,6 @@ first (``--append "--num_timesteps 4096 ..."``).
 
 from __future__ import annotations
 
-import argparse
 import os
 import re
 import signal
@@ -32,6 +31,8 @@ import sys
 import tarfile
 import threading
 import time
+
+from brax_safe import tools
 
 KEEP = ("summary.json", "metrics.jsonl", "config.json", "shield_metrics.json")
 
@@ -133,8 +134,7 @@ def run_jobs(jobs: list[str], parallel: int, limit: float, out: str, append: str
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m brax_safe.tools.jobs",
-                                description=__doc__.splitlines()[0], allow_abbrev=False)
+    p = tools.Parser("jobs", description=__doc__.splitlines()[0])
     p.add_argument("jobs", help="the jobs file: one shell command per line")
     p.add_argument("--parallel", type=int, default=3, help="commands at a time (default 3)")
     p.add_argument("--limit", type=float, default=540.0,
@@ -144,12 +144,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--append", default="", help="flags added to every command (a tiny try)")
     args = p.parse_args(argv)
     if args.parallel < 1 or args.limit <= 0:
-        print("jobs: error: --parallel must be >= 1 and --limit > 0", file=sys.stderr)
+        tools.fail("jobs", "--parallel must be >= 1 and --limit > 0")
         return 2
     try:
         jobs = read_jobs(args.jobs)
     except OSError as e:
-        print(f"jobs: error: {args.jobs}: {e.strerror}", file=sys.stderr)
+        tools.fail("jobs", f"{args.jobs}: {e.strerror}")
         return 2
     t0 = time.time()
     done = run_jobs(jobs, args.parallel, args.limit, args.out, args.append)

@@ -18,9 +18,10 @@ if __name__ == "__main__":  # a run's entry point: jax's switches before jax (br
 
     _runtime.before_jax(sys.argv[1:])
 
-import argparse
 import json
 import time
+
+from brax_safe import tools
 
 ROWS = ("ppo", "frozen", "online", "online_norefit")
 
@@ -101,8 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     from brax_safe import runtime
 
     runtime.setup()
-    p = argparse.ArgumentParser(prog="python -m brax_safe.tools.layer_costs",
-                                description=__doc__.splitlines()[0])
+    p = tools.Parser("layer_costs", description=__doc__.splitlines()[0])
     p.add_argument("--what", nargs="+", choices=ROWS, default=list(ROWS))
     p.add_argument("--num_envs", type=int, default=64)
     p.add_argument("--steps", type=int, default=320, help="env steps per timed run")

@@ -12,9 +12,8 @@ set. A run's own check, with its shield's belief, is in its ``summary.json`` (``
 
 from __future__ import annotations
 
-import argparse
-
 from brax_safe import config as C
+from brax_safe import tools
 
 
 def _budget(p: C.PPOConfig) -> str:
@@ -46,8 +45,7 @@ def rows(mazes) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m brax_safe.tools.maze_budgets",
-                                description=__doc__.splitlines()[0])
+    p = tools.Parser("maze_budgets", description=__doc__.splitlines()[0])
     p.parse_args(argv)
     from envs.maze import SUITE
 

@@ -7,13 +7,13 @@ file to edit and train on with ``--maze my.txt``.
 
 from __future__ import annotations
 
-import argparse
 import sys
+
+from brax_safe import tools
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m brax_safe.tools.maze_gen",
-                                description=__doc__.splitlines()[0].split(": ", 1)[1],
+    p = tools.Parser("maze_gen", description=__doc__.splitlines()[0].split(": ", 1)[1],
                                 allow_abbrev=False)
     p.add_argument("seed", type=int, help="the maze's seed (>= 0)")
     p.add_argument("--size", default=None,

@@ -10,18 +10,18 @@ install -e ".[video]"``), the file's suffix and ffmpeg checked before the rollou
 
 from __future__ import annotations
 
-import argparse
 import os
 import subprocess
 import sys
 
+from brax_safe import tools
 from brax_safe.render import belief_grid, check_out, frames, write
 
 PROG = "python -m brax_safe.tools.render"
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog=PROG, description="A video of a trained policy's "
+    p = tools.Parser("render", description="A video of a trained policy's "
                                 "eval episodes.",
                                 allow_abbrev=False)
     p.add_argument("run_dir", help="a run folder (runs/<run>)")

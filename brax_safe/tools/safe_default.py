@@ -17,13 +17,14 @@ the table of holes to learn against the number of envs (issue 56) from
 
 from __future__ import annotations
 
-import argparse
 import glob
 import json
 import math
 import os
 import sys
 from collections import defaultdict
+
+from brax_safe import tools
 
 #: The run folders of the table (globs).
 RUNS = (os.path.join("results", "safe_default", "runs", "*"),
@@ -162,8 +163,7 @@ def fleet_table(runs: list[dict], gpu: list[dict] = ()) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m brax_safe.tools.safe_default",
-                                description=__doc__.splitlines()[0])
+    p = tools.Parser("safe_default", description=__doc__.splitlines()[0])
     p.add_argument("runs", nargs="*", default=None,
                    help="globs of run folders (default: " + " ".join(RUNS) + "; with "
                         "--fleet, " + " ".join(FLEET_RUNS) + ")")
@@ -174,9 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     args.runs = args.runs or list(FLEET_RUNS if args.fleet else RUNS)
     runs = load(args.runs)
     if not runs:
-        print(f"safe_default: error: no run folders at {' '.join(args.runs)}",
-              file=sys.stderr)
-        return 2
+        return tools.fail("safe_default", f"no run folders at {' '.join(args.runs)}")
     gpu = [{**s, "label": label} for pattern, label in FLEET_GPU_RUNS.items()
            for s in load([pattern])]
     print("\n".join(fleet_table(runs, gpu) if args.fleet else table(runs)))

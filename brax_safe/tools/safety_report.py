@@ -20,6 +20,8 @@ from collections import defaultdict
 
 import numpy as np
 
+from brax_safe import tools
+
 #: The page these tables and figures belong to, from the project root (run it from there).
 HERE = os.path.join("results", "safety")
 
@@ -245,10 +247,8 @@ FEW_FALLS_5M = ["cpu_ppo_5m_akl_default", "cpu_appo_online_5m_floor_vae_filter_a
 
 def main(argv: list[str] | None = None) -> int:
     """Prints the tables; writes the figures unless ``--no-figures``."""
-    import argparse
 
-    p = argparse.ArgumentParser(prog="python -m brax_safe.tools.safety_report",
-                                description=__doc__.splitlines()[0])
+    p = tools.Parser("safety_report", description=__doc__.splitlines()[0])
     p.add_argument("--no-figures", dest="figures", action="store_false",
                    help="print the tables only")
     figures = p.parse_args(argv).figures

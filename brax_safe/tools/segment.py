@@ -30,6 +30,7 @@ import sys
 import tarfile
 import time
 
+from brax_safe import tools
 from brax_safe.tools.jobs import describe_machine
 
 #: A run folder's entries that the next segment's ``--resume`` reads, or that report it.
@@ -67,7 +68,7 @@ def resume_files(run_dir: str) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+    p = tools.Parser("segment", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("seconds", type=float, help="the most seconds train.py runs")
     p.add_argument("run_dir", help="the run folder (continued where it has a config.json)")

@@ -14,7 +14,6 @@ keep a robot out of, and one that ``--shaping vae`` prices too low.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 
@@ -24,6 +23,7 @@ import numpy as np
 import brax_safe  # noqa: F401
 from brax_safe import safety_filter as sf
 from brax_safe import shield as sh
+from brax_safe import tools
 
 
 def coverage(run_dir: str, threshold: float = 0.5, margin: float = 0.05) -> dict:
@@ -52,7 +52,7 @@ def coverage(run_dir: str, threshold: float = 0.5, margin: float = 0.05) -> dict
 
 
 def main():
-    p = argparse.ArgumentParser(allow_abbrev=False, description=__doc__.split("\n\n")[0])
+    p = tools.Parser("shield_coverage", description=__doc__.split("\n\n")[0])
     p.add_argument("runs", nargs="+")
     p.add_argument("--threshold", type=float, default=0.5)
     p.add_argument("--margin", type=float, default=0.05, help="the filter's --filter_margin")

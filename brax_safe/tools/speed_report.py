@@ -11,7 +11,6 @@ mode's own runs (``cpu_mode/*``: env steps/s against plain PPO's).
 
 from __future__ import annotations
 
-import argparse
 import glob
 import json
 import os
@@ -19,6 +18,7 @@ import re
 import sys
 from collections import defaultdict
 
+from brax_safe import tools
 from brax_safe.tools.safe_default import cell
 
 ROOT = os.path.join("results", "speed")
@@ -152,8 +152,7 @@ def gpu_table(runs: list[dict]) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m brax_safe.tools.speed_report",
-                                description=__doc__.splitlines()[0])
+    p = tools.Parser("speed_report", description=__doc__.splitlines()[0])
     p.add_argument("--cpu", default=CPU_RUNS, help=f"glob of the CPU runs ({CPU_RUNS})")
     p.add_argument("--gpu", default=GPU_RUNS, help=f"glob of the GPU runs ({GPU_RUNS})")
     p.add_argument("--cpu_mode", default=CPU_MODE_RUNS,
@@ -161,9 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     cpu, gpu, mode = load(args.cpu), load(args.gpu), load(args.cpu_mode)
     if not cpu and not gpu and not mode:
-        print(f"speed_report: error: no run folders at {args.cpu} or {args.gpu}",
-              file=sys.stderr)
-        return 2
+        return tools.fail("speed_report", f"no run folders at {args.cpu} or {args.gpu}")
     if cpu:
         print("\n".join(cpu_table(cpu)))
     if gpu:
