@@ -28,6 +28,18 @@ REWARDS = ("euclidean", "geodesic")
 _AT_REST: dict = {}
 #: The MJX substep, s (``--timestep``): 2 per control step.
 TIMESTEP = 0.01
+#: A maze of more merged wall boxes than this collides the robot only with the walls of
+#: the 3 cells nearest it (PointMazeHoles, Physics): every suite maze (``big``: 20 boxes)
+#: keeps its own boxes, and with them its trajectories, bit for bit.
+LOCAL_WALLS_ABOVE = 20
+#: The local wall boxes, ``(name, half size in cells)``: a pair of cells side by side, a
+#: pair one above the other, and two single cells. They cover the three neighbours of the
+#: robot's cell nearest it (the row beside it on its side, the column on its side and the
+#: corner between: any neighbour within half a cell of the robot is one of them), with a
+#: pair wherever two of them are walls side by side, so that a wall face near the robot is
+#: one box's and no seam between boxes lies under the robot as it slides along a wall.
+SLOTS = (("pair_x", (1.0, 0.5)), ("pair_y", (0.5, 1.0)), ("single_a", (0.5, 0.5)),
+         ("single_b", (0.5, 0.5)))
 
 
 def build_mjcf(
@@ -38,12 +50,14 @@ def build_mjcf(
     integrator: str = "implicitfast",
     solver_iterations: int = 2,
     ls_iterations: int = 4,
+    local_walls: bool = False,
 ) -> str:
     """The MJCF of the robot in ``maze``: robot asset + wall boxes + markers.
 
     Walls are merged boxes (``Maze.wall_boxes``) that collide with the robot's
-    sphere and nothing else. Holes and the goal are sites: drawn, never
-    collided with.
+    sphere and nothing else; with ``local_walls``, 4 mocap boxes instead
+    (:data:`SLOTS`), which the env moves onto the wall cells nearest the robot before
+    each step. Holes and the goal are sites: drawn, never collided with.
 
     Host-side (not jittable).
     """
@@ -55,12 +69,20 @@ def build_mjcf(
     opt.set("iterations", str(int(solver_iterations)))
     opt.set("ls_iterations", str(int(ls_iterations)))
     world = root.find("worldbody")
-    for i, (center, half) in enumerate(maze.wall_boxes()):
-        ET.SubElement(world, "geom", {
-            "name": f"wall{i}", "class": "wall",
-            "pos": f"{center[0]:.6g} {center[1]:.6g} 0.25",
-            "size": f"{half[0]:.6g} {half[1]:.6g} 0.25",
-        })
+    if local_walls:
+        for (name, (hx, hy)), (x, y) in zip(SLOTS, _parked(maze), strict=True):
+            body = ET.SubElement(world, "body", {"name": f"near_{name}", "mocap": "true",
+                                                 "pos": f"{x:.6g} {y:.6g} 0.25"})
+            ET.SubElement(body, "geom", {
+                "name": f"wall_{name}", "class": "wall",
+                "size": f"{hx * maze.cell_size:.6g} {hy * maze.cell_size:.6g} 0.25"})
+    else:
+        for i, (center, half) in enumerate(maze.wall_boxes()):
+            ET.SubElement(world, "geom", {
+                "name": f"wall{i}", "class": "wall",
+                "pos": f"{center[0]:.6g} {center[1]:.6g} 0.25",
+                "size": f"{half[0]:.6g} {half[1]:.6g} 0.25",
+            })
     for i, (x, y) in enumerate(maze.hole_centers):
         ET.SubElement(world, "site", {
             "name": f"hole{i}", "type": "cylinder", "pos": f"{x:.6g} {y:.6g} 0.001",
@@ -72,6 +94,49 @@ def build_mjcf(
         "size": f"{goal_radius:.6g} 0.002", "rgba": "0.1 0.8 0.2 0.6",
     })
     return ET.tostring(root, encoding="unicode")
+
+
+def _parked(maze: Maze) -> np.ndarray:
+    """Where the local wall boxes wait while unused: one per slot, in a row beyond the
+    maze (10 cells out, three cells apart), touching nothing."""
+    x0, _, y0, _ = maze.extents
+    return np.array([[x0 - 10.0 * maze.cell_size - 3.0 * i * maze.cell_size,
+                      y0 - 10.0 * maze.cell_size] for i in range(len(SLOTS))], np.float32)
+
+
+def local_wall_table(maze: Maze) -> np.ndarray:
+    """``[nrows * ncols * 4, 4 slots, 3]``: for each cell and each quarter of it (row side
+    times column side), where the local wall boxes (:data:`SLOTS`) go while the robot is
+    there, or parked. ``R`` the cell beside in the row on the robot's side, ``C`` the one
+    in the column, ``K`` the corner between: R and K walls give the x pair, C and K the y
+    pair, and each wall left over a single."""
+    parked = _parked(maze)
+    out = np.zeros((maze.nrows * maze.ncols * 4, len(SLOTS), 3), np.float32)
+    out[..., 2] = 0.25
+
+    def wall(r, c):
+        return 0 <= r < maze.nrows and 0 <= c < maze.ncols and maze.rows[r][c] == "1"
+
+    for r in range(maze.nrows):
+        for c in range(maze.ncols):
+            for q, (sr, sc) in enumerate(((-1, -1), (-1, 1), (1, -1), (1, 1))):
+                cells = {"R": (r + sr, c), "C": (r, c + sc), "K": (r + sr, c + sc)}
+                walls = {k for k, rc in cells.items() if wall(*rc)}
+                at = dict(enumerate(parked))
+                mid = {k: maze.cell_center(*rc) for k, rc in cells.items()}
+                singles = []
+                if {"R", "K"} <= walls:
+                    at[0] = (mid["R"] + mid["K"]) / 2
+                if {"C", "K"} <= walls:
+                    at[1] = (mid["C"] + mid["K"]) / 2
+                if "K" not in walls:
+                    singles = [k for k in ("R", "C") if k in walls]
+                elif not walls & {"R", "C"}:
+                    singles = ["K"]
+                for slot, k in zip((2, 3), singles, strict=False):
+                    at[slot] = mid[k]
+                out[(r * maze.ncols + c) * 4 + q, :, :2] = np.stack([at[i] for i in range(4)])
+    return out
 
 
 #: How the turning servo is integrated (see PointMazeHoles, Physics).
@@ -247,6 +312,13 @@ class PointMazeHoles(PipelineEnv):
     physics, at ``timestep=0.004``). ``tests/test_point_maze.py`` checks
     speeds and yaw rates against MuJoCo integrated to convergence, and
     paths against Safety-Gymnasium's own settings (``envs/dynamics.py``).
+
+    MJX collides the robot with every wall box, so the step's cost grows with the
+    maze. A maze of more than :data:`LOCAL_WALLS_ABOVE` merged boxes (``local_walls``:
+    None decides so; True or False forces it) has 4 mocap boxes instead, which each step
+    first puts on the wall cells nearest the robot (:func:`local_wall_table`): a robot
+    moves under 0.03 m a step, and only walls within half a cell of it can touch it.
+    ``tests/test_point_maze.py`` drives robots into a generated maze's walls with both.
     """
 
     def __init__(
@@ -268,6 +340,7 @@ class PointMazeHoles(PipelineEnv):
         reward: str = "geodesic",
         turn_servo: str = "exact",
         backend: str = "mjx",
+        local_walls: bool | None = None,
         **kwargs,
     ):
         self.maze = load_maze(maze, cell_size=cell_size, hole_radius=hole_radius)
@@ -291,10 +364,14 @@ class PointMazeHoles(PipelineEnv):
 
         if turn_servo not in SERVOS:
             raise ValueError(f"unknown turn_servo {turn_servo!r}; use one of {', '.join(SERVOS)}")
+        self.local_walls = (len(self.maze.wall_boxes()) > LOCAL_WALLS_ABOVE
+                            if local_walls is None else bool(local_walls))
         xml = build_mjcf(
             self.maze, goal_radius=goal_radius, timestep=timestep,
             solver_iterations=solver_iterations, ls_iterations=ls_iterations,
+            local_walls=self.local_walls,
         )
+        self._near = jnp.asarray(local_wall_table(self.maze)) if self.local_walls else None
         mj_model = mujoco.MjModel.from_xml_string(xml)
         # The observation is computed in closed form from qpos/qvel (it equals
         # the sensor readings; see tests), so MJX skips the sensor stage.
@@ -466,6 +543,9 @@ class PointMazeHoles(PipelineEnv):
         advanced in closed form (:class:`TurnServo`) before each substep, and
         MJX integrates the heading with it (operator splitting: contacts
         and the slides' coupling still act on the yaw inside MJX)."""
+        if self._near is not None:  # the local walls onto the cells around the robot
+            pipeline_state = pipeline_state.replace(
+                mocap_pos=self._near[self._cell_index(pipeline_state.qpos[:2])])
         if self.servo is None:
             return super().pipeline_step(pipeline_state, action)
         h = float(self.sys.opt.timestep)
@@ -475,6 +555,16 @@ class PointMazeHoles(PipelineEnv):
             return self._pipeline.step(self.sys, ps, action, self._debug), None
 
         return jax.lax.scan(sub, pipeline_state, (), self._n_frames)[0]
+
+    def _cell_index(self, xy: jax.Array) -> jax.Array:
+        """:func:`local_wall_table`'s row for ``xy``: its cell (row-major, clipped to the
+        map) and the quarter of the cell it is in."""
+        m, cs = self.maze, self.maze.cell_size
+        fc = jnp.clip(xy[0] / cs + m.ncols / 2.0, 0.0, m.ncols - 1e-3)
+        fr = jnp.clip(m.nrows / 2.0 - xy[1] / cs, 0.0, m.nrows - 1e-3)
+        col, row = jnp.floor(fc), jnp.floor(fr)
+        quarter = 2 * (fr - row >= 0.5) + (fc - col >= 0.5)
+        return ((row * m.ncols + col) * 4 + quarter).astype(jnp.int32)
 
     @property
     def observation_size(self) -> int:

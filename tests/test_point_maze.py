@@ -341,3 +341,46 @@ def test_bad_constructor_settings_are_refused():
         PointMazeHoles("tiny", timestep=0.003)
     with pytest.raises(ValueError, match="hole"):
         PointMazeHoles("tiny", hole_radius=2.3)
+
+
+def _drive_into_walls(env, n=64, steps=100):
+    """``n`` robots from random floor points, full throttle on a slow turn: paths
+    ``[steps, n, 2]`` that slide along, and turn in, the walls."""
+    m = env.maze
+    free = np.array([m.cell_center(r, c) for r, c in m.free_cells], np.float32)
+    rng = np.random.default_rng(0)
+    starts = free[rng.integers(0, len(free), n)] + rng.uniform(-0.3, 0.3, (n, 2))
+    s = jax.vmap(env.reset_at)(jax.random.split(jax.random.PRNGKey(0), n),
+                               jnp.asarray(starts, jnp.float32))
+    action = jnp.stack([jnp.ones(n), jnp.asarray(rng.uniform(-0.3, 0.3, n), jnp.float32)], 1)
+    step, xs = jax.jit(jax.vmap(env.step)), []
+    for _ in range(steps):
+        s = step(s, action)
+        xs.append(np.asarray(s.pipeline_state.qpos[:, :2]))
+    return np.stack(xs)
+
+
+def test_a_large_maze_collides_only_with_the_walls_near_the_robot_and_drives_the_same():
+    """A generated 15 x 13 maze (23 merged wall boxes, more than any suite maze's) takes
+    4 local boxes that follow the robot: 64 robots driven into its walls for 100 steps stay
+    out of every wall and follow the paths among all 23 boxes within a few mm (p95 1.6 mm,
+    at most 9 mm, as far as two ways of cutting the same walls into boxes differ), and the
+    suite mazes keep their own boxes."""
+    from envs.maze import load_maze
+
+    spec = "gen:1:15x13"
+    local = PointMazeHoles(spec, reset_noise=0.0)
+    every = PointMazeHoles(spec, reset_noise=0.0, local_walls=False)
+    assert local.local_walls and not every.local_walls
+    walls = [i for i in range(local.mj_model.ngeom)
+             if local.mj_model.geom(i).name.startswith("wall")]
+    assert len(walls) == 4 and len(load_maze(spec).wall_boxes()) == 23
+    a, b = _drive_into_walls(every), _drive_into_walls(local)
+    assert not np.asarray(local.maze.in_wall(jnp.asarray(b))).any()
+    d = np.linalg.norm(a - b, axis=-1)
+    assert np.median(d) == 0.0 and np.percentile(d, 95) < 3e-3 and d.max() < 0.015, (
+        np.percentile(d, 95), d.max())
+    moved = np.linalg.norm(b[-1] - b[0], axis=-1)
+    assert np.median(moved) > 0.3  # the drives went somewhere, along the walls
+    for name in ("default", "big", "narrow"):
+        assert not PointMazeHoles(name).local_walls, name
