@@ -266,8 +266,17 @@ class OnlineShield:
         rather than at every step, the cell corners the filter reads; with
         :attr:`route_width`, the reward's route around the new U."""
         values, memory = self.fields(s)
-        s = s.replace(values=values, corners=self.corners_of(values, memory))
-        return s.replace(route=self.route_values(values)) if self.routed else s
+        new = s.replace(values=values, corners=self.corners_of(values, memory))
+        if not self.routed:
+            return new
+        if s.values.shape != values.shape:  # the starting state's: no route yet
+            return new.replace(route=self.route_values(values))
+        # The route depends on the nodes clear of U alone: where they are as before (most
+        # refits once U is learnt), it is the route before, and its geodesic (whose cost
+        # grows with the maze) is not run again.
+        same = jnp.array_equal(self._route_free(s.values), self._route_free(values))
+        return new.replace(route=jax.lax.cond(same, lambda: s.route,
+                                              lambda: self.route_values(values)))
 
     # -- the progress reward's route around U (jittable) -----------------------------------
 
@@ -289,9 +298,12 @@ class OnlineShield:
         around a fixed U (``envs.geodesic.geodesic_values``); the maze's own distance (holes
         as floor) where that leaves no way from the start."""
         own, goal, start = self._route_grid
-        free = jnp.asarray(self.grid[3]) & (values >= self.route_width)
-        route, reached = geodesic.geodesic_values(free, goal, RESOLUTION)
+        route, reached = geodesic.geodesic_values(self._route_free(values), goal, RESOLUTION)
         return jnp.where(reached[start], route, jnp.asarray(own.values))
+
+    def _route_free(self, values: jax.Array) -> jax.Array:
+        """The nodes the route may use: free, and at least :attr:`route_width` from U."""
+        return jnp.asarray(self.grid[3]) & (values >= self.route_width)
 
     def route_field(self, s: OnlineState) -> geodesic.DistanceField:
         """The state's route as a field (jittable lookups)."""

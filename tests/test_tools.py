@@ -69,7 +69,8 @@ def test_the_gym_speed_table_has_a_row_for_each_env_and_writes_its_json(tmp_path
 
 @pytest.mark.parametrize("name", ["benchmark", "budget_curve", "experiments", "filter_audit",
                                   "gym_speed", "jobs", "layer_costs", "maze_budgets",
-                                  "maze_gen", "render", "safe_default", "safety_report",
+                                  "maze_gen", "maze_speed", "render", "safe_default",
+                                  "safety_report",
                                   "segment", "speed_report"])
 def test_every_tool_words_a_bad_flag_as_train_py_does(name, capsys):
     """One line, ``python -m brax_safe.tools.<name>: error: ...``, exit 2: no usage block."""
@@ -83,3 +84,24 @@ def test_every_tool_words_a_bad_flag_as_train_py_does(name, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert e.value.code == 2 and len(err) == 1, err
     assert err[0].startswith(f"python -m brax_safe.tools.{name}: error: "), err
+
+
+def test_the_maze_speed_table_has_both_wall_models_for_each_generated_size(tmp_path, capsys):
+    """``python -m brax_safe.tools.maze_speed`` at a tiny size: the default maze, then each
+    generated maze with every box and with the local boxes (no speed asserted: a
+    benchmark); a maze it cannot make is one line."""
+    import json
+
+    from brax_safe.tools import maze_speed
+
+    out = tmp_path / "speed.json"
+    assert maze_speed.main(["--sizes", "9x7", "--num_envs", "2", "--steps", "3",
+                            "--repeats", "1", "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert [(r["maze"], r["walls"]) for r in rows] == [
+        ("default", "every box"), ("gen:1:9x7", "every box"), ("gen:1:9x7", "4 local boxes")]
+    assert all(r["steps_per_s"] > 0 for r in rows)
+    assert len([line for line in capsys.readouterr().out.splitlines()
+                if line.startswith("| `")]) == 3
+    assert maze_speed.main(["--sizes", "2x2", "--steps", "1", "--repeats", "1"]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
