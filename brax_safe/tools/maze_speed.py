@@ -41,15 +41,16 @@ def _program(env, n: int, steps: int):
     return run
 
 
-def measure(sizes, num_envs: int, steps: int, repeats: int, seed: int = 1) -> list[dict]:
-    """The rows: ``{"maze", "cells", "wall_boxes", "walls", "steps_per_s", "rounds"}``."""
+def measure(sizes, num_envs: int, steps: int, repeats: int, maze_seed: int = 1) -> list[dict]:
+    """The rows: ``{"maze", "cells", "wall_boxes", "walls", "steps_per_s", "rounds"}``;
+    ``maze_seed``: the generated mazes' (``gen:SEED:WxH``)."""
     import numpy as np
 
     from envs.maze import load_maze
     from envs.point_maze import PointMazeHoles
 
     rows = []
-    for spec in ("default", *(f"gen:{seed}:{s}" for s in sizes)):
+    for spec in ("default", *(f"gen:{maze_seed}:{s}" for s in sizes)):
         maze = load_maze(spec)
         for local in ((False,) if spec == "default" else (False, True)):
             env = PointMazeHoles(spec, local_walls=local)
