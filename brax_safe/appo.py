@@ -457,8 +457,8 @@ def train(
     clock = {"epochs": 0.0, "setup": None, "evals_before": evaluator.seconds, "eval": {}}
     host_before = CLOCK.snapshot()["host_s"]
 
-    def run_eval(g: int) -> None:
-        res = evaluator(params_now[0], seed * 1_000_003 + g + 1,
+    def run_eval(g: int, params) -> None:
+        res = evaluator(params, seed * 1_000_003 + g + 1,
                         online.store.state if online is not None else None)
         clock["eval"] = evaluate.brax_metrics(res)
 
@@ -480,11 +480,8 @@ def train(
             first_step_seconds[0] = time.time() - t_start
         report(start_step + int(step), metrics)
 
-    params_now = [None]
-
     def policy_params_fn(step: int, make_policy, params) -> None:
         g = start_step + int(step)
-        params_now[0] = params
         if step == 0:
             clock["setup"] = time.time() - t_start
         if online is not None and step > 0:
@@ -496,7 +493,7 @@ def train(
             on_params(g, params)
         if step == 0 and skip_initial_eval:
             return
-        run_eval(g)
+        run_eval(g, params)
         if step == 0:  # Brax calls progress_fn after its own evals only
             report(g, {})
 
