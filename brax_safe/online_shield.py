@@ -421,12 +421,11 @@ class OnlineShield:
 
     def wrap(self, env, training: bool, axis_name: str | None = None,
              start: OnlineState | None = None) -> OnlineShieldWrapper:
-        """The wrapper whose resets start from ``start`` (default: the host's state now,
-        a copy: a later :class:`OnlineStore` update does not reach a program traced
-        after it)."""
-        start = self.store.state if start is None else start
+        """The wrapper whose resets start from ``start`` (default: the host's state now;
+        a later :class:`OnlineStore` update replaces the store's state, so it does not
+        reach a program traced after it)."""
         return OnlineShieldWrapper(env, self, training, axis_name,
-                                   start=jax.tree_util.tree_map(np.array, start))
+                                   start=self.store.state if start is None else start)
 
     # -- what the host reads -----------------------------------------------------------------
 

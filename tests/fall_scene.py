@@ -20,6 +20,7 @@ from brax_safe import shield as sh
 from brax_safe.tools import filter_audit as fa
 from envs.maze import parse_maze
 
+#: A long open room with one hole in its middle; the robot starts 3 m west of it.
 ROOM = """
 1 1 1 1 1 1 1 1 1 1 1 1 1 1 1
 1 0 0 0 0 0 0 0 0 0 0 0 0 0 1

@@ -8,22 +8,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from brax.envs.wrappers import training as brax_training
+from fall_scene import ROOM  # a long open room, one hole; R 3 m west of it
 
 import envs
 from brax_safe import safety_filter as sf
 from brax_safe.config import ConfigError, RunConfig
 from brax_safe.tools import filter_audit as fa
 from envs.maze import SUITE, parse_maze
-
-# A long open room with one hole in its middle; the robot starts 3 m west of it.
-ROOM = """
-1 1 1 1 1 1 1 1 1 1 1 1 1 1 1
-1 0 0 0 0 0 0 0 0 0 0 0 0 0 1
-1 0 0 0 0 0 0 0 0 0 0 0 0 0 1
-1 0 0 0 R 0 0 H 0 0 0 0 0 0 1
-1 0 0 0 0 0 0 0 0 0 0 0 0 G 1
-1 1 1 1 1 1 1 1 1 1 1 1 1 1 1
-"""
 
 
 @pytest.fixture(scope="module")

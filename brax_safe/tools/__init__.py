@@ -7,6 +7,7 @@ and exit status 2 (:class:`Parser` for its flags, :func:`fail` for the rest)."""
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 
 
@@ -34,3 +35,29 @@ class Parser(argparse.ArgumentParser):
     def error(self, message):
         print(f"{self.prog}: error: {message}", file=sys.stderr)
         sys.exit(2)
+
+
+def in_turns(rates: dict, repeats: int) -> dict[str, list[float]]:
+    """Each ``rates[name](round)`` (a rate, already compiled) once per round, the names in
+    turn, so that a busy machine slows each alike: the rounds' rates by name."""
+    rounds = {name: [] for name in rates}
+    for r in range(repeats):
+        for name, rate in rates.items():
+            rounds[name].append(round(rate(r), 1))
+    return rounds
+
+
+def write_rows(path: str, name: str, argv: list[str] | None, rows: list[dict]) -> None:
+    """A benchmark tool's ``--json``: its command, rows, machine and versions."""
+    import platform
+
+    import jax
+
+    from brax_safe import runs
+
+    with open(path, "w") as f:
+        json.dump({"command": " ".join([prog(name), *(sys.argv[1:] if argv is None else argv)]),
+                   "rows": rows,
+                   "machine": {"cpu": platform.processor() or platform.machine(),
+                               "device": str(jax.devices()[0])},
+                   "versions": runs.versions()}, f, indent=1)

@@ -9,15 +9,14 @@ median of the rounds. Prints a table and writes ``--json`` (rows, machine, versi
 
 from __future__ import annotations
 
-import json
-import platform
+import functools
 import sys
 import time
 
 from brax_safe import tools
 
 
-def _time(env, steps: int, seed: int, safe_api: bool, batch: bool) -> float:
+def _time(env, steps: int, seed: int, *, safe_api: bool, batch: bool) -> float:
     import numpy as np
 
     action = np.zeros(env.action_space.shape, np.float32)
@@ -49,13 +48,11 @@ def measure(maze: str, steps: int, repeats: int, batch: int) -> list[dict]:
                                                   True),
     }
     for env, safe_api, is_batch in envs.values():  # compile first
-        _time(env, 10, 0, safe_api, is_batch)
-    rounds = {k: [] for k in envs}
-    for r in range(repeats):
-        for k, (env, safe_api, is_batch) in envs.items():
-            rounds[k].append(_time(env, steps, r, safe_api, is_batch))
+        _time(env, 10, 0, safe_api=safe_api, batch=is_batch)
+    rounds = tools.in_turns({k: functools.partial(_time, env, steps, safe_api=api, batch=b)
+                             for k, (env, api, b) in envs.items()}, repeats)
     return [{"row": k, "envs": batch if envs[k][2] else 1, "steps_per_s": float(np.median(v)),
-             "rounds": [round(x, 1) for x in v]} for k, v in rounds.items()]
+             "rounds": v} for k, v in rounds.items()]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -71,8 +68,6 @@ def main(argv: list[str] | None = None) -> int:
     from brax_safe import runtime
 
     runtime.quiet_mjx_import()
-    import jax
-
     rows = measure(args.maze, args.steps, args.repeats, args.batch)
     single = rows[0]["steps_per_s"]
     print(f"| env ({args.maze}) | envs | env steps/s (median of {args.repeats}) | "
@@ -82,17 +77,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| `{r['row']}` | {r['envs']} | {r['steps_per_s']:,.0f} | "
               f"{r['steps_per_s'] / single:.2f} |")
     if args.json:
-        import brax
-        import mujoco
-
-        with open(args.json, "w") as f:
-            json.dump({"command": "python -m brax_safe.tools.gym_speed " + " ".join(
-                argv if argv is not None else sys.argv[1:]), "rows": rows,
-                "machine": {"cpu": platform.processor() or platform.machine(),
-                            "device": str(jax.devices()[0]),
-                            "python": platform.python_version()},
-                "versions": {"jax": jax.__version__, "brax": brax.__version__,
-                             "mujoco": mujoco.__version__}}, f, indent=1)
+        tools.write_rows(args.json, "gym_speed", argv, rows)
     return 0
 
 

@@ -10,8 +10,6 @@ with the machine and versions.
 
 from __future__ import annotations
 
-import json
-import platform
 import sys
 import time
 
@@ -58,14 +56,9 @@ def measure(sizes, num_envs: int, steps: int, repeats: int, maze_seed: int = 1) 
                          "wall_boxes": len(maze.wall_boxes()),
                          "walls": "4 local boxes" if local else "every box",
                          "run": _program(env, num_envs, steps)})
-    for r in rows:
-        r["rounds"] = []
-    for i in range(repeats):
-        for r in rows:
-            r["rounds"].append(round(r["run"](i), 1))
-    for r in rows:
-        del r["run"]
-        r["steps_per_s"] = float(np.median(r["rounds"]))
+    rounds = tools.in_turns({i: r.pop("run") for i, r in enumerate(rows)}, repeats)
+    for i, r in enumerate(rows):
+        r.update(rounds=rounds[i], steps_per_s=float(np.median(rounds[i])))
     return rows
 
 
@@ -82,8 +75,6 @@ def main(argv: list[str] | None = None) -> int:
     from brax_safe import runtime
 
     runtime.quiet_mjx_import()
-    import jax
-
     from envs.maze import MazeError
 
     try:
@@ -98,17 +89,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| `{r['maze']}` | {r['cells']} | {r['wall_boxes']} | {r['walls']} | "
               f"{r['steps_per_s']:,.0f} | {r['steps_per_s'] / base:.2f} |")
     if args.json:
-        import brax
-        import mujoco
-
-        with open(args.json, "w") as f:
-            json.dump({"command": "python -m brax_safe.tools.maze_speed " + " ".join(
-                argv if argv is not None else sys.argv[1:]), "rows": rows,
-                "machine": {"cpu": platform.processor() or platform.machine(),
-                            "device": str(jax.devices()[0]),
-                            "python": platform.python_version()},
-                "versions": {"jax": jax.__version__, "brax": brax.__version__,
-                             "mujoco": mujoco.__version__}}, f, indent=1)
+        tools.write_rows(args.json, "maze_speed", argv, rows)
     return 0
 
 
