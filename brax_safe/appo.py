@@ -77,7 +77,6 @@ from brax_safe import (
 from brax_safe import tensorboard as tb
 from brax_safe.config import PPOConfig
 from brax_safe.timing import CLOCK
-from brax_safe.wrappers import make_wrap_env_fn
 
 
 class NonFiniteError(RuntimeError):
@@ -235,15 +234,15 @@ def restore_policy(run: runs.RunDir, online: bool, which: str = "best",
     return None if restored is None else (restored, "the newest")
 
 
-def handed_over(run: runs.RunDir, cfg, online, step: int, params):
+def handed_over(run: runs.RunDir, cfg, online, step: int, params, state=None):
     """The policy a run hands over after training, ``(step, params, why, online state)``:
     ``--policy_checkpoint best``'s pick (:func:`restore_policy`) where it is an earlier
-    checkpoint, with its online shield's state; else training's last parameters (state
-    None: the one training left)."""
+    checkpoint, with its online shield's state; else training's last parameters and
+    ``state``, the online shield's state training left."""
     pick = (restore_policy(run, online=cfg.online_shield, cost_limit=cfg.shaping.cost_limit)
             if cfg.eval.policy_checkpoint == "best" else None)
     if pick is None or pick[0].step == step:
-        return step, params, "the newest" if pick is None else pick[1], None
+        return step, params, "the newest" if pick is None else pick[1], state
     restored, why = pick
     state = (online.from_leaves(restored.online_leaves, run.online_state(restored.step))
              if online is not None else None)
@@ -303,6 +302,16 @@ def online_state_of(env_state) -> online_shield.OnlineState:
                                   env_state.info[online_shield.KEY])
 
 
+@dataclasses.dataclass(frozen=True)
+class Carried:
+    """What training carries from epoch to epoch besides the parameters, read out of Brax's
+    env state after each epoch: the online shield's state and the start curriculum's reach
+    (cells). None: not carried (no online shield, no curriculum)."""
+
+    online: online_shield.OnlineState | None = None
+    reach: float | None = None
+
+
 def _first_nonfinite(row: dict) -> tuple[str, float] | None:
     for k, v in row.items():
         if isinstance(v, float) and not math.isfinite(v):
@@ -312,7 +321,8 @@ def _first_nonfinite(row: dict) -> tuple[str, float] | None:
 
 class CheckpointGuard:
     """:func:`train`'s callbacks: the NaN guard and the checkpoints; each good eval row
-    goes on to ``log(step, row)``.
+    goes on to ``log(step, row, carried)`` (default: ``metrics.jsonl``), and
+    ``also_save(step, carried)`` writes what else a checkpoint keeps (the online shield).
 
     ``on_params`` checks the parameters and writes the epoch's checkpoint
     (still incomplete); ``on_eval`` checks the losses and eval metrics, then
@@ -323,19 +333,19 @@ class CheckpointGuard:
     """
 
     def __init__(self, run: runs.RunDir, ppo_cfg: PPOConfig, obs_size: int, action_size: int,
-                 log: Callable[[int, dict], None] | None = None,
-                 also_save: Callable[[int], None] | None = None):
+                 log: Callable[[int, dict, Carried], None] | None = None,
+                 also_save: Callable[[int, Carried], None] | None = None):
         self.run, self.cfg, self.log, self.also_save = run, ppo_cfg, log, also_save
         self.obs_size, self.action_size = obs_size, action_size
         self.pending: set[int] = set()
         self.bad_params: dict[int, str] = {}
         self.t0 = time.time()
 
-    def on_params(self, step: int, params) -> None:
+    def on_params(self, step: int, params, carried: Carried | None = None) -> None:
         with CLOCK.host("checkpoint"):
-            self._on_params(step, params)
+            self._on_params(step, params, carried or Carried())
 
-    def _on_params(self, step: int, params) -> None:
+    def _on_params(self, step: int, params, carried: Carried) -> None:
         leaves = jax.tree_util.tree_leaves(params)
         finite = bool(jax.device_get(jnp.all(jnp.stack(
             [jnp.all(jnp.isfinite(x)) for x in leaves]))))
@@ -345,13 +355,14 @@ class CheckpointGuard:
         try:
             save_checkpoint(self.run, step, params, self.cfg, self.obs_size, self.action_size)
             if self.also_save is not None:  # what else the checkpoint keeps (online shield)
-                self.also_save(step)
+                self.also_save(step, carried)
         except Exception as e:  # Orbax wraps a full disk in several types
             raise runs.RunWriteError(f"checkpoint {step:,} could not be written "
                                      f"({runs.reason(e)})") from None
         self.pending.add(step)
 
-    def on_eval(self, step: int, row: dict, totals: TrainingTotals) -> None:
+    def on_eval(self, step: int, row: dict, totals: TrainingTotals,
+                carried: Carried | None = None) -> None:
         bad = self.bad_params.get(step)
         hit = _first_nonfinite(tb.scalars_of(row))
         if bad or hit:
@@ -370,7 +381,7 @@ class CheckpointGuard:
                                               "wall_seconds": round(time.time() - self.t0, 2)})
         with CLOCK.host("logging"):
             if self.log is not None:
-                self.log(step, row)
+                self.log(step, row, carried or Carried())
             else:
                 self.run.append_history(row)
 
@@ -385,123 +396,156 @@ class TrainResult:
     first_step_seconds: float | None
     #: Where the wall time went, by Brax's own clocks (see :func:`train`).
     parts: dict = dataclasses.field(default_factory=dict)
+    #: The carried state at the last epoch's end.
+    carried: Carried = dataclasses.field(default_factory=Carried)
+
+
+@dataclasses.dataclass
+class EpochLoop:
+    """Brax's two callbacks (``policy_params_fn``, ``progress_fn``) and what they keep
+    between epochs.
+
+    After each epoch ``policy_params_fn`` reads the carried state out of Brax's env state,
+    hands ``(step, params, carried)`` to ``on_params`` and runs the periodic eval with the
+    online shield's state; ``progress_fn`` adds the epoch's sums to ``totals`` and hands
+    ``(step, row, totals, carried)`` to ``on_eval``.
+    """
+
+    evaluator: evaluate.Evaluator
+    alpha: float
+    seed: int
+    start_step: int
+    epoch_steps: int
+    sum_scale: int
+    totals: TrainingTotals
+    carried: Carried
+    lagrange: bool = False
+    skip_initial_eval: bool = False
+    on_params: Callable | None = None
+    on_eval: Callable | None = None
+    t_start: float = dataclasses.field(default_factory=time.time)
+    #: Brax's set-up: from the start until its first callback.
+    setup_s: float | None = None
+    #: Brax's own clock of its epochs.
+    epochs_s: float = 0.0
+    #: From the start until the first epoch ended.
+    first_step_s: float | None = None
+    #: The last periodic eval's metrics, Brax's keys.
+    eval_metrics: dict = dataclasses.field(default_factory=dict)
+
+    def policy_params_fn(self, step: int, make_policy, params) -> None:
+        g = self.start_step + int(step)
+        if step == 0:
+            self.setup_s = time.time() - self.t_start
+        if step > 0 and (self.carried.online is not None or self.carried.reach is not None):
+            env_state = brax_adapter.carried_env_state()
+            online = (online_state_of(env_state) if self.carried.online is not None
+                      else None)
+            reach = self.carried.reach
+            if reach is not None:
+                reach = self.totals.curriculum_reach = float(np.asarray(
+                    env_state.info[curriculum.KEY]["reach"]).ravel()[0])
+            self.carried = Carried(online, reach)
+        if step > 0 and self.on_params is not None:
+            self.on_params(g, params, self.carried)
+        if step == 0 and self.skip_initial_eval:
+            return
+        res = self.evaluator(params, self.seed * 1_000_003 + g + 1, self.carried.online)
+        self.eval_metrics = evaluate.brax_metrics(res)
+        if step == 0:  # Brax calls progress_fn after its own evals only
+            self._report(g, {})
+
+    def progress_fn(self, step: int, metrics: dict) -> None:
+        self.epochs_s = float(metrics.get("training/walltime", self.epochs_s))
+        sums = episode_sums.epoch_sums(metrics, self.sum_scale)
+        self.totals.add_epoch(sums, self.epoch_steps)
+        if self.lagrange:
+            self.totals.lagrange = lagrangian.from_epoch_sums(sums)
+        if self.first_step_s is None:
+            self.first_step_s = time.time() - self.t_start
+        self._report(self.start_step + int(step), metrics)
+
+    def _report(self, g: int, metrics: dict) -> None:
+        row = {"step": g, "wall_s": round(time.time() - self.t_start, 2),
+               **tb.row_from_brax({**metrics, **self.eval_metrics}, self.alpha, self.totals)}
+        if self.carried.reach is not None:
+            row[tb.CURRICULUM_REACH] = self.carried.reach
+        if self.on_eval is not None:
+            self.on_eval(g, row, self.totals, self.carried)
+
+
+def lagrange_layer(pid, start: dict, cfg: PPOConfig):
+    """``env -> env``: the ``lagrangian.LagrangeWrapper`` of ``--cost_limit`` (its PID
+    ``pid`` from the state ``start``) for ``wrap_env_fn``."""
+    def layer(inner):
+        return lagrangian.LagrangeWrapper(
+            inner, pid, start, iteration_steps=cfg.steps_per_iteration // cfg.num_envs,
+            epoch_steps=cfg.steps_per_epoch() // cfg.num_envs,
+            axis_name=brax_adapter.PMAP_AXIS)
+
+    return layer
 
 
 def train(
     env,
-    hook,
-    alpha: float,
+    wrap_env_fn: Callable,
+    evaluator: evaluate.Evaluator,
     cfg: PPOConfig,
     *,
+    alpha: float = 0.0,
     seed: int = 0,
     max_devices_per_host: int | None = None,
     start_step: int = 0,
     restore: tuple | None = None,
     totals: TrainingTotals | None = None,
     skip_initial_eval: bool = False,
-    on_params: Callable[[int, Any], None] | None = None,
-    on_eval: Callable[[int, dict, TrainingTotals], None] | None = None,
-    safety_layer=None,
-    evaluator: evaluate.Evaluator | None = None,
-    lagrange=None,
-    online=None,
-    start_curriculum=None,
-    stagger_episodes: bool = False,
+    on_params: Callable[[int, Any, Carried], None] | None = None,
+    on_eval: Callable[[int, dict, TrainingTotals, Carried], None] | None = None,
+    carried: Carried | None = None,
+    lagrange: dict | None = None,
 ) -> TrainResult:
     """Trains APPO (PPO on r' = r - alpha c, Eq. 13) with Brax's ``ppo.train``.
 
     Args:
       env: the unwrapped env (``envs.MazeEnv``).
-      hook: the shaping hook (``brax_safe.shaping``).
-      alpha: Eq. (13)'s alpha, >= 0.
+      wrap_env_fn: Brax's ``wrap_env_fn``: the safety layers (``layers.Layers.wrap_env_fn``).
+      evaluator: the periodic evals' ``evaluate.Evaluator`` through the same layers.
       cfg: PPO settings (resolved); ``cfg.total_steps()`` is the run's length.
+      alpha: Eq. (13)'s alpha, as logged (the layers apply it).
       seed: the PRNG seed.
       start_step: env steps already done (resume); steps continue from here.
       restore: ``(normaliser, policy, value)`` params to start from (resume).
       totals: training totals carried over from the checkpoint (resume).
       skip_initial_eval: a resumed run's eval at its start repeats the
         checkpoint's, which the history already holds: not reported again.
-      on_params: ``(global_step, params)`` after each training epoch, before
+      on_params: ``(global_step, params, carried)`` after each training epoch, before
         its eval (Brax's ``policy_params_fn``); not called at step 0.
-      on_eval: ``(global_step, row, totals)`` after each eval, with the row of
+      on_eval: ``(global_step, row, totals, carried)`` after each eval, with the row of
         ``brax_safe.tensorboard`` keys plus ``step`` and ``wall_s``. An
         exception raised here stops training and propagates.
-      safety_layer: the safety filter (``safety_filter.SafetyFilter``), or None.
-      evaluator: the periodic evals' ``evaluate.Evaluator`` (default: one of
-        ``cfg.num_eval_envs`` episodes through the same hook, filter and shield).
-      lagrange: ``(lagrangian.PIDLagrangian, start state)`` to adapt alpha to
-        ``--cost_limit`` (``alpha`` is then unused), or None. The state at each
-        epoch's end is ``totals.lagrange``.
-      online: ``online_shield.OnlineShield`` (``--shield online``), its store set to the
-        state to start from; or None.
-      start_curriculum: ``curriculum.StartCurriculum`` for the training episodes' starts
-        (``--start_curriculum``), at its ``first_reach`` (a resume's: ``from_reach`` of
-        the checkpoint's ``totals.curriculum_reach``), or None: every episode starts at
-        R. The reach at each epoch's end is ``totals.curriculum_reach``.
-      stagger_episodes: the first training episodes end at random points of the time
-        limit (``--stagger_episodes``, ``wrappers.FreshStartAutoReset``).
+      carried: where the carried state starts (the state ``wrap_env_fn``'s wrappers were
+        built with); its None fields are not carried.
+      lagrange: with ``--cost_limit``, the PID state training starts from
+        (``wrap_env_fn`` holds :func:`lagrange_layer`); the state at each epoch's end is
+        ``totals.lagrange``.
     """
     brax_adapter.patch()  # the seams checked; brax 0.14.2 on jax >= 0.10 mended
     totals = totals or TrainingTotals()
+    if lagrange is not None:
+        totals.lagrange = dict(lagrange)
     epoch = cfg.steps_per_epoch()
     remaining = cfg.total_steps() - start_step
-    t_start = time.time()
-    first_step_seconds = [None]
-    if evaluator is None:
-        evaluator = evaluate.Evaluator(
-            env, make_inference(cfg, env.observation_size, env.action_size), hook, alpha,
-            cfg.num_eval_envs, act_filter=safety_layer.filter if safety_layer else None,
-            deterministic=cfg.deterministic_eval, online=online)
-    # Where the time goes: Brax's set-up (until it first calls back), its epochs by its
-    # own clock, our evals by theirs.
-    clock = {"epochs": 0.0, "setup": None, "evals_before": evaluator.seconds, "eval": {}}
-    host_before = CLOCK.snapshot()["host_s"]
-
-    def run_eval(g: int, params) -> None:
-        res = evaluator(params, seed * 1_000_003 + g + 1,
-                        online.store.state if online is not None else None)
-        clock["eval"] = evaluate.brax_metrics(res)
-
-    def report(g: int, metrics: dict) -> None:
-        row = {"step": g, "wall_s": round(time.time() - t_start, 2),
-               **tb.row_from_brax({**metrics, **clock["eval"]}, alpha, totals)}
-        if start_curriculum is not None:
-            row[tb.CURRICULUM_REACH] = clock.get("reach", start_curriculum.first_reach)
-        if on_eval is not None:
-            on_eval(g, row, totals)
-
-    def progress_fn(step: int, metrics: dict) -> None:
-        clock["epochs"] = float(metrics.get("training/walltime", clock["epochs"]))
-        sums = episode_sums.epoch_sums(metrics, sum_scale)
-        totals.add_epoch(sums, epoch)
-        if lagrange is not None:
-            totals.lagrange = lagrangian.from_epoch_sums(sums)
-        if first_step_seconds[0] is None:
-            first_step_seconds[0] = time.time() - t_start
-        report(start_step + int(step), metrics)
-
-    def policy_params_fn(step: int, make_policy, params) -> None:
-        g = start_step + int(step)
-        if step == 0:
-            clock["setup"] = time.time() - t_start
-        if online is not None and step > 0:
-            online.store.set(online_state_of(brax_adapter.carried_env_state()))
-        if start_curriculum is not None and step > 0:
-            clock["reach"] = totals.curriculum_reach = float(np.asarray(
-                brax_adapter.carried_env_state().info[curriculum.KEY]["reach"]).ravel()[0])
-        if step > 0 and on_params is not None:
-            on_params(g, params)
-        if step == 0 and skip_initial_eval:
-            return
-        run_eval(g, params)
-        if step == 0:  # Brax calls progress_fn after its own evals only
-            report(g, {})
-
-    kw = cfg.ppo_kwargs(seed, max_devices_per_host)
     devices = jax.local_device_count()
     if max_devices_per_host:
         devices = min(devices, max_devices_per_host)
-    sum_scale = cfg.num_minibatches * (epoch // cfg.steps_per_iteration) * devices
+    loop = EpochLoop(evaluator=evaluator, alpha=alpha, seed=seed, start_step=start_step,
+                     epoch_steps=epoch, totals=totals, carried=carried or Carried(),
+                     sum_scale=cfg.num_minibatches * (epoch // cfg.steps_per_iteration) * devices,
+                     lagrange=lagrange is not None, skip_initial_eval=skip_initial_eval,
+                     on_params=on_params, on_eval=on_eval)
+    evals_before = evaluator.seconds
+    host_before = CLOCK.snapshot()["host_s"]
+    kw = cfg.ppo_kwargs(seed, max_devices_per_host)
     epochs_left = math.ceil(remaining / epoch)
     kw["num_timesteps"] = epochs_left * epoch
     kw["num_evals"] = epochs_left + 1
@@ -509,36 +553,26 @@ def train(
         # A fresh random stream for the resumed part (the same seed would
         # replay the first run's env resets and minibatch shuffles).
         kw["seed"] = (seed * 1_000_003 + start_step) % (2**31 - 1)
-    lagrange_layer = None
-    if lagrange is not None:
-        pid, start = lagrange
-        totals.lagrange = dict(start)
-
-        def lagrange_layer(inner):
-            return lagrangian.LagrangeWrapper(
-                inner, pid, start, iteration_steps=cfg.steps_per_iteration // cfg.num_envs,
-                epoch_steps=epoch // cfg.num_envs, axis_name=brax_adapter.PMAP_AXIS)
-
     with episode_sums.summing_training_episodes():
         make_policy, params, _ = ppo_train.train(
             environment=env,
-            wrap_env_fn=make_wrap_env_fn(hook, alpha, safety_layer, lagrange_layer, online,
-                                         start_curriculum, stagger_episodes),
-            progress_fn=progress_fn,
-            policy_params_fn=policy_params_fn,
+            wrap_env_fn=wrap_env_fn,
+            progress_fn=loop.progress_fn,
+            policy_params_fn=loop.policy_params_fn,
             restore_params=restore,
             run_evals=False,
             **kw,
         )
     jax.block_until_ready(params)
-    wall = time.time() - t_start
+    wall = time.time() - loop.t_start
     host = {k: v - host_before.get(k, 0.0) for k, v in CLOCK.snapshot()["host_s"].items()}
-    evals = evaluator.seconds - clock["evals_before"]
-    parts = {"brax_setup_s": clock["setup"] or 0.0, "epochs_s": clock["epochs"],
-             "evals_s": evals, "checkpoint_s": host.get("checkpoint", 0.0),
+    parts = {"brax_setup_s": loop.setup_s or 0.0, "epochs_s": loop.epochs_s,
+             "evals_s": evaluator.seconds - evals_before,
+             "checkpoint_s": host.get("checkpoint", 0.0),
              "logging_s": host.get("logging", 0.0)}
     parts["unaccounted_s"] = wall - sum(parts.values())
     return TrainResult(make_policy=make_policy, params=params,
                        final_step=start_step + epochs_left * epoch, totals=totals,
-                       wall_seconds=wall, first_step_seconds=first_step_seconds[0],
-                       parts={k: round(v, 2) for k, v in parts.items()})
+                       wall_seconds=wall, first_step_seconds=loop.first_step_s,
+                       parts={k: round(v, 2) for k, v in parts.items()},
+                       carried=loop.carried)

@@ -15,6 +15,7 @@ import math
 import os
 
 import brax.envs
+import jax
 import numpy as np
 
 import envs
@@ -46,6 +47,8 @@ class Layers:
       online: the online shield (``--shield online``), or None.
       start_curriculum: the training starts' reverse curriculum (``--start_curriculum``,
         ``brax_safe.curriculum``), or None.
+      online_state: the online shield's state training starts from (a new run's, or the
+        checkpoint's), or None.
     """
 
     env: object
@@ -54,11 +57,19 @@ class Layers:
     filter: safety_filter.SafetyFilter | None
     online: object | None
     start_curriculum: curriculum.StartCurriculum | None = None
+    online_state: online_shield.OnlineState | None = None
 
-    def wrap_env_fn(self, lagrange=None):
-        """``ppo.train``'s ``wrap_env_fn`` for these layers (``brax_safe.wrappers``)."""
+    def wrap_env_fn(self, lagrange=None, stagger: bool = False):
+        """``ppo.train``'s ``wrap_env_fn`` for these layers (``brax_safe.wrappers``): the
+        online shield's wrapper starts from :attr:`online_state`; ``lagrange`` is
+        ``appo.lagrange_layer``'s, or None."""
         return make_wrap_env_fn(self.hook, self.alpha, self.filter, lagrange, self.online,
-                                self.start_curriculum)
+                                self.start_curriculum, stagger, self.online_state)
+
+    def carried(self) -> appo.Carried:
+        """Where training's carried state starts (``appo.train``'s ``carried``)."""
+        return appo.Carried(self.online_state, None if self.start_curriculum is None
+                            else self.start_curriculum.first_reach)
 
     def evaluator(self, make_policy, num_episodes: int, deterministic: bool,
                   filtered: bool = True, record: int = 8) -> evaluate.Evaluator:
@@ -101,9 +112,10 @@ def build_env(cfg: RunConfig):
         raise ConfigError(str(e)) from None
 
 
-def build(cfg: RunConfig, env, shield=None, online=None) -> Layers:
+def build(cfg: RunConfig, env, shield=None, online=None, online_state=None) -> Layers:
     """The layers of ``cfg`` for ``env``: its hook from ``shield`` (or from ``online``'s
-    state), its filter (the same), and the env with the reward ``cfg`` asks for.
+    state, which starts at ``online_state``; by default a new run's with an empty D), its
+    filter (the same), and the env with the reward ``cfg`` asks for.
 
     Raises:
       safety_filter.FilterError: the env lacks the robot model the filter reads.
@@ -117,7 +129,9 @@ def build(cfg: RunConfig, env, shield=None, online=None) -> Layers:
             env.maze, window=curriculum.window_for(cfg.ppo.num_envs), spread=mode == "spread")
     return Layers(env=reward_around_filter(env, layer, cfg), hook=hook,
                   alpha=cfg.shaping.alpha, filter=layer, online=online,
-                  start_curriculum=starts)
+                  start_curriculum=starts,
+                  online_state=(None if online is None else online.template
+                                if online_state is None else online_state))
 
 
 def route_check(lay: Layers, online_state=None) -> tuple[dict, np.ndarray] | None:
@@ -127,14 +141,14 @@ def route_check(lay: Layers, online_state=None) -> tuple[dict, np.ndarray] | Non
 
     A robot's centre can only be where the filter's clearance field keeps the filter's
     clearance from U. With ``--shield online`` U is the online shield's, from its state
-    (``online_state``; by default the one training starts from: from an empty D, no U).
+    (``online_state``; by default the one training starts from, ``lay.online_state``).
     """
     if lay.filter is None:
         return None
     values = lay.filter.field.grid.values
     if lay.filter.online is not None:  # the vae filter over the online shield's U: the
         # field the filter reads from the state (an unfitted shield's U: its seen falls)
-        state = lay.online.store.state if online_state is None else online_state
+        state = lay.online_state if online_state is None else online_state
         values = np.asarray(state.values)
     from envs import geodesic
 
@@ -210,9 +224,8 @@ def route_width(env, f) -> float:
 
 
 def build_online(env, cfg, shield) -> online_shield.OnlineShield:
-    """The ``OnlineShield`` of ``cfg`` (a ``RunConfig``) over ``shield``, its store at the
-    starting shield with an empty D (no run folder: the benchmark's, and :func:`make_online`'s
-    layout)."""
+    """The ``OnlineShield`` of ``cfg`` (a ``RunConfig``) over ``shield`` (no run folder: the
+    benchmark's; :func:`make_online` gives a run's with its starting state)."""
     p, sc = cfg.ppo, cfg.shield
     online = online_shield.OnlineShield(
         shield=shield, capacity=sc.shield_reservoir,
@@ -222,34 +235,37 @@ def build_online(env, cfg, shield) -> online_shield.OnlineShield:
         threshold=(cfg.filter.filter_threshold if cfg.filter.safety_filter == "vae" else None),
         seed=cfg.run.seed, refit_idle=sc.shield_refit_idle, support=cfg.filter.filter_support,
         route_width=_route_width(env, cfg))
-    online.store.set(online.initial_state())  # the layout every saved state must have
     return online
 
 
 def make_online(env, cfg, run: runs.RunDir, shield, restored=None):
-    """The run's ``OnlineShield`` (``cfg`` a ``RunConfig``), its store set to where training
-    starts: the ``restored`` checkpoint's (``appo.Restored``) D and VAE (a resume), else
-    the starting shield and the exploration's D; None without ``--shield online`` or
-    without a use for a shield (``--shaping none``).
+    """The run's ``OnlineShield`` (``cfg`` a ``RunConfig``) and the state training starts
+    from: the ``restored`` checkpoint's (``appo.Restored``) D and VAE (a resume), else
+    the starting shield and the exploration's D; ``(None, None)`` without ``--shield
+    online`` or without a use for a shield (``--shaping none``).
 
     Raises:
       runs.RunError: the saved state does not fit this config.
     """
     if cfg.shield.shield != "online" or shield is None:
-        return None
+        return None, None
     online = build_online(env, cfg, shield)
     if restored is not None:
         try:
-            online.store.set(online.from_leaves(restored.online_leaves,
-                                                run.online_state(restored.step)))
+            return online, _on_host(online.from_leaves(restored.online_leaves,
+                                                       run.online_state(restored.step)))
         except online_shield.OnlineError as e:
             raise runs.RunError(str(e)) from None
-        return online
     data = (explore.Exploration.load(run.exploration) if os.path.isfile(run.exploration)
             else None)
     if data is not None:
-        online.store.set(online.initial_state(data.xy, data.unsafe))
-    return online
+        return online, _on_host(online.initial_state(data.xy, data.unsafe))
+    return online, online.template
+
+
+def _on_host(state):
+    """``state`` with numpy leaves: the layout of every state the host keeps."""
+    return jax.tree_util.tree_map(np.asarray, state)
 
 
 def _route_width(env, cfg) -> float | None:

@@ -160,11 +160,6 @@ class OnlineShield:
     refit_idle: int = 1
     support: float = DEFAULTS.filter.filter_support
     route_width: float | None = None
-    store: OnlineStore = dataclasses.field(default=None)
-
-    def __post_init__(self):
-        if self.store is None:
-            object.__setattr__(self, "store", OnlineStore())
 
     # -- host-side set-up ---------------------------------------------------------------
 
@@ -419,13 +414,10 @@ class OnlineShield:
                & (new_fall | idle))
         return jax.lax.cond(due, self.refit, lambda x: x, s)
 
-    def wrap(self, env, training: bool, axis_name: str | None = None,
-             start: OnlineState | None = None) -> OnlineShieldWrapper:
-        """The wrapper whose resets start from ``start`` (default: the host's state now;
-        a later :class:`OnlineStore` update replaces the store's state, so it does not
-        reach a program traced after it)."""
-        return OnlineShieldWrapper(env, self, training, axis_name,
-                                   start=self.store.state if start is None else start)
+    def wrap(self, env, training: bool, axis_name: str | None = None, *,
+             start: OnlineState) -> OnlineShieldWrapper:
+        """The wrapper whose resets start from ``start``."""
+        return OnlineShieldWrapper(env, self, training, axis_name, start=start)
 
     # -- what the host reads -----------------------------------------------------------------
 
@@ -504,6 +496,12 @@ class OnlineShield:
                 {"x": nodes[..., 0], "y": nodes[..., 1], "values": values})
 
     @functools.cached_property
+    def template(self) -> OnlineState:
+        """A new run's state with an empty D (:meth:`initial_state`, numpy leaves): the
+        layout every saved state has."""
+        return jax.tree_util.tree_map(np.asarray, self.initial_state())
+
+    @functools.cached_property
     def _truth(self):
         """The diagnostic's floor grid and its ground truth, built once."""
         xy, floor = sh.grid_points(self.shield.maze, RESOLUTION)
@@ -516,22 +514,22 @@ class OnlineShield:
     # -- checkpoints ---------------------------------------------------------------------------
 
     def checkpoint_hooks(self, run: runs.RunDir, eval_row, figure=None):
-        """``(log, also_save)`` of ``appo.CheckpointGuard``: each eval row gains the
-        shield's :meth:`row`, and each checkpoint its state (``run.online_state(step)``);
-        ``figure(step, state)`` is called at an eval that D has new falls at (and at the
-        first)."""
+        """``(log, also_save)`` of ``appo.CheckpointGuard``, each handed the epoch's carried
+        state (``appo.Carried``): each eval row gains the shield's :meth:`row`, and each
+        checkpoint its state (``run.online_state(step)``); ``figure(step, state)`` is called
+        at an eval that D has new falls at (and at the first)."""
         os.makedirs(run.online_dir, exist_ok=True)
         drawn = [None]
 
-        def log(step, row):
-            s = self.store.state
+        def log(step, row, carried):
+            s = carried.online
             eval_row(step, {**row, **self.row(s)})
             if figure is not None and int(s.n_unsafe) != drawn[0]:
                 drawn[0] = int(s.n_unsafe)
                 figure(step, s)
 
-        def also_save(step):
-            self.save(run.online_state(step), self.store.state)
+        def also_save(step, carried):
+            self.save(run.online_state(step), carried.online)
 
         return log, also_save
 
@@ -548,7 +546,7 @@ class OnlineShield:
         """The state of :meth:`save`'s arrays (:func:`read_state`'s: by name, or in order as
         saved before they had names); refused (OnlineError) if their shapes are not this
         config's."""
-        template = self.store.template
+        template = self.template
         leaves, treedef = jax.tree_util.tree_flatten(template)
         if isinstance(saved, dict):
             names = state_names(template)
@@ -612,25 +610,6 @@ def read_state(path: str) -> dict | list:
         if "arr_0" in z.files:
             return [z[f"arr_{i}"] for i in range(len(z.files))]
         return {k: z[k] for k in z.files}
-
-
-class OnlineStore:
-    """The host's copy of the online shield's state: set before training (where it starts)
-    and after each epoch (read out of Brax's env state by ``brax_safe.appo``); what the
-    evals, the checkpoints and the logs read."""
-
-    def __init__(self):
-        self._state: OnlineState | None = None
-        self.template: OnlineState | None = None
-
-    def set(self, state: OnlineState) -> None:
-        self._state = jax.tree_util.tree_map(np.asarray, state)
-        if self.template is None:
-            self.template = self._state
-
-    @property
-    def state(self) -> OnlineState:
-        return self._state
 
 
 class OnlineShieldWrapper(Wrapper):

@@ -19,6 +19,7 @@ line, exit 2); a non-finite loss, parameter or eval metric :class:`NonFiniteErro
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 
@@ -55,7 +56,8 @@ def prepare(cfg: RunConfig, platform: str | None = None):
 def train_stage(lay: layers.Layers, cfg: RunConfig, run: runs.RunDir, rep: Reporter,
                 evaluator, restored: appo.Restored | None, marks: dict | None = None):
     """APPO from the ``restored`` checkpoint (if any) to the end: ``(params, final_step,
-    totals, result)``, ``result`` the ``appo.TrainResult`` (None if already complete)."""
+    totals, result, carried)``, ``result`` the ``appo.TrainResult`` (None if already
+    complete) and ``carried`` the state training left (``appo.Carried``)."""
     p, env, online = cfg.ppo, lay.env, lay.online
     start, restore, totals = 0, None, appo.TrainingTotals()
     if restored is not None:
@@ -64,39 +66,38 @@ def train_stage(lay: layers.Layers, cfg: RunConfig, run: runs.RunDir, rep: Repor
         rep.resuming(restored.path, start)
     if start >= p.total_steps():
         rep.already_complete(start)
-        return restore, start, totals, None
-    starts = lay.start_curriculum  # a resume's goes on from its checkpoint's reach
-    if starts is not None:
-        starts = starts.from_reach(totals.curriculum_reach or 1.0)
-    rep.training(cfg, start, starts, bool(lay.online and lay.online.routed))
+        return restore, start, totals, None, lay.carried()
+    if lay.start_curriculum is not None:  # a resume's goes on from its checkpoint's reach
+        lay = dataclasses.replace(lay, start_curriculum=lay.start_curriculum.from_reach(
+            totals.curriculum_reach or 1.0))
+    rep.training(cfg, start, lay.start_curriculum, bool(lay.online and lay.online.routed))
     figure = (lambda step, s: rep.online_figure(online, step, s)) if rep.figures else None
-    log, also_save = (rep.eval_row, None) if online is None else online.checkpoint_hooks(
-        run, rep.eval_row, figure)
+    log, also_save = ((lambda step, row, carried: rep.eval_row(step, row)), None) \
+        if online is None else online.checkpoint_hooks(run, rep.eval_row, figure)
     guard = appo.CheckpointGuard(run, p, env.observation_size, env.action_size, log=log,
                                  also_save=also_save)
     if marks is not None and start == 0:  # the clock of a resumed run's history is not ours
         marks["train_start"] = round(guard.t0 - runtime.START, 2)
     logged = {r["step"] for r in run.history()}
-    result = appo.train(env, lay.hook, lay.alpha, p, seed=cfg.run.seed,
+    lagrange = lagrangian.from_config(cfg.shaping, totals.lagrange)
+    wrap = lay.wrap_env_fn(None if lagrange is None else appo.lagrange_layer(*lagrange, p),
+                           stagger=cfg.env.stagger_episodes)
+    result = appo.train(env, wrap, evaluator, p, alpha=lay.alpha, seed=cfg.run.seed,
                         max_devices_per_host=cfg.run.num_devices, start_step=start,
                         restore=restore, totals=totals, skip_initial_eval=start in logged,
                         on_params=guard.on_params, on_eval=guard.on_eval,
-                        safety_layer=lay.filter, evaluator=evaluator,
-                        lagrange=lagrangian.from_config(cfg.shaping, totals.lagrange),
-                        online=online, start_curriculum=starts,
-                        stagger_episodes=cfg.env.stagger_episodes)
+                        carried=lay.carried(),
+                        lagrange=None if lagrange is None else lagrange[1])
     rep.close_bar()
-    return result.params, result.final_step, result.totals, result
+    return result.params, result.final_step, result.totals, result, result.carried
 
 
 def evaluate_stage(evaluator, params, cfg: RunConfig, rep: Reporter, maze, step: int,
-                   online=None, background=None, tag: str = "", state=None) -> dict:
+                   background=None, tag: str = "", state=None) -> dict:
     """The final evaluation, through the layers the policy trained with (the online
-    shield's ``state``: by default as training left it), drawn over
-    ``render.belief_grid``'s background. Its seed is none of the periodic evals'."""
+    shield's ``state``, or None without one), drawn over ``render.belief_grid``'s
+    background. Its seed is none of the periodic evals'."""
     t0 = time.time()
-    if state is None and online is not None:
-        state = online.store.state
     res = evaluator(params, cfg.run.seed + 12345, state)
     res = rep.evaluated(cfg, maze, res, step, tag, background)
     res["eval_seconds"] = round(time.time() - t0, 2)
@@ -137,8 +138,8 @@ def _run(cfg: RunConfig, env, folder: runs.RunDir, resume: bool, command: str):
             return None
         CLOCK.stage = "shield"
         shield = get_shield(env, cfg, folder, rep)
-        online = layers.make_online(env, cfg, folder, shield, restored)
-        lay = layers.build(cfg, env, shield, online)
+        online, state = layers.make_online(env, cfg, folder, shield, restored)
+        lay = layers.build(cfg, env, shield, online, state)
         route = rep.route_checked(layers.route_check(lay), env.maze, RESOLUTION, "at the start",
                                   None if resume else 0)
         marks["shield"] = since_start()
@@ -146,28 +147,30 @@ def _run(cfg: RunConfig, env, folder: runs.RunDir, resume: bool, command: str):
         final_eval = lay.evaluator_for(cfg, cfg.eval.eval_episodes)
         periodic = (final_eval if cfg.ppo.num_eval_envs == cfg.eval.eval_episodes
                     else lay.evaluator_for(cfg, cfg.ppo.num_eval_envs))
-        params, step, totals, result = train_stage(lay, cfg, folder, rep, periodic, restored,
-                                                   marks)
-        belief = shield if online is None else online.to_shield(online.store.state)
+        params, step, totals, result, carried = train_stage(lay, cfg, folder, rep, periodic,
+                                                            restored, marks)
+        state = carried.online  # the online shield's state training left (None: none)
+        belief = shield if online is None else online.to_shield(state)
         if online is not None:  # the belief training left: saved, and is the way still open?
             belief.save(folder.online_shield_dir)
-            route = rep.route_checked(layers.route_check(lay, online.store.state), env.maze,
+            route = rep.route_checked(layers.route_check(lay, state), env.maze,
                                       RESOLUTION, "after training", step) or route
         # The figures' background, made here: the final eval compiles none.
         background = render.belief_grid(belief) if cfg.run.figures else None
         marks["train"] = since_start()
         CLOCK.stage = "final_eval"
-        kept, params, why, state = appo.handed_over(folder, cfg, online, step, params)
+        kept, params, why, kept_state = appo.handed_over(folder, cfg, online, step, params,
+                                                         state)
         rep.policy_kept(kept, step, why)
-        ev = evaluate_stage(final_eval, params, cfg, rep, env.maze, kept, online, background,
-                            state=state)
+        ev = evaluate_stage(final_eval, params, cfg, rep, env.maze, kept, background,
+                            state=kept_state)
         marks["final_eval"] = since_start()
         summary = build_summary(cfg, folder, env.maze, ev, step, totals, result, command,
                                 marks, with_shield=cfg.needs_shield)
         summary["policy"] = {"checkpoint_step": kept, "final_step": step,
                              "policy_checkpoint": cfg.eval.policy_checkpoint, "why": why}
         if online is not None:
-            summary["accounting"]["online_shield"] = online.summary(online.store.state)
+            summary["accounting"]["online_shield"] = online.summary(state)
         summary.update(reward_route=getattr(lay.env, "reward_route", None), route=route)
         rep.summarized(summary)
         return summary
@@ -194,9 +197,9 @@ def _eval_only(cfg: RunConfig, env, folder: runs.RunDir, command: str | None) ->
     restored, why = pick
     step = restored.step
     shield = sh.load_shield(folder.shield_dir, env.maze) if cfg.needs_shield else None
-    online = (layers.make_online(env, cfg, folder, shield, restored) if shield is not None
-              else None)
-    lay = layers.build(cfg, env, shield, online)  # online: the state at that checkpoint
+    online, state = (layers.make_online(env, cfg, folder, shield, restored)
+                     if shield is not None else (None, None))
+    lay = layers.build(cfg, env, shield, online, state)  # the state at that checkpoint
     path = folder.eval_only(step)  # a new file: an earlier evaluation stays
     name = os.path.splitext(os.path.basename(path))[0]
     # Its own TensorBoard run (eval_only/<file>): another evaluation of the same step is
@@ -204,10 +207,10 @@ def _eval_only(cfg: RunConfig, env, folder: runs.RunDir, command: str | None) ->
     rep = Reporter(folder, events_dir=os.path.join(folder.path, "eval_only", name),
                    figures=cfg.run.figures)
     try:
-        belief = shield if online is None else online.to_shield(online.store.state)
+        belief = shield if online is None else online.to_shield(state)
         background = render.belief_grid(belief) if cfg.run.figures else None
         ev = evaluate_stage(lay.evaluator_for(cfg, cfg.eval.eval_episodes), restored.params,
-                            cfg, rep, env.maze, step, online, background, tag=f"_{name}")
+                            cfg, rep, env.maze, step, background, tag=f"_{name}", state=state)
         rep.eval_scalars(step, ev)
     finally:
         rep.close()

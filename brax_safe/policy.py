@@ -45,8 +45,7 @@ class RestoredRun:
     @property
     def shield_state(self):
         """The online shield's state at the checkpoint (None without one)."""
-        online = self.layers.online
-        return online.store.state if online is not None else None
+        return self.layers.online_state
 
     @property
     def belief_shield(self) -> sh.Shield | None:
@@ -81,9 +80,10 @@ def restore_run(run_dir: str, filter: bool = True, checkpoint: str | None = None
         raise runs.RunError(f"{folder.path} has no complete checkpoint yet")
     restored = pick[0]
     shield = sh.load_shield(folder.shield_dir, env.maze) if cfg.needs_shield else None
-    online = layers.make_online(env, cfg, folder, shield, restored) if shield else None
-    return RestoredRun(folder, cfg, env, restored, layers.build(cfg, env, shield, online),
-                       shield, filter)
+    online, state = (layers.make_online(env, cfg, folder, shield, restored) if shield
+                     else (None, None))
+    return RestoredRun(folder, cfg, env, restored,
+                       layers.build(cfg, env, shield, online, state), shield, filter)
 
 
 def load_policy(run_dir: str, filter: bool = True, deterministic: bool | None = None,
@@ -107,14 +107,14 @@ def load_policy(run_dir: str, filter: bool = True, deterministic: bool | None = 
       runs.RunError: no run there, or none of its checkpoints reads back.
     """
     run = restore_run(run_dir, filter, checkpoint)
-    cfg, env, lay, online = run.cfg, run.env, run.layers, run.layers.online
+    cfg, env, lay = run.cfg, run.env, run.layers
     if deterministic is None:
         deterministic = cfg.ppo.deterministic_eval
     act = appo.make_inference(cfg.ppo, env.observation_size, env.action_size)(
         run.restored.params, deterministic=deterministic)
     safety = lay.filter if filter else None
     # The online filter reads its unsafe set from the shield's state: the checkpoint's.
-    corners = (jax.numpy.asarray(online.store.state.corners)
+    corners = (jax.numpy.asarray(lay.online_state.corners)
                if safety is not None and safety.online is not None else None)
 
     @jax.jit

@@ -147,7 +147,7 @@ class StepTotals(Wrapper):
 
 
 def make_wrap_env_fn(hook, alpha: float, safety_layer=None, lagrange=None, online=None,
-                     start_curriculum=None, stagger: bool = False):
+                     start_curriculum=None, stagger: bool = False, online_start=None):
     """A ``wrap_env_fn`` for ``ppo.train``.
 
     Vmap -> [``online``] -> [``safety_layer``] -> Shaping -> Episode -> [``lagrange``]
@@ -156,7 +156,7 @@ def make_wrap_env_fn(hook, alpha: float, safety_layer=None, lagrange=None, onlin
     ``lagrange`` is ``env -> env`` (a ``lagrangian.LagrangeWrapper`` right after the
     episode wrapper, where a finished episode's cost is known) or None; ``online`` is an
     ``online_shield.OnlineShield`` (its wrapper right after the vmap, learning from every
-    step of every device) or None; ``start_curriculum`` is a
+    step of every device, its resets from ``online_start``) or None; ``start_curriculum`` is a
     ``curriculum.StartCurriculum`` for the training episodes' starts, or None;
     ``stagger``: the first episodes end at random points of the time limit
     (:class:`FreshStartAutoReset`).
@@ -170,7 +170,7 @@ def make_wrap_env_fn(hook, alpha: float, safety_layer=None, lagrange=None, onlin
         else:
             env = brax_training.DomainRandomizationVmapWrapper(env, randomization_fn)
         if online is not None:
-            env = online.wrap(env, training=True, axis_name=PMAP_AXIS)
+            env = online.wrap(env, training=True, axis_name=PMAP_AXIS, start=online_start)
         if safety_layer is not None:
             env = safety_layer.wrap(env)
         env = ShapingWrapper(env, hook, alpha)

@@ -39,12 +39,11 @@ def build(axis_name=None):
     online = osh.OnlineShield(shield=sh.prior_shield(env.maze), capacity=64,
                               refit_every=10**6, refit_steps=1, batch_size=2,
                               learning_rate=1e-3, threshold=0.5)
-    online.store.set(online.initial_state())
     safety = dataclasses.replace(
         sf.build(env, "vae", 0.5, 0.05, 16, 0.0, "nearest", shield=online.shield),
         online=online)
     stack = safety.wrap(online.wrap(brax_training.VmapWrapper(env), training=True,
-                                    axis_name=axis_name))
+                                    axis_name=axis_name, start=online.template))
     return env, online, stack
 
 

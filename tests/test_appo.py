@@ -190,3 +190,51 @@ def test_the_kept_checkpoint_loads_and_a_damaged_one_gives_way_to_the_newest(
     restored, why = appo.restore_policy(run, online=False, say=said.append)
     assert restored.step == 2 * ITER and why == "the newest"
     assert len(said) == 1 and "checkpoint 512" in said[0] and "does not read back" in said[0]
+
+
+def test_the_epoch_loop_hands_on_the_state_read_from_brax_after_each_epoch(monkeypatch):
+    """After an epoch the loop reads the carried state (the online shield's, the
+    curriculum's reach) out of Brax's env state once, hands it to ``on_params`` with the
+    parameters, and the eval of that epoch acts with it; at step 0 the eval acts with the
+    state training starts from. Without carried state Brax's env state is never read."""
+    import numpy as np
+
+    from brax_safe import brax_adapter, curriculum, online_shield
+
+    evals = []
+
+    class Evaluator:
+        seconds = 0.0
+
+        def __call__(self, params, seed, state):
+            evals.append((params, state))
+            return {"task_return": 1.0, "shaped_return": 1.0, "cost_per_episode": 0.0,
+                    "hole_entries_per_episode": 0.0, "success_rate": 1.0,
+                    "episode_length": 10.0, "shaping_penalty": 0.0, "filter_rate": None}
+
+    after = {online_shield.KEY: {"n_unsafe": np.array([5, 5])},  # one copy per device
+             curriculum.KEY: {"reach": np.array([[2.5, 2.5]])}}
+    reads = []
+    monkeypatch.setattr(brax_adapter, "carried_env_state",
+                        lambda: reads.append(1) or type("S", (), {"info": after})())
+    handed = []
+    loop = appo.EpochLoop(
+        evaluator=Evaluator(), alpha=0.0, seed=0, start_step=0, epoch_steps=10,
+        sum_scale=1, totals=appo.TrainingTotals(),
+        carried=appo.Carried(online={"n_unsafe": np.array(0)}, reach=1.0),
+        on_params=lambda step, params, carried: handed.append((step, params, carried)),
+        on_eval=lambda step, row, totals, carried: handed.append((step, row[tb.CURRICULUM_REACH])))
+    loop.policy_params_fn(0, None, "p0")
+    assert reads == [] and int(evals[-1][1]["n_unsafe"]) == 0 and handed == [(0, 1.0)]
+    loop.policy_params_fn(10, None, "p1")
+    step, params, carried = handed[-1]
+    assert (step, params, carried.reach, int(carried.online["n_unsafe"])) == (10, "p1", 2.5, 5)
+    assert reads == [1] and evals[-1] == ("p1", carried.online)
+    assert loop.totals.curriculum_reach == 2.5
+
+    monkeypatch.setattr(brax_adapter, "carried_env_state", lambda: pytest.fail("read"))
+    plain = appo.EpochLoop(evaluator=Evaluator(), alpha=0.0, seed=0, start_step=0,
+                           epoch_steps=10, sum_scale=1, totals=appo.TrainingTotals(),
+                           carried=appo.Carried())
+    plain.policy_params_fn(10, None, "p")
+    assert evals[-1] == ("p", None) and plain.carried == appo.Carried()

@@ -97,11 +97,11 @@ def test_the_online_shield_records_every_training_step_and_counts_its_falls(run1
     folder = runs.RunDir(str(run))
     cfg, env = pipeline.prepare(RunConfig.from_json(folder.read_config()["config"]), "cpu")
     restored = appo.restore_newest(folder, online=True, set_aside=False)
-    online = layers.make_online(env, cfg, folder, sh.load_shield(folder.shield_dir, env.maze),
-                                restored)
-    assert online.counts(online.store.state)["records"] == rows[-1][tb.SHIELD_RECORDS]
+    online, state = layers.make_online(env, cfg, folder,
+                                       sh.load_shield(folder.shield_dir, env.maze), restored)
+    assert online.counts(state)["records"] == rows[-1][tb.SHIELD_RECORDS]
     final = sh.load_shield(folder.online_shield_dir, env.maze)
-    for x, y in zip(jax.tree_util.tree_leaves(online.store.state.params),
+    for x, y in zip(jax.tree_util.tree_leaves(state.params),
                     jax.tree_util.tree_leaves(final.params), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 

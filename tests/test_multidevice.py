@@ -30,7 +30,7 @@ SCRIPT = r'''
 import json, os, sys, tempfile
 import jax, jax.numpy as jnp, numpy as np
 import envs
-from brax_safe import appo, cli, evaluate, runs, runtime, shaping
+from brax_safe import appo, cli, evaluate, runs, runtime, shaping, wrappers
 from brax_safe import online_shield as osh
 from brax_safe import shield as sh
 from brax_safe import tensorboard as tb
@@ -81,14 +81,14 @@ def count(event, duration, fun_name="", **kw):
         lowered.append(fun_name)
 
 
-def on_eval(step, row, totals):
+def on_eval(step, row, totals, carried):
     at_eval[step] = len(lowered)
-    guard.on_eval(step, row, totals)
+    guard.on_eval(step, row, totals, carried)
 
 
-def on_params(step, params):
+def on_params(step, params, carried):
     params_seen.append([np.asarray(v) for v in jax.tree_util.tree_leaves(params)])
-    guard.on_params(step, params)
+    guard.on_params(step, params, carried)
 
 
 jax.monitoring.register_event_duration_secs_listener(count)
@@ -98,8 +98,8 @@ try:
         envs.PointMazeHoles(maze, episode_length=100),
         appo.make_inference(cfg, env.observation_size, env.action_size), shaping.no_hook(),
         0.0, cfg.num_eval_envs, deterministic=False)
-    res = appo.train(env, shaping.no_hook(), 0.0, cfg, on_params=on_params, on_eval=on_eval,
-                     evaluator=evaluator)
+    res = appo.train(env, wrappers.make_wrap_env_fn(shaping.no_hook(), 0.0), evaluator, cfg,
+                     on_params=on_params, on_eval=on_eval)
 finally:
     jax.monitoring.unregister_event_duration_listener(count)
 total = cfg.total_steps()
@@ -137,13 +137,12 @@ out["relative_load_equal"] = all(np.array_equal(np.asarray(a), np.asarray(b)) fo
 default = envs.PointMazeHoles("default").maze
 online = osh.OnlineShield(shield=sh.prior_shield(default), capacity=4096, refit_every=5,
                           refit_steps=200, batch_size=256, learning_rate=5e-3, threshold=0.5)
-online.store.set(online.initial_state())
 a = np.asarray(default.hole_centers[0], np.float32)
 xy_floor, floor = sh.grid_points(default, 0.05)
 safe = xy_floor[floor & ~np.asarray(default.in_hole(xy_floor))].astype(np.float32)
 rng = np.random.default_rng(0)
 learn = jax.pmap(lambda s, xy, u: online.learn(s, xy, u, "i"), axis_name="i")
-s = jax.device_put_replicated(jax.tree_util.tree_map(jnp.asarray, online.store.state),
+s = jax.device_put_replicated(jax.tree_util.tree_map(jnp.asarray, online.template),
                               jax.local_devices())
 beliefs0 = []
 for t in range(5):
@@ -164,7 +163,7 @@ import fall_scene
 
 room, online_r, stack = fall_scene.build(axis_name="i")
 step2 = jax.pmap(stack.step, axis_name="i")
-s0r = jax.tree_util.tree_map(jnp.asarray, online_r.store.state)
+s0r = jax.tree_util.tree_map(jnp.asarray, online_r.template)
 
 
 def on_devices(*per_device):

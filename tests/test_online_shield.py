@@ -36,7 +36,6 @@ def scripted(default_maze):
                               batch_size=256, learning_rate=5e-3,
                               threshold=0.5)
     s0 = online.initial_state(data, np.zeros(len(data), bool))
-    online.store.set(s0)
     return online, s0, pts, jax.jit(online.learn), jax.jit(online.belief)
 
 
@@ -81,7 +80,6 @@ def test_d_keeps_every_fall_and_a_uniform_reservoir_of_safe_steps(default_maze):
                               learning_rate=1e-3)
     s0 = online.initial_state()
     assert float(s0.fitted) == 0  # the prior: nothing is believed unsafe
-    online.store.set(s0)
     record = jax.jit(online.learn)
     s = jax.tree_util.tree_map(jnp.asarray, s0)
     for i in range(10):
@@ -104,8 +102,7 @@ def test_two_safe_records_of_one_batch_that_draw_one_slot_keep_the_later(default
     online = osh.OnlineShield(shield=sh.prior_shield(default_maze), capacity=4,
                               refit_every=10**6, refit_steps=1, batch_size=2,
                               learning_rate=1e-3)
-    online.store.set(online.initial_state())
-    s = jax.tree_util.tree_map(jnp.asarray, online.store.state)
+    s = jax.tree_util.tree_map(jnp.asarray, online.template)
     record = jax.jit(online.record)
     s = record(s, jnp.zeros((4, 2)), jnp.zeros(4))  # the reservoir full
     for t in range(3):  # each batch as the first after the reservoir filled
@@ -127,9 +124,8 @@ def test_a_new_fall_is_refit_at_the_next_check_and_no_fall_waits_the_idle_checks
     online = osh.OnlineShield(shield=sh.prior_shield(default_maze), capacity=1_000,
                               refit_every=5, refit_idle=4, refit_steps=1, batch_size=2,
                               learning_rate=1e-3)
-    online.store.set(online.initial_state())
     learn = jax.jit(online.learn)
-    s = jax.tree_util.tree_map(jnp.asarray, online.store.state)
+    s = jax.tree_util.tree_map(jnp.asarray, online.template)
     xy = jnp.zeros((4, 2))
     refits = []
     for t in range(1, 41):
@@ -150,9 +146,8 @@ def test_a_fall_is_in_the_filters_unsafe_set_from_the_next_step_before_any_refit
     online = osh.OnlineShield(shield=sh.prior_shield(default_maze), capacity=64,
                               refit_every=10**6, refit_steps=1, batch_size=2,
                               learning_rate=1e-3, threshold=0.5)
-    online.store.set(online.initial_state())
     learn = jax.jit(online.learn)
-    s = jax.tree_util.tree_map(jnp.asarray, online.store.state)
+    s = jax.tree_util.tree_map(jnp.asarray, online.template)
     a = np.asarray(default_maze.hole_centers[0], np.float32)
     x0, y0 = online.grid[:2]
     r, c = int(round((y0 - a[1]) / osh.RESOLUTION)), int(round((a[0] - x0) / osh.RESOLUTION))
@@ -180,10 +175,9 @@ def test_the_filter_reads_its_unsafe_set_from_the_online_state(default_maze):
     online = osh.OnlineShield(shield=sh.prior_shield(default_maze), capacity=16,
                               refit_every=10**6, refit_steps=1, batch_size=2,
                               learning_rate=1e-3, threshold=0.5)
-    online.store.set(online.initial_state())
     layer = dataclasses.replace(sf.build(env, "oracle", 0.5, 0.05, 16, 0.0, "backup"),
                                 online=online)
-    s = jax.tree_util.tree_map(jnp.asarray, online.store.state)
+    s = jax.tree_util.tree_map(jnp.asarray, online.template)
     qpos = jnp.asarray([[-2.5, 1.5, 0.0]])  # the start, at rest, far from every hole
     qvel = jnp.zeros((1, 3))
     push = jnp.asarray([[1.0, 0.0]])
@@ -218,8 +212,7 @@ def test_the_training_reward_goes_round_the_unsafe_set_as_it_grows(default_maze)
                               refit_every=10**6, refit_steps=1, batch_size=2,
                               learning_rate=1e-3, threshold=0.5, route_width=0.3)
     assert online.routed
-    online.store.set(online.initial_state())
-    s = jax.tree_util.tree_map(jnp.asarray, online.store.state)
+    s = jax.tree_util.tree_map(jnp.asarray, online.template)
     own = default_maze.distance_field()
     r = jnp.asarray(default_maze.start_xy)[None]
     assert float(online.route_field(s).lookup(r)[0]) == pytest.approx(
@@ -296,7 +289,7 @@ def test_a_fall_stops_the_other_robots_at_the_same_place_from_the_next_step(fall
     fall, before any refit (the VAE still believes nothing unsafe). Without the first
     fall the same drive ends in the hole, never refused."""
     scene, env, online, step = fall_scene
-    s0 = jax.tree_util.tree_map(jnp.asarray, online.store.state)
+    s0 = jax.tree_util.tree_map(jnp.asarray, online.template)
     fell = step(scene.states(env, s0, ["faller", "parked"]),
                 jnp.asarray([scene.PUSH, scene.STILL]))
     assert np.asarray(fell.metrics["hole_entries"]).tolist() == [1.0, 0.0]

@@ -69,10 +69,9 @@ def test_the_online_filter_from_an_empty_d_leaves_the_way_open():
     online = osh.OnlineShield(shield=sh.prior_shield(env.maze), capacity=1_000,
                               refit_every=10, refit_steps=10, batch_size=64,
                               learning_rate=5e-3, threshold=0.5)
-    online.store.set(online.initial_state())
     layer = sf.build(env, "vae", 0.5, 0.05, 16, 0.0, "nearest", shield=online.shield,
                      online=online)
     lay = layers.Layers(env=env, hook=shaping.no_hook(), alpha=0.0, filter=layer,
-                        online=online)
+                        online=online, online_state=online.template)
     check, blocked = layers.route_check(lay)
     assert check["open"] and not blocked.any(), check["closed_at"]

@@ -222,13 +222,14 @@ def bench_train(what: str, num_envs: int, maze: str = "default", epochs: int = 3
     cfg.validate()
     stamps = []
 
-    def on_eval(step, row, totals):
+    def on_eval(step, row, totals, carried):
         stamps.append((time.time(), int(step), float(row[tb.SPS] or 0.0)))
 
     t0 = time.time()
-    appo.train(env, lay.hook, lay.alpha, cfg, on_eval=on_eval, safety_layer=lay.filter,
-               online=lay.online, start_curriculum=lay.start_curriculum,
-               stagger_episodes=base.env.stagger_episodes)
+    evaluator = lay.evaluator(appo.make_inference(cfg, env.observation_size, env.action_size),
+                              cfg.num_eval_envs, cfg.deterministic_eval)
+    appo.train(env, lay.wrap_env_fn(stagger=base.env.stagger_episodes), evaluator, cfg,
+               alpha=lay.alpha, on_eval=on_eval, carried=lay.carried())
     total = time.time() - t0
     steps_per_epoch = stamps[1][1] - stamps[0][1]
     steady = [s for _, _, s in stamps[2:]]
