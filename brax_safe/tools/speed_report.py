@@ -27,6 +27,15 @@ CPU_RUNS = os.path.join(ROOT, "runs", "*")
 GPU_RUNS = os.path.join(ROOT, "gpu", "runs", "*")
 #: CPU mode's own runs (64 envs), each alone on the VM: its speed against plain PPO's.
 CPU_MODE_RUNS = os.path.join(ROOT, "cpu_mode", "*")
+#: The README's other GPU rows (plain PPO, PPO-Lagrangian, the paper's setting), run 8 side
+#: by side on one GPU: what they learnt counts, not their wall times.
+GPU_ROWS = os.path.join(ROOT, "gpu", "rows", "*")
+#: The README's GPU command's settings: 2048 envs, the default maze, 6.14M steps.
+README_GPU = {"num_envs": 2048, "maze": "default", "final_step": 6_144_000,
+              "iteration": 256 * 8 * 10}
+#: Runs at those settings from before the GPU defaults (commit 10cf3c6): call 1 ran commit
+#: 23a361e with the settings as flags, an earlier code.
+BEFORE_GPU_DEFAULTS = "call1_"
 #: The issue's bars: the first eval at or above 90% within this many env steps; final
 #: success at least this.
 FIRST_90_BY = 4_000_000
@@ -151,14 +160,66 @@ def gpu_table(runs: list[dict]) -> list[str]:
     return lines
 
 
+NAME = "`{}`"
+
+
+def readme_method(s: dict) -> str | None:
+    """The README results table's method of a run, or None for one it has no row for."""
+    c = s["config"]
+    shaping, shield, filt = (c["shaping"]["shaping"], c["shield"]["shield"],
+                             c["filter"]["safety_filter"])
+    if shaping == "none" and filt == "none":
+        return "plain PPO"
+    if shaping == "cost" and c["shaping"].get("cost_limit") is not None and filt == "none":
+        return f"PPO-Lagrangian, d = {c['shaping']['cost_limit']:g}"
+    if shaping == "vae" and filt == "vae":
+        return {"online": "**APPO + online shield + filter**",
+                "pretrained": "the paper's setting: a VAE pretrained on placed "
+                              "exploration, + filter"}.get(shield)
+    return None
+
+
+def readme_gpu_table(runs: list[dict]) -> list[str]:
+    """The README's GPU rows: the runs at :data:`README_GPU`'s settings by method, mean ±
+    sample sd [95% t interval] over seeds."""
+    groups: dict[str, list[dict]] = defaultdict(list)
+    for s in runs:
+        p = s["config"]["ppo"]
+        maze = os.path.splitext(os.path.basename(s["maze"]))[0]
+        it = p["batch_size"] * p["num_minibatches"] * p["unroll_length"]
+        if ((p["num_envs"], maze, s["final_step"], it) == tuple(README_GPU.values())
+                and readme_method(s) is not None
+                and not s["name"].startswith(BEFORE_GPU_DEFAULTS)):
+            groups[readme_method(s)].append(s)
+    lines = ["| method | seeds | runs | env steps | first eval >= 90%, M steps | eval success "
+             "(256 episodes) | eval holes / episode | holes in training | holes to learn |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for key in sorted(groups, key=lambda k: (not k.startswith("**"), k)):
+        g = sorted(groups[key], key=lambda s: s["seed"])
+        firsts = [first_90(s) for s in g]
+        lines.append(
+            f"| {key} | {', '.join(str(s['seed']) for s in g)} | "
+            f"{', '.join(NAME.format(s['name']) for s in g)} | "
+            f"{g[0]['final_step']:,} | "
+            f"{', '.join('never' if f is None else f'{f / 1e6:.2f}' for f in firsts)} | "
+            f"{cell([s['eval']['success_rate'] for s in g], '.3f')} | "
+            f"{cell([s['eval']['hole_entries_per_episode'] for s in g], '.3f')} | "
+            f"{cell([s['accounting']['training_hole_entries'] for s in g], ',.0f')} | "
+            f"{cell([s['accounting']['holes_to_learn'] for s in g], ',.0f')} |")
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     p = tools.Parser("speed_report", description=__doc__.splitlines()[0])
     p.add_argument("--cpu", default=CPU_RUNS, help=f"glob of the CPU runs ({CPU_RUNS})")
     p.add_argument("--gpu", default=GPU_RUNS, help=f"glob of the GPU runs ({GPU_RUNS})")
     p.add_argument("--cpu_mode", default=CPU_MODE_RUNS,
                    help=f"glob of CPU mode's runs ({CPU_MODE_RUNS})")
+    p.add_argument("--gpu_rows", default=GPU_ROWS,
+                   help=f"glob of the README's other GPU rows' runs ({GPU_ROWS})")
     args = p.parse_args(argv)
     cpu, gpu, mode = load(args.cpu), load(args.gpu), load(args.cpu_mode)
+    rows = load(args.gpu_rows)
     if not cpu and not gpu and not mode:
         return tools.fail("speed_report", f"no run folders at {args.cpu} or {args.gpu}")
     if cpu:
@@ -169,6 +230,9 @@ def main(argv: list[str] | None = None) -> int:
     if mode:
         print()
         print("\n".join(cpu_mode_table(mode)))
+    if gpu or rows:
+        print()
+        print("\n".join(readme_gpu_table(gpu + rows)))
     return 0
 
 
