@@ -1,52 +1,15 @@
 """APPO: Brax's PPO trained on the shaped reward of Eq. (13), with checkpoints and logs.
 
-This calls ``brax.training.agents.ppo.train.train`` unchanged, through its own
-extension points:
-
-- ``wrap_env_fn`` puts :class:`brax_safe.shaping.ShapingWrapper` into Brax's
-  wrapper stack, so r' = r - alpha * c(l_{t+1}) is computed inside the jitted
-  rollout for every env at every step (Algorithm 1's "Environment Cost" and
-  "Modified Reward" lines);
-- ``policy_params_fn`` hands the parameters of each epoch to the caller's
-  ``on_params`` (:class:`CheckpointGuard` checks them and writes the checkpoint
-  in Brax's own PPO format with :func:`save_checkpoint`; ``brax_safe.report``
-  writes the TensorBoard events and ``metrics.jsonl``): training is apart
-  from logging, as in ``ppo.train``. It also runs the periodic eval
-  (``brax_safe.evaluate.Evaluator``, the final eval's program) in place of
-  Brax's (``run_evals=False``): Brax's evaluator resets its env inside its own
-  program from a key alone, so it could not act with the online shield's
-  latest belief;
-- ``progress_fn`` turns Brax's training metrics and that eval into one row of
-  our keys per eval (``brax_safe.tensorboard.row_from_brax``) and hands it to
-  the caller's ``on_eval``;
-- ``restore_params`` resumes from a checkpoint.
-
-With ``--shield online`` the shield's state lives in Brax's carried env state
-(``brax_safe.online_shield``). Brax hands no callback that state, so
-``brax_adapter.carried_env_state`` reads it from ``ppo.train``'s own frame when it calls
-``policy_params_fn``: a read of a local variable of the pinned brax 0.14.2
-(``brax_adapter.check``), between two epochs, with no host callback
-in any compiled program.
-
-The loss is Brax's PPO loss, which is the paper's Eqs. (16)-(19) with PPO's
-clipped surrogate for Eq. (16) (``clipping_epsilon``): the value loss is
-``0.5 * vf_loss_coefficient * mean(err^2)``, so the default
-``vf_loss_coefficient = 0.5`` gives Eq. (17)'s factor 0.25; the entropy term
-is ``-entropy_cost * H``, the usual entropy bonus (Eq. 18 writes the entropy
-itself and Eq. 19 adds it; we read it, as every PPO does, as a bonus that
-keeps the policy exploring).
-
-One thing Brax's training API does not expose is the count of holes entered
-during training over all envs. :func:`train` wraps Brax's PPO loss, for the
-duration of the call, so that its aux metrics also carry sums over the
-training episodes that ended (``brax_safe.episode_sums``); the loss itself is
-unchanged.
-
-**What a resume keeps.** Brax's restore brings back the policy and value
-parameters and the observation normaliser, not the Adam moments (brax issue
-655): the optimizer restarts from zero moments. The env states restart from
-fresh resets. The step count, the TensorBoard curves, the eval history and
-the training hole-entry total continue from the checkpoint.
+:func:`train` calls ``brax.training.agents.ppo.train.train`` unchanged, through its
+extension points: ``wrap_env_fn`` (the safety layers, ``layers.Layers.wrap_env_fn``: r' =
+r - alpha c(l_{t+1}) inside the jitted rollout, Algorithm 1's "Modified Reward"),
+``policy_params_fn`` and ``progress_fn`` (:class:`EpochLoop`: the epoch's carried state,
+our periodic eval in place of Brax's, ``run_evals=False``, and one row of our keys per
+eval) and ``restore_params`` (resume). The loss is Brax's PPO loss, Eqs. (16)-(19) with
+the clipped surrogate, its aux metrics also carrying the training episodes' sums
+(``brax_safe.episode_sums``). The online shield's state and the curriculum's reach live in
+Brax's carried env state, read between epochs by ``brax_adapter.carried_env_state``.
+What a resume keeps (not Adam's moments, brax issue 655) and why: docs/method.md.
 """
 
 from __future__ import annotations
@@ -492,7 +455,7 @@ def train(
     evaluator: evaluate.Evaluator,
     cfg: PPOConfig,
     *,
-    alpha: float = 0.0,
+    alpha: float,
     seed: int = 0,
     max_devices_per_host: int | None = None,
     start_step: int = 0,

@@ -1,36 +1,14 @@
 """A reverse curriculum for long routes: training episodes start near the goal and, as the
 policy reaches the goal from there, further back along the route, until they start at R.
 
-Why (issue 37): on ``large`` (a 16 m route) no training episode from R reached the goal in
-6.55M CPU steps (``results/mazes``), so PPO never saw the goal's bonus; ``zigzag`` found it
-late and lost it. Florensa et al. (2017, "Reverse Curriculum Generation for Reinforcement
-Learning") start the episodes near the goal and move the starts back as the policy
-succeeds; this is that idea with a radius along the route in place of their random-walk
-start generation.
-
-The rule (:class:`StartCurriculum`):
-
-- the start cells are the maze's floor cells, neither wall nor hole (the map the user
-  drew, as ``--explore_start floor`` reads it: no robot is ever placed inside a hole),
-  each with its distance to the goal along the safe route (4-connected cells round the
-  walls and the hole cells, as ``Maze.route_length`` counts);
-- a resetting training env starts at R with probability :data:`AT_START`; else, as
-  likely, at a start cell of the frontier (the cells one short of the reach and at it) or
-  at one drawn uniformly within the reach (the cell's centre, with the env's own reset
-  noise and any heading); a fall sends it back to that start;
-- the reach starts at one cell and grows by one cell each time ``window`` episodes that
-  started at the frontier (the training envs' number of them, at most :data:`MAX_WINDOW`)
-  have ended since the last decision and at least :data:`THRESHOLD` of them reached the
-  goal (fewer: the counts start again at that reach). Only the frontier's episodes
-  count: the short, successful episodes from near the goal would otherwise outnumber
-  the rest and move the reach on before the policy could drive from it (the first
-  version did, on ``large``, and lost the goal). The reach stops at R's distance: from
-  then on the starts are R and every cell as near the goal as R, which keeps what the
-  policy learnt near the goal (the evals always start at R).
-
-Its state is three scalars that every training env carries (``State.info[KEY]``, [B] copies
-of one value, so that Brax's vmap and pmap see an ordinary per-env entry), and each env's
-own start distance; the episodes of every device count, summed over Brax's pmap axis.
+Florensa et al. (2017)'s reverse curriculum with a radius along the route: a resetting
+training env starts at R with probability :data:`AT_START`, else at a floor cell (never a
+hole) within the reach, half of those at its frontier; the reach grows by a cell each time
+``window`` frontier episodes have ended with at least :data:`THRESHOLD` of them at the goal
+(only the frontier's count: the short episodes near the goal would move it on too soon),
+and stops at R's distance (:class:`StartCurriculum`). Its state is three scalars every
+training env carries (``State.info[KEY]``), counted over Brax's pmap axis. Why, and what it
+measured on the long routes: docs/method.md, "The start curriculum".
 """
 
 from __future__ import annotations

@@ -1,11 +1,8 @@
 """The CMDP's threshold d of Eq. (2): alpha as a PID-controlled Lagrange multiplier.
 
-With ``--cost_limit d`` the shaping weight alpha of Eq. (13) is no longer a
-constant: it is the Lagrange multiplier of the constraint C(theta) <= d
-(Eq. 2), where C is the env's cost per episode (hole entries per episode,
-Safety Gym's EpCost), updated by the PID Lagrangian of Stooke, Achiam and
-Abbeel (2020, "Responsive Safety in Reinforcement Learning by PID Lagrangian
-Methods"), in the form OmniSafe's CPPOPID uses:
+With ``--cost_limit d`` the alpha of Eq. (13) is the Lagrange multiplier of C(theta) <= d
+(C: hole entries per episode), updated by the PID Lagrangian of Stooke, Achiam and Abbeel
+(2020) in OmniSafe's CPPOPID form:
 
     J     = the mean cost of the training episodes that ended since the last update
     J_ema = ema J_ema + (1 - ema) J                 (smoothed; the first J as it is)
@@ -13,30 +10,10 @@ Methods"), in the form OmniSafe's CPPOPID uses:
     D     = max(0, J_ema - J_ema_prev)              (only a rising cost pushes)
     alpha = max(0, k_p (J_ema - d) + I + k_d D)
 
-``--lagrangian_kp 0 --lagrangian_kd 0`` is plain dual ascent on alpha with
-step ``k_i``. The integral starts at ``--alpha``, so alpha does too.
-
-**The route.** Brax's ``ppo.train`` is not forked, and its restore keeps
-parameters only, so the multiplier lives in the training env's state:
-:class:`LagrangeWrapper` (outside Brax's ``EpisodeWrapper``, where a finished
-episode's cost is known) counts the finished episodes' cost and updates the
-PID state once per PPO iteration (every ``iteration_steps`` env steps, the
-rollout of one training step), in the jitted rollout, with no host callback.
-The shaping layer reads alpha from the state. To reach the host, the PID
-state rides Brax's training batch the way ``wrappers.StepTotals`` does: env
-0 puts it into ``episode_metrics["step_lagrange_<name>"]`` on the last step
-of each epoch and every other env and step puts 0, so the epoch's sum
-(``episode_sums``) is its value at the epoch's end. The pipeline writes it
-into the checkpoint's ``brax_safe.json``; ``--resume`` starts the wrapper
-from it. The periodic evals' env starts from the run's starting state each
-time (Brax resets it): they report success and holes, which alpha does not
-change, and their shaped return uses the starting alpha.
-
-**Several devices.** Under Brax's pmap each device steps its own envs. The finished
-episodes' cost and count are summed over the devices (``psum`` over ``axis_name``) at
-every step, so every device updates the one multiplier from every device's episodes and
-all keep the same PID state; only device 0's env 0 reports it into the batch, so that the
-epoch's sum is still its value.
+The integral starts at ``--alpha``. Brax's restore keeps parameters only, so the PID state
+lives in the training env's state (:class:`LagrangeWrapper`, updated once per PPO
+iteration in the jitted rollout, summed over devices) and reaches the host through the
+training batch. The route and why: docs/method.md, "The CMDP's threshold d".
 """
 
 from __future__ import annotations

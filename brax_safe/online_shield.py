@@ -1,50 +1,15 @@
 """``--shield online``: the shield learns from the robot's own steps while PPO trains.
 
-Algorithm 1 of the paper updates "the probabilistic environment constraint
-cost using the VAE" at every iteration; ``--shield pretrained`` fits the VAE
-once, before training, and freezes it. Here the VAE and its data live in the
-training program's env state:
-
-- **D grows from training.** Every training step's (l_{t+1}, u) enters D:
-  every unsafe record (a fall: the step entered a hole) goes into a ring of
-  ``capacity`` records, and the safe ones into a reservoir of the same size
-  (reservoir sampling over all safe steps seen, so it stays a uniform sample
-  of them). D may start from a small exploration, or empty (the prior: no
-  location is believed unsafe until a robot falls there).
-- **The VAE is refit, warm-started,** at the end of a PPO iteration (every
-  ``--shield_refit_every``) that brought a new fall, and otherwise after
-  ``--shield_refit_idle`` of them:
-  ``refit_steps`` Adam steps (its moments carried from refit to refit) on the
-  weighted ELBO of ``brax_safe.shield`` (Eqs. 5-8), each batch half safe and
-  half unsafe records, each half weighted by its class's share of D, so that
-  the objective is the same as the pretrained shield's with less variance
-  from the rare falls. Then the belief's logit correction (-log w) and, with
-  the safety filter, the clearance field to U = {b > threshold} within
-  ``--filter_support`` of a fall, joined with every grid square D saw a fall
-  in, by an exact Euclidean distance transform in two min-plus passes. A
-  step that brings a fall makes the field again at once from the same VAE,
-  so that the fall's grid square is in U from the next step on: the other
-  robots are kept out of the spot a robot just fell at, not only after the
-  iteration's refit.
-- **The hook (Eq. 13) and the safety filter read the latest belief** from
-  the state: the VAE weights, the belief and the field are inputs of the
-  compiled training program, not constants, so a second run with another
-  seed or another starting shield reuses the compiled programs.
-
-**Route.** Brax's ``ppo.train`` is unchanged, and no compiled program holds a host
-callback, so jax's persistent cache serves every one of them to the next run. The
-shield's state is one unbatched entry of ``State.info`` (``KEY``), carried by Brax's
-own rollout scan; :class:`OnlineShieldWrapper` sits right outside the vmap, takes the
-entry out before the vmapped env steps and puts the updated one back. It enters
-training as a constant of Brax's reset (the starting D and VAE, or a resume's), which
-``brax_safe.runtime`` has jax hoist into an argument of the program. The refit runs in the
-graph, inside the env step (``lax.cond``), so no step waits for the host. At each
-epoch's end ``brax_safe.appo`` reads the state out of Brax's carried env state
-(``appo.brax_env_state``): the periodic evals (``brax_safe.evaluate.Evaluator``) take
-it as an input, a checkpoint saves D and the VAE with the policy, and a resume starts
-from them. On several devices each one's new records are all-gathered before they enter
-D (``axis_name``), so every device keeps the same D and refits the same VAE: a fall on
-one device raises the belief that all of them read after the next refit.
+Algorithm 1's per-iteration cost update: every training step's (l_{t+1}, u) enters D (a
+ring of falls, a reservoir of safe steps), and the VAE is refit, warm-started, in the
+graph (Eqs. 5-8, each batch half falls) after an iteration that brought a fall. With the
+safety filter, the clearance field to U is made again at every step that brings a fall,
+so the fall's place is in U for every env from the next step. The state
+(:class:`OnlineState`) is one unbatched entry of Brax's env state (``KEY``), carried by
+Brax's rollout scan through :class:`OnlineShieldWrapper`; the host reads it between
+epochs (``brax_safe.appo``), and the evals take it as an input. On several devices the
+new records are all-gathered first, so every device keeps the same D. The details and
+their measurements: docs/method.md, "The online shield".
 """
 
 from __future__ import annotations

@@ -1,74 +1,17 @@
 """The safety filter: a proposal passes only if a backup can still bring the robot to rest safely.
 
-Shielding in the sense of Alshiekh et al. (2018), checked as a predictive
-safety filter (Wabersich and Zeilinger 2021): the filter is part of the
-environment the policy acts in. PPO trains on its own proposal; the env
-executes the proposal only where it keeps a safe way to stop; otherwise
-(``--filter_fallback nearest``, the default) the proposal without thrust,
-its turn kept, where that keeps one, and the backup controller's action
-where neither does.
-
-**The unsafe set.** U = {l : b(l) > threshold}, with b the belief of
-Eq. (4) (``vae``: the shield's posterior mean within ``--filter_support``
-of a location its data D saw unsafe, joined with every such location;
-``oracle``: the ground truth, the hole discs). :class:`ClearanceField`
-holds, on a 5 cm grid, a lower bound of each location's distance to U,
-read bilinearly in the jitted step.
-
-**The backup** (:meth:`PointModel.backup`). The robot thrusts only along its
-heading, so a velocity across the heading decays only through the slides'
-weak damping (time constant 0.52 s). The backup first turns the thrust axis
-onto the velocity (the heading or its reverse, whichever is nearer: at most
-a quarter turn, at the servo's top rate of 3 rad/s) without thrust, then
-thrusts against the velocity at full force, and last cancels what is left
-of it in one step; below 5 cm/s it no longer turns and the slides' damping
-stops the rest within 3 cm. With no thrust while it turns, the velocity keeps its
-direction and only shrinks, and the thrust that follows is along it: the
-whole path to rest is a straight segment along the current velocity. Its
-length has a closed form (:meth:`PointModel.stop_path`), with the braking
-force reduced by the alignment tolerance and the slack that thrust so
-misaligned can push sideways, and one control step of delay in each phase.
-At rest the segment is a point.
-
-**The check** (:meth:`SafetyFilter.certified`): from the state one step of
-the proposal leads to (:meth:`PointModel.step`, the env's physics in closed
-form), every point of the stop segment must keep a clearance to U of
-``margin`` (the model's measured error against MJX, ``results/safety``) plus
-the grid's lookup error, plus the segment's own sampling and sideways
-slack. Walls are not in the model: where the segment meets one, the robot
-bounces or slides, then aligns and brakes anew, so from the first contact
-on the check asks for the clearance plus the longest stop from the present
-speed in any direction, around the contact point.
-
-**Why an accepted step keeps a safe backup at the next one** (recursive
-feasibility). The filter accepts the proposal ``a`` in state ``s`` only if
-the backup's path from ``s' = f(s, a)`` is certified. At ``s'`` the filter
-either accepts a new proposal, which again certifies its own next state,
-or it executes the backup itself, without re-checking it. The backup is a
-fixed state-feedback law, so its path from any state on its own path is the
-rest of that path: the path certified one step earlier, which holds as long
-as the real path stays within ``margin`` of the predicted one. Therefore, by
-induction from a start at rest outside U, no step enters U while the model
-error stays within the margin. (A fresh episode starts at rest, at a point;
-it is certified if the start is clear of U.)
-
-**Walls.** The model has no walls. A step in which the sphere may touch
-one is checked against the contact's worst case
-(:meth:`SafetyFilter.next_clearance`): the wall's friction rolls a spinning
-robot along it, so the real next state is anywhere within the step's reach
-of the predicted one, at up to ``CONTACT_KICK_*`` more speed, in any
-direction. Without this a policy that held a turn command beside a wall
-was rolled into a hole the model said it would miss.
-
-**Not stuck.** A robot that is already closer to U than the clearance (a
-start there, a belief that changed, or the model's error at the boundary)
-may take a proposal only if its stop path improves on the clearance of its
-present one by ``IMPROVE`` (0.1 mm): it can leave, and by the model's
-prediction the policy cannot push it further in.
-
-**Cheap.** One closed-form step of the model, a few scalar formulas and
-``points`` bilinear lookups per env and step: no scan over a horizon, no VAE
-call.
+A predictive safety filter (Wabersich and Zeilinger 2021) used as a shield (Alshiekh et al.
+2018): the filter is part of the env the policy acts in, PPO trains on its own proposal,
+and the env executes the proposal only where, after one step of it, the backup
+(:meth:`PointModel.backup`) still stops the robot outside U = {l : b(l) > threshold}
+(``vae``: the shield's belief of Eq. 4 near D's falls, joined with them; ``oracle``: the
+hole discs). :class:`ClearanceField` holds a lower bound of the distance to U on a 5 cm
+grid; :meth:`SafetyFilter.certified` checks the backup's straight stop path against it
+(:meth:`PointModel.stop_path`), walls by their worst case (:meth:`SafetyFilter.next_clearance`).
+A refused proposal becomes the proposal without thrust where that passes
+(``--filter_fallback nearest``), else the backup. Why an accepted step leaves a safe
+backup at the next one (recursive feasibility), the backup's phases and the measurements:
+docs/method.md, "The safety filter".
 """
 
 from __future__ import annotations
@@ -244,7 +187,7 @@ class PointModel:
 
     def backup(self, qpos: jax.Array, qvel: jax.Array) -> jax.Array:
         """The backup controller's action [2]: align the thrust axis with the velocity,
-        then thrust against it (see the module docstring)."""
+        then thrust against it (docs/method.md, "The backup")."""
         _, v = self.centre_of_mass(qpos, qvel)
         moving = jnp.linalg.norm(v) > ALIGN_SPEED
         phi = jnp.where(moving, self.misalignment(qpos, qvel), 0.0)
@@ -435,8 +378,8 @@ class SafetyFilter:
         where the proposal itself did not pass, ``at_memory`` where, besides, the
         proposal's stop path came within the clearance of a remembered fall (a fall the
         memory keeps from happening again). Every executed candidate certified its own
-        next state, so the recursive-feasibility argument of the module docstring holds
-        for each of them as for the proposal.
+        next state, so the recursive-feasibility argument (docs/method.md) holds for
+        each of them as for the proposal.
         """
         cands = self.candidates(proposal)
         after, now, memory = self.next_clearances(qpos, qvel, cands, corners)

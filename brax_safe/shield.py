@@ -16,32 +16,10 @@ Model (flax linen; every part is an MLP of ``hidden`` swish units):
   or one of the other forms of :func:`cost_from_belief` (training uses
   ``brax_safe.config``'s default form), clipped.
 
-Choices the paper leaves open, and what we do:
-
-- **The ELBO** is E_q(z|l,u)[log p(l|z) + w_u log p(u|z)] - KL(q(z|l,u) || N(0, I)),
-  one reparameterised sample per record.
-- **Class imbalance.** Unsafe records are rare (under 1% on the default
-  maze). The label term of an unsafe record is weighted by
-  ``w = n_safe / n_unsafe`` (capped at 1000), so both classes pull equally on
-  the encoder and on g. Weighting multiplies the learned odds by w, so at
-  inference the logit is corrected by -log w (a prior-shift correction): the
-  belief stays calibrated to the data's real rate.
-- **q(z | l)** is a second encoder fitted jointly: its loss is
-  KL(q(z|l,u) || q(z|l)) with the label-aware posterior held fixed (stop
-  gradient), averaged over the data with the same class weights. Its
-  minimiser at each l is the Gaussian matching the (weighted) mixture over u
-  of q(z|l,u), so sampling it and decoding g gives the label probability the
-  data imply at l. Without the weights the few records inside holes barely
-  shape q(z|l) (AUROC 0.91 on the default maze, 0.97 with them); with them,
-  the belief errs toward "unsafe" in the thin band at a hole's edge, the
-  conservative side for a shield.
-- **Eq. (11)** writes 1 / sigmoid(g(z)), where sigmoid(g) is Eq. (7)'s
-  *unsafe* probability; taken literally the cost would be largest where the
-  robot is safest. The text says the cost is "the inverse of the safety
-  probability" and "the smaller is the safety probability, the larger is the
-  cost", so we read it as c = 1 / (1 - b). Other forms (b itself, the odds
-  b / (1 - b), -log(1 - b)) are offered for ablations; each is clipped at
-  ``max_cost``.
+Choices the paper leaves open (the ELBO's one reparameterised sample, the class weight
+w = n_safe / n_unsafe with its -log w logit correction, q(z | l) fitted by
+KL(q(z|l,u) || q(z|l)) with the label-aware posterior held fixed, and Eq. (11) read as
+c = 1 / (1 - b)), with why and what they measured: docs/method.md, "The shield".
 """
 
 from __future__ import annotations

@@ -1,26 +1,13 @@
 """The training wrapper stack: Vmap -> [OnlineShield] -> [SafetyFilter] -> Shaping -> Episode
 -> [Lagrange] -> FreshStartAutoReset -> StepTotals.
 
-Brax's own ``envs.training.wrap`` with these changes, passed to ``ppo.train``
-as its ``wrap_env_fn`` (no fork of Brax):
-
-- with ``--shield online``, ``brax_safe.online_shield.OnlineShieldWrapper`` right
-  after the vmap: it carries the shield's unbatched state (D, the VAE) past the
-  vmapped env and feeds D from each step, the records of every device gathered
-  over Brax's pmap axis;
-- the optional safety filter (``brax_safe.safety_filter``) right after the
-  vmap, so it sees the whole batch and acts before the env steps;
-- the shaping layer (``brax_safe.shaping.ShapingWrapper``, Eq. 13) right after
-  the vmap, so the cost hook runs once per step on the whole batch;
-- :class:`FreshStartAutoReset` instead of Brax's ``AutoResetWrapper``, which
-  resets every env to the pipeline state it first had: a run would see only
-  ``num_envs`` distinct starts, each replayed all run long; with
-  ``--start_curriculum``, it draws the starts of ``brax_safe.curriculum``;
-- :class:`StepTotals` outermost, so the trainer's batch carries each step's
-  hole entries and filter interventions (exact training totals).
-
-The periodic evals do not use this stack: ``brax_safe.evaluate.Evaluator`` runs them
-(``brax_safe.appo``).
+Brax's ``envs.training.wrap`` with these changes, handed to ``ppo.train`` as its
+``wrap_env_fn`` (:func:`make_wrap_env_fn`, no fork of Brax): the online shield, the safety
+filter and the shaping hook (Eq. 13) right after the vmap, so each sees the whole batch
+once per step; :class:`FreshStartAutoReset` in place of Brax's ``AutoResetWrapper``, which
+would replay each env's first start forever; :class:`StepTotals` outermost, so the
+trainer's batch carries each step's hole entries and interventions (exact training totals).
+The periodic evals run through ``brax_safe.evaluate.Evaluator`` instead.
 """
 
 from __future__ import annotations

@@ -270,11 +270,7 @@ class PointMazeHoles(PipelineEnv):
     Gym does. ``metrics["dist_to_goal"]`` is the distance the reward measures.
 
     The current distance is taken after a jump back to the start, so a fall
-    into a hole pays back the progress it undoes: the progress summed over an
-    episode is the start's distance minus the last
-    one, whatever the path, and a fall is never worth reward (an earlier
-    version restarted the baseline at the start, which re-paid the same
-    progress after every fall and made running into holes pay).
+    pays back the progress it undoes and is never worth reward.
 
     ### Cost
     A separate channel in ``state.metrics``, never in the reward:
@@ -301,24 +297,12 @@ class PointMazeHoles(PipelineEnv):
     for every Brax env.
 
     ### Physics
-    0.02 s of simulated time per step, as in Safety Gym; ``timestep`` sets
-    the MJX substep and ``n_frames = 0.02 / timestep``. The default, 10 ms x 2
-    with the implicit-in-velocity integrator and ``turn_servo="exact"``:
-    the stiff turning servo is integrated in closed form before each
-    substep (:class:`TurnServo`), so the substep need not resolve its 0.3 ms
-    time constant, and MJX steps the motor, the slides and the wall
-    contacts. ``turn_servo="mjx"`` leaves the servo to MJX's
-    ``implicitfast``, which spins the robot up too slowly (the earlier
-    physics, at ``timestep=0.004``). ``tests/test_point_maze.py`` checks
-    speeds and yaw rates against MuJoCo integrated to convergence, and
-    paths against Safety-Gymnasium's own settings (``envs/dynamics.py``).
-
-    MJX collides the robot with every wall box, so the step's cost grows with the
-    maze. A maze of more than :data:`LOCAL_WALLS_ABOVE` merged boxes (``local_walls``:
-    None decides so; True or False forces it) has 4 mocap boxes instead, which each step
-    first puts on the wall cells nearest the robot (:func:`local_wall_table`): a robot
-    moves under 0.03 m a step, and only walls within half a cell of it can touch it.
-    ``tests/test_point_maze.py`` drives robots into a generated maze's walls with both.
+    0.02 s per step, as in Safety Gym: ``timestep`` (10 ms) x ``n_frames`` MJX substeps,
+    the turning servo integrated in closed form (``turn_servo="exact"``, :class:`TurnServo`).
+    A maze of more than :data:`LOCAL_WALLS_ABOVE` merged wall boxes collides the robot with
+    4 mocap boxes put on the walls nearest it each step (``local_walls``,
+    :func:`local_wall_table`), so the step's cost does not grow with the maze. Why, and
+    the measurements against MuJoCo and Safety-Gymnasium: docs/physics.md.
     """
 
     def __init__(

@@ -99,7 +99,7 @@ try:
         appo.make_inference(cfg, env.observation_size, env.action_size), shaping.no_hook(),
         0.0, cfg.num_eval_envs, deterministic=False)
     res = appo.train(env, wrappers.make_wrap_env_fn(shaping.no_hook(), 0.0), evaluator, cfg,
-                     on_params=on_params, on_eval=on_eval)
+                     alpha=0.0, on_params=on_params, on_eval=on_eval)
 finally:
     jax.monitoring.unregister_event_duration_listener(count)
 total = cfg.total_steps()
