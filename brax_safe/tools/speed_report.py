@@ -30,6 +30,9 @@ CPU_MODE_RUNS = os.path.join(ROOT, "cpu_mode", "*")
 #: The README's other GPU rows (plain PPO, PPO-Lagrangian, the paper's setting), run 8 side
 #: by side on one GPU: what they learnt counts, not their wall times.
 GPU_ROWS = os.path.join(ROOT, "gpu", "rows", "*")
+#: Pairs of runs of one command and seed (``<name>_a_s<seed>``, ``<name>_b_s<seed>``): does
+#: a GPU run repeat to the bit?
+GPU_REPEAT = os.path.join(ROOT, "gpu", "repeat", "*")
 #: The README's GPU command's settings: 2048 envs, the default maze, 6.14M steps.
 README_GPU = {"num_envs": 2048, "maze": "default", "final_step": 6_144_000,
               "iteration": 256 * 8 * 10}
@@ -209,6 +212,41 @@ def readme_gpu_table(runs: list[dict]) -> list[str]:
     return lines
 
 
+def _timing(key: str) -> bool:
+    """Whether a metrics.jsonl key is a clock's reading (never the same twice)."""
+    return any(t in key for t in ("wall", "sps", "SPS", "time", "seconds")) or key.endswith("_s")
+
+
+def repeat_table(pattern: str) -> list[str]:
+    """Each pair of runs of one command and seed: how many of the values logged at every
+    eval, the final eval's and the accounting's (clocks left out) differ."""
+    pairs: dict[str, list[str]] = defaultdict(list)
+    for folder in sorted(glob.glob(pattern)):
+        if os.path.isfile(os.path.join(folder, "summary.json")):
+            pairs[re.sub(r"_[ab](_s\d+)$", r"\1", os.path.basename(folder))].append(folder)
+    lines = ["| runs | values compared | values that differ | final success | holes to learn |",
+             "|---|---|---|---|---|"]
+    for a, b in (v for _, v in sorted(pairs.items()) if len(v) == 2):
+        rows = []
+        for folder in (a, b):
+            with open(os.path.join(folder, "metrics.jsonl")) as f:
+                hist = [json.loads(line) for line in f if line.strip()]
+            with open(os.path.join(folder, "summary.json")) as f:
+                s = json.load(f)
+            flat = {(i, k): v for i, r in enumerate(hist) for k, v in r.items() if not _timing(k)}
+            flat.update({("eval", k): v for k, v in s["eval"].items() if not _timing(k)})
+            flat.update({("accounting", k): json.dumps(v, sort_keys=True)
+                         for k, v in s["accounting"].items()})
+            rows.append((flat, s))
+        (fa, sa), (fb, _) = rows
+        keys = set(fa) | set(fb)
+        differ = sum(fa.get(k) != fb.get(k) for k in keys)
+        lines.append(f"| `{os.path.basename(a)}`, `{os.path.basename(b)}` | {len(keys)} | "
+                     f"{differ} | {sa['eval']['success_rate']:.3f} | "
+                     f"{sa['accounting']['holes_to_learn']:,} |")
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     p = tools.Parser("speed_report", description=__doc__.splitlines()[0])
     p.add_argument("--cpu", default=CPU_RUNS, help=f"glob of the CPU runs ({CPU_RUNS})")
@@ -220,6 +258,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     cpu, gpu, mode = load(args.cpu), load(args.gpu), load(args.cpu_mode)
     rows = load(args.gpu_rows)
+    repeat = repeat_table(GPU_REPEAT)
     if not cpu and not gpu and not mode:
         return tools.fail("speed_report", f"no run folders at {args.cpu} or {args.gpu}")
     if cpu:
@@ -233,6 +272,9 @@ def main(argv: list[str] | None = None) -> int:
     if gpu or rows:
         print()
         print("\n".join(readme_gpu_table(gpu + rows)))
+    if len(repeat) > 2:
+        print()
+        print("\n".join(repeat))
     return 0
 
 
