@@ -155,10 +155,9 @@ class ClearanceField:
         ``envs.geodesic.clearance``, as the online shield's refits make it.
         """
         def marked(x, y):
-            seen = np.asarray(unsafe_seen, np.float32).reshape(-1, 2)
-            return geodesic.mark_seen(jnp.zeros(x.shape, bool), jnp.asarray(seen),
-                                      jnp.ones(len(seen), bool), float(x[0, 0]),
-                                      float(y[0, 0]), resolution)
+            return jnp.asarray(geodesic.mark_seen_host(np.zeros(x.shape, bool), unsafe_seen,
+                                                       float(x[0, 0]), float(y[0, 0]),
+                                                       resolution))
 
         def dist(x, y, free):
             xy = np.stack([x, y], -1).reshape(-1, 2)

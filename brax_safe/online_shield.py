@@ -169,8 +169,7 @@ class OnlineShield:
             fitted = int(self.shield.info.get("num_records", 0)) > 0
         x0, y0, nodes, free, gap = self.grid
         seen = np.zeros(free.shape, bool)
-        seen = np.asarray(geodesic.mark_seen(jnp.asarray(seen), jnp.asarray(bad_xy),
-                                             jnp.ones(len(bad_xy), bool), x0, y0, RESOLUTION))
+        seen = geodesic.mark_seen_host(seen, bad_xy, x0, y0, RESOLUTION)
         state = OnlineState(
             params=params, opt=opt, safe=safe, unsafe=bad,
             n_safe=np.int32(n_safe), n_unsafe=np.int32(n_bad), seen=seen,

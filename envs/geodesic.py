@@ -169,6 +169,22 @@ def mark_seen(unsafe, xy, seen, x0: float, y0: float, resolution: float = RESOLU
     return unsafe
 
 
+def mark_seen_host(unsafe: np.ndarray, xy, x0: float, y0: float,
+                   resolution: float = RESOLUTION) -> np.ndarray:
+    """:func:`mark_seen` on the host (numpy, float32 as in the program), every ``xy`` seen:
+    nothing is compiled, so a run whose data hold another number of falls (another seed's)
+    compiles nothing new."""
+    unsafe = np.array(unsafe, bool)
+    xy = np.asarray(xy, np.float32).reshape(-1, 2)
+    h, w = unsafe.shape
+    res = np.float32(resolution)
+    c = np.clip(np.floor((xy[:, 0] - np.float32(x0)) / res).astype(np.int32), 0, w - 2)
+    r = np.clip(np.floor((np.float32(y0) - xy[:, 1]) / res).astype(np.int32), 0, h - 2)
+    for dr, dc in ((0, 0), (0, 1), (1, 0), (1, 1)):
+        unsafe[r + dr, c + dc] = True
+    return unsafe
+
+
 def node_grid(maze, resolution: float = RESOLUTION):
     """The field's nodes over the whole map: ``(x0, y0, x [H, W], y [H, W], d_wall [H, W])``.
 

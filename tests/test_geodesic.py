@@ -341,3 +341,25 @@ def test_the_filter_and_the_online_shield_make_one_field_from_one_belief():
     state = online.initial_state(seen, np.ones(len(seen), bool), fitted=True)
     assert (field.grid.values < geodesic.FAR).any()  # the belief leaves some U to compare
     np.testing.assert_allclose(np.asarray(state.values), field.grid.values, atol=1e-5)
+
+
+def test_marking_falls_on_the_host_marks_what_the_program_marks():
+    """``mark_seen_host`` (the set-up's marks, compiled never) sets the same grid nodes as
+    ``mark_seen``, which the set-up ran before, on random falls and past the grid's edges;
+    a fall exactly on a grid line gets a square it lies on (XLA's batched division may
+    round it into the square beside, numpy's is exact)."""
+    maze = envs.PointMazeHoles("default").maze
+    x0, y0, x, _, _ = geodesic.node_grid(maze)
+    rng = np.random.default_rng(0)
+    xy = np.concatenate([rng.uniform([-4.5, -3.5], [4.5, 3.5], (500, 2)),
+                         [[-9.0, 9.0], [9.0, -9.0]]]).astype(np.float32)
+    empty = np.zeros(x.shape, bool)
+    program = np.asarray(geodesic.mark_seen(jnp.asarray(empty), jnp.asarray(xy),
+                                            jnp.ones(len(xy), bool), float(x0), float(y0)))
+    host = geodesic.mark_seen_host(empty, xy, float(x0), float(y0))
+    assert program.sum() > 500 and np.array_equal(host, program)
+    assert not geodesic.mark_seen_host(empty, np.zeros((0, 2)), float(x0), float(y0)).any()
+    col = int(rng.integers(1, x.shape[1] - 2))
+    on_line = np.float32([[x0 + geodesic.RESOLUTION * col, 0.512]])
+    marked = np.argwhere(geodesic.mark_seen_host(empty, on_line, float(x0), float(y0)))
+    assert len(marked) == 4 and col in set(marked[:, 1].tolist())
