@@ -31,6 +31,7 @@ def _train_args(path):
         if "train.py" not in line:
             continue
         lex = shlex.shlex(line.replace("$s", "0"), posix=True, punctuation_chars=True)
+        lex.wordchars += ":"  # `--maze gen:9` is one word
         words = list(lex)  # `$s`: a `for s in ...` loop's seed
         args = words[words.index("train.py") + 1:]
         end = next((i for i, w in enumerate(args) if set(w) <= set(";&|<>")), len(args))
