@@ -289,6 +289,43 @@ def kept_rows() -> list[str]:
     return out
 
 
+#: Issue 58's table: the generated mazes' runs (``results/mazes/generated/gen<N>_s<seed>``,
+#: jobs file ``results/mazes/cpu_jobs/generated.txt``); its bars.
+GENERATED = os.path.join(HERE, "generated")
+BAR_FILTER, BAR_GEN_WALL_S = 0.2, 20 * 60
+
+
+def generated_rows() -> list[str]:
+    """One row per generated maze with runs: route length, budget, the final eval's
+    success, holes and filter rate (mean ± sd [95% t interval] over seeds), holes to learn,
+    each run's wall time, and the issue's bars per maze."""
+    import glob
+    import re
+
+    by: dict[int, list[dict]] = {}
+    for path in glob.glob(os.path.join(GENERATED, "gen*_s*", "summary.json")):
+        n = int(re.search(r"gen(\d+)_s\d+", path).group(1))
+        with open(path) as f:
+            by.setdefault(n, []).append(json.load(f))
+    lines = []
+    for n in sorted(by):
+        runs = sorted(by[n], key=lambda s: s["seed"])
+        ev = [s["eval"] for s in runs]
+        walls = [s["timeline"]["final_eval_done_s"] for s in runs]
+        ok = all(e["success_rate"] >= BAR_SUCCESS and e["hole_entries_per_episode"] <= BAR_HOLES
+                 and (e["filter_rate"] or 0.0) < BAR_FILTER for e in ev)
+        lines.append(
+            f"| `gen:{n}` | {runs[0]['route']['maze_route_m']:.1f} | "
+            f"{', '.join(str(s['seed']) for s in runs)} | {runs[0]['final_step'] / 1e6:.2f}M | "
+            f"{stats([100 * e['success_rate'] for e in ev])} | "
+            f"{stats([e['hole_entries_per_episode'] for e in ev])} | "
+            f"{stats([100 * (e['filter_rate'] or 0.0) for e in ev])} | "
+            f"{stats([s['accounting']['holes_to_learn'] for s in runs])} | "
+            f"{', '.join(f'{w:.0f}' for w in walls)} | {'yes' if ok else 'no'} | "
+            f"{'yes' if max(walls) <= BAR_GEN_WALL_S else 'no'} |")
+    return lines
+
+
 def main() -> None:
     groups = load()
     print("| maze (runs) | seeds | eval policy | eval success % | eval holes / episode | "
@@ -320,6 +357,14 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|")
     for line in penalty_rows():
         print(line)
+    gen = generated_rows()
+    if gen:
+        print("\n| maze | route m | seeds | budget (env steps) | eval success % | eval holes / "
+              "episode | eval filter rate % | holes to learn | wall s per run | every seed "
+              ">= 90%, <= 0.1 holes, filter < 20% | every run <= 20 min |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
+        for line in gen:
+            print(line)
 
 
 if __name__ == "__main__":
