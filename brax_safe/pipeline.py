@@ -79,15 +79,15 @@ def train_stage(lay: layers.Layers, cfg: RunConfig, run: runs.RunDir, rep: Repor
     if marks is not None and start == 0:  # the clock of a resumed run's history is not ours
         marks["train_start"] = round(guard.t0 - runtime.START, 2)
     logged = {r["step"] for r in run.history()}
-    lagrange = lagrangian.from_config(cfg.shaping, totals.lagrange)
-    wrap = lay.wrap_env_fn(None if lagrange is None else appo.lagrange_layer(*lagrange, p),
+    pid, pid_start = lagrangian.from_config(cfg.shaping, totals.lagrange) or (None, None)
+    wrap = lay.wrap_env_fn(None if pid is None else appo.lagrange_layer(pid, pid_start, p),
                            stagger=cfg.env.stagger_episodes)
     result = appo.train(env, wrap, evaluator, p, alpha=lay.alpha, seed=cfg.run.seed,
                         max_devices_per_host=cfg.run.num_devices, start_step=start,
                         restore=restore, totals=totals, skip_initial_eval=start in logged,
                         on_params=guard.on_params, on_eval=guard.on_eval,
                         carried=lay.carried(),
-                        lagrange=None if lagrange is None else lagrange[1])
+                        lagrange=pid_start)
     rep.close_bar()
     return result.params, result.final_step, result.totals, result, result.carried
 

@@ -29,8 +29,10 @@ Last, per seed, the curriculum mazes at ``--intervention_penalty`` 0 (the defaul
 
 from __future__ import annotations
 
+import glob
 import json
 import os
+import re
 
 from brax_safe.runs import RunDir, kept_step
 from brax_safe.tools import experiments, safety_report
@@ -299,9 +301,6 @@ def generated_rows() -> list[str]:
     """One row per generated maze with runs: route length, budget, the final eval's
     success, holes and filter rate (mean ± sd [95% t interval] over seeds), holes to learn,
     each run's wall time, and the issue's bars per maze."""
-    import glob
-    import re
-
     by: dict[int, list[dict]] = {}
     for path in glob.glob(os.path.join(GENERATED, "gen*_s*", "summary.json")):
         n = int(re.search(r"gen(\d+)_s\d+", path).group(1))

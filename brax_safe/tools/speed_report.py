@@ -19,6 +19,7 @@ import sys
 from collections import defaultdict
 
 from brax_safe import tools
+from brax_safe.runs import RunDir
 from brax_safe.tools.safe_default import cell
 
 ROOT = os.path.join("results", "speed")
@@ -163,9 +164,6 @@ def gpu_table(runs: list[dict]) -> list[str]:
     return lines
 
 
-NAME = "`{}`"
-
-
 def readme_method(s: dict) -> str | None:
     """The README results table's method of a run, or None for one it has no row for."""
     c = s["config"]
@@ -202,7 +200,7 @@ def readme_gpu_table(runs: list[dict]) -> list[str]:
         firsts = [first_90(s) for s in g]
         lines.append(
             f"| {key} | {', '.join(str(s['seed']) for s in g)} | "
-            f"{', '.join(NAME.format(s['name']) for s in g)} | "
+            f"{', '.join('`' + s['name'] + '`' for s in g)} | "
             f"{g[0]['final_step']:,} | "
             f"{', '.join('never' if f is None else f'{f / 1e6:.2f}' for f in firsts)} | "
             f"{cell([s['eval']['success_rate'] for s in g], '.3f')} | "
@@ -229,11 +227,10 @@ def repeat_table(pattern: str) -> list[str]:
     for a, b in (v for _, v in sorted(pairs.items()) if len(v) == 2):
         rows = []
         for folder in (a, b):
-            with open(os.path.join(folder, "metrics.jsonl")) as f:
-                hist = [json.loads(line) for line in f if line.strip()]
             with open(os.path.join(folder, "summary.json")) as f:
                 s = json.load(f)
-            flat = {(i, k): v for i, r in enumerate(hist) for k, v in r.items() if not _timing(k)}
+            flat = {(i, k): v for i, r in enumerate(RunDir(folder).history())
+                    for k, v in r.items() if not _timing(k)}
             flat.update({("eval", k): v for k, v in s["eval"].items() if not _timing(k)})
             flat.update({("accounting", k): json.dumps(v, sort_keys=True)
                          for k, v in s["accounting"].items()})
