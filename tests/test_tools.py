@@ -38,6 +38,11 @@ def test_the_jobs_runner_runs_every_line_a_few_at_a_time_and_archives_the_result
     assert subprocess.run(["pgrep", "-f", "sleep 31.25"], capture_output=True).returncode == 1
     assert os.path.isfile(tmp_path / "runs/batch/_logs/job5.log")
     assert "named" in (tmp_path / "runs/batch/_logs/n_s0.log").read_text()
+    # A second try of a run (as a refused or resumed one) keeps the first one's log.
+    (tmp_path / "again.txt").write_text("echo twice --run_dir runs/batch/n_s0\n")
+    assert jobs.main(["again.txt", "--parallel", "1", "--out", str(out)]) == 0
+    log = (tmp_path / "runs/batch/_logs/n_s0.log").read_text()
+    assert log.index("named --run_dir") < log.index("twice --run_dir")
 
 
 def test_the_jobs_runner_refuses_a_missing_jobs_file_in_one_line(tmp_path, capsys):

@@ -13,7 +13,7 @@ defaults to 3.
 
 It writes ``$OUT/batch.tar.gz`` (``--out``): the machine (``_logs/machine.txt``: the GPU's
 name and driver where there is one, Python's and the libraries' versions, the commit),
-every command's log (``runs/batch/_logs/<run>.log``)
+every command's log (``runs/batch/_logs/<run>.log``, appended to by a second try)
 and, from ``runs/batch``, each run's ``summary.json``, ``metrics.jsonl``, ``config.json``,
 ``shield_metrics.json`` and figures; the archive is rewritten after each command ends, so
 a call cut short still brings back what finished. A machine can be taken back mid-call:
@@ -102,7 +102,11 @@ def run_jobs(jobs: list[str], parallel: int, limit: float, out: str, append: str
     def one(i: int, cmd: str) -> None:
         full = f"{cmd} {append}".strip()
         t0 = time.time()
-        with open(os.path.join(logs, log_name(i, cmd)), "w") as log:
+        # Appended to: a second try of a run (refused where its folder is there, or a
+        # --resume) keeps the first one's log above its own.
+        with open(os.path.join(logs, log_name(i, cmd)), "a") as log:
+            log.write(f"# {time.strftime('%Y-%m-%d %H:%M:%S')} {full}\n")
+            log.flush()
             # Its own process group, so that a command past its limit is stopped whole
             # (the shell and the train.py it started).
             proc = subprocess.Popen(full, shell=True, stdout=log, stderr=subprocess.STDOUT,
