@@ -75,9 +75,13 @@ class FreshStartAutoReset(Wrapper):
 
     def step(self, state: State, action: jax.Array) -> State:
         state, keys, done = self._ended(state, action)
-        # With few envs most steps end no episode: the new starts (a draw over the start
-        # cells and a placement per env) are made only at a step where one ends, and they
-        # give what they gave at every step (an env not done keeps its state).
+        if jax.default_backend() != "cpu":
+            # A GPU's branch would read its predicate back to the host at every step, and
+            # with thousands of envs an episode ends at nearly every step anyway.
+            return self._restart(state, keys, done)
+        # On a CPU, with few envs, most steps end no episode: the new starts (a draw over
+        # the start cells and a placement per env) are made only at a step where one ends,
+        # and they give what they gave at every step (an env not done keeps its state).
         return jax.lax.cond(jnp.any(done), lambda s: self._restart(s, keys, done),
                             lambda s: s, state)
 
