@@ -74,37 +74,20 @@ class FreshStartAutoReset(Wrapper):
         return state.replace(pipeline_state=placed.pipeline_state, obs=placed.obs, info=info)
 
     def step(self, state: State, action: jax.Array) -> State:
-        state, keys, done = self._ended(state, action)
-        if jax.default_backend() != "cpu":
-            # A GPU's branch would read its predicate back to the host at every step, and
-            # with thousands of envs an episode ends at nearly every step anyway.
-            return self._restart(state, keys, done)
-        # On a CPU, with few envs, most steps end no episode: the new starts (a draw over
-        # the start cells and a placement per env) are made only at a step where one ends,
-        # and they give what they gave at every step (an env not done keeps its state).
-        return jax.lax.cond(jnp.any(done), lambda s: self._restart(s, keys, done),
-                            lambda s: s, state)
-
-    def _ended(self, state: State, action: jax.Array):
-        """The inner step, the curriculum's count of the episodes it ended, and
-        ``(state, reset keys [B, 2], done [B])``."""
         if "steps" in state.info:
             state.info["steps"] = jnp.where(state.done, jnp.zeros_like(state.info["steps"]),
                                             state.info["steps"])
         state = state.replace(done=jnp.zeros_like(state.done))
         state = self.env.step(state, action)
+        base = self.env.unwrapped
         keys = jax.vmap(jax.random.split)(state.info["reset_key"])
         done = state.done > 0
         if self.curriculum is not None:  # the episodes that end now count first
             state.info[curriculum.KEY] = self.curriculum.update(
                 state.info[curriculum.KEY], done, done & (state.metrics["success"] > 0),
                 self.axis_name)
-        return state, keys, done
-
-    def _restart(self, state: State, keys: jax.Array, done: jax.Array) -> State:
-        """``state`` with each env in ``done`` at a new start, its key split."""
         qpos = self._starts(state, keys[:, 1], done)
-        placed = jax.vmap(self.env.unwrapped.place)(online_shield.strip(state), qpos)
+        placed = jax.vmap(base.place)(online_shield.strip(state), qpos)
 
         def where_done(new, old):
             d = jnp.reshape(done, done.shape + (1,) * (old.ndim - done.ndim))

@@ -101,37 +101,6 @@ def test_wrapped_env_starts_within_reach_never_in_a_hole():
     assert not np.asarray(env.maze.in_hole(qpos[:, :2])).any()
 
 
-def test_new_starts_are_made_only_at_a_step_that_ends_an_episode_and_change_nothing():
-    """FreshStartAutoReset draws the new starts only at a step where an episode ends (most
-    steps of CPU mode's 64 envs end none); a rollout through it is, bit for bit, the one
-    that draws them at every step and keeps them where an episode ended."""
-    env = envs.PointMazeHoles(parse_maze(CORRIDOR), episode_length=50)
-    c = cur.StartCurriculum.for_maze(env.maze, window=8)
-
-    class EveryStep(wrappers.FreshStartAutoReset):
-        def step(self, state, action):
-            return self._restart(*self._ended(state, action))
-
-    def rollout(cls):
-        w = cls(envs_vmap(env), c, stagger=50)
-
-        def body(s, a):
-            s = w.step(s, a)
-            return s, (s.pipeline_state.qpos, s.obs, s.done, s.info[cur.KEY]["start"],
-                       s.info["reset_key"], s.info["start_qpos"])
-
-        s = w.reset(jax.random.split(jax.random.PRNGKey(0), 8))
-        acts = jax.random.uniform(jax.random.PRNGKey(1), (120, 8, env.action_size),
-                                  minval=-1, maxval=1)
-        return jax.jit(lambda s, a: jax.lax.scan(body, s, a))(s, acts)[1]
-
-    ours, every = rollout(wrappers.FreshStartAutoReset), rollout(EveryStep)
-    for x, y in zip(ours, every):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    ended = np.asarray(ours[2]).any(axis=1)
-    assert 0.05 < ended.mean() < 0.95  # steps of both kinds were taken
-
-
 def envs_vmap(env):
     from brax.envs.wrappers import training
 
