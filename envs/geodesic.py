@@ -112,16 +112,20 @@ FAR = 1e3
 
 def distance_transform(mask):
     """Exact Euclidean distance, in grid steps, from each node to the nearest True node
-    of ``mask`` [H, W] (0 on them); two min-plus passes, O(H W (H + W)). Jittable.
+    of ``mask`` [H, W] (0 on them). Jittable.
 
-    With no True node the result is huge (about 3e4); :func:`clearance` checks for that.
+    Two passes: each column's distance to its nearest True node, from running maxima and
+    minima of their rows (O(H W)), then a min-plus pass along the rows (O(H W^2)). With no
+    True node the result is huge (about 3e4); :func:`clearance` checks for that.
     """
     h, w = mask.shape
-    big = jnp.float32(1e9)
-    r = jnp.arange(h, dtype=jnp.float32)
+    rows = jnp.arange(h, dtype=jnp.int32)[:, None]
+    far = jnp.int32(1 << 20)
+    above = jax.lax.cummax(jnp.where(mask, rows, -far), axis=0)
+    below = jax.lax.cummin(jnp.where(mask, rows, far), axis=0, reverse=True)
+    gap = jnp.minimum(rows - above, below - rows)
+    col = jnp.where(gap < h, jnp.square(gap.astype(jnp.float32)), jnp.float32(1e9))
     c = jnp.arange(w, dtype=jnp.float32)
-    dr = (r[:, None] - r[None, :]) ** 2  # [H, H]
-    col = jnp.min(jnp.where(mask[None, :, :], dr[:, :, None], big), axis=1)  # [H, W]
     dc = (c[:, None] - c[None, :]) ** 2  # [W, W]
     return jnp.sqrt(jnp.min(col[:, None, :] + dc[None, :, :], axis=2))
 
@@ -349,6 +353,55 @@ def _relax(d, allowed, resolution: float, max_sweeps: int):
     return jax.lax.while_loop(cond, body, (d, jnp.bool_(True), 0))[0]
 
 
+def _relax_scans(d, allowed, resolution: float):
+    """:func:`_relax`'s fixed point by Gauss-Seidel scans: left to right, right to left, top
+    to bottom and bottom to top, each lowering a column (or row) from the one just lowered
+    before it, until a round changes no node. Jittable.
+
+    The same elementary update as :func:`_relax` (a node's value against a neighbour's plus
+    the move's cost, in float32) in another order: both end at the update's one fixed point,
+    each node's least sum along a path from the goal, added from the goal on, so the values
+    are the same to the bit. A scan carries a value along a straight run in one pass, where
+    a sweep of :func:`_relax` moves it one node: about ten rounds instead of a sweep per
+    node of the longest route (docs/method.md, "The reward's route round the online
+    shield's U").
+    """
+    big = jnp.float32(1e9)
+    move = {m: k for k, m in enumerate(_MOVES)}
+    cost = {m: jnp.float32(resolution * float(np.hypot(*m))) for m in _MOVES}
+
+    def shifted(v, dr: int):  # v[i + dr], big outside
+        p = jnp.pad(v, 1, constant_values=big)
+        return p[1 + dr:1 + dr + v.shape[0]]
+
+    def scan(d, across: int, along: int):
+        # across = -1: each column from the one to its left (the moves with d_col = -1);
+        # along: rows (0) or columns (1) carried.
+        ms = [(0, across), (1, across), (-1, across)] if along else \
+             [(across, 0), (across, 1), (across, -1)]
+        t = (lambda a: a.T) if along else (lambda a: a)
+        masks = tuple(t(allowed[move[m]]) for m in ms)
+
+        def step(prev, x):
+            line, *ok = x
+            new = line
+            for m, a in zip(ms, ok, strict=True):
+                side = m[0] if along else m[1]
+                new = jnp.minimum(new, jnp.where(a, shifted(prev, side) + cost[m], big))
+            return new, new
+
+        start = jnp.full((t(d).shape[1],), big)
+        _, out = jax.lax.scan(step, start, (t(d), *masks), reverse=across == 1)
+        return t(out)
+
+    def body(carry):
+        d, _ = carry
+        new = scan(scan(scan(scan(d, -1, 1), 1, 1), -1, 0), 1, 0)
+        return new, jnp.any(new < d)
+
+    return jax.lax.while_loop(lambda c: c[1], body, (d, jnp.bool_(True)))[0]
+
+
 def geodesic_values(free, goal_node: tuple[int, int], resolution: float = RESOLUTION):
     """``(values [H, W], reached [H, W])``: :func:`compute`'s field, jittable. The shortest
     8-connected path to ``goal_node`` over the ``free`` [H, W] nodes (a diagonal move only
@@ -370,7 +423,10 @@ def geodesic_values(free, goal_node: tuple[int, int], resolution: float = RESOLU
             ok = ok & _shift(free, dr, 0, False) & _shift(free, 0, dc, False)
         allowed.append(ok)
     d = jnp.full((h, w), big).at[goal_node].set(0.0)
-    d = _relax(d, jnp.stack(allowed), resolution, 4 * h * w)
+    if jax.default_backend() == "cpu":
+        d = _relax_scans(d, jnp.stack(allowed), resolution)
+    else:  # a GPU's sweeps run every node at once; its scans, one line at a time
+        d = _relax(d, jnp.stack(allowed), resolution, 4 * h * w)
     # The nodes the free set does not reach: the value of the nearest reached node (in
     # 8-connected steps) plus the way to it, as in :func:`compute`, never a cheaper reached
     # node further off (across a wall, the next corridor's).

@@ -288,6 +288,33 @@ def test_the_jitted_field_is_dijkstras_on_the_reached_nodes_and_the_nearest_besi
     assert float(ref.lookup(gap.start_xy)) > 7.0  # the blocked case went round the wall
 
 
+def test_the_cpus_scans_and_the_gpus_sweeps_give_the_route_to_the_bit():
+    """``geodesic_values`` relaxes the route by line scans on a CPU and by whole-grid
+    sweeps on a GPU: the same update in two orders, so the same values to the bit (a run
+    does not change with the order), on a maze with the nodes a growing U blocks."""
+    maze = load_maze("zigzag")
+    own = maze.distance_field(geodesic.RESOLUTION)
+    rng = np.random.default_rng(0)
+    allowed_sets = []
+    for free in (own.free, own.free & (rng.random(own.free.shape) > 0.05)):
+        allowed = []
+        for dr, dc in geodesic._MOVES:
+            ok = free & geodesic._shift(jnp.asarray(free), dr, dc, False)
+            if dr and dc:
+                ok = (ok & geodesic._shift(jnp.asarray(free), dr, 0, False)
+                      & geodesic._shift(jnp.asarray(free), 0, dc, False))
+            allowed.append(ok)
+        allowed_sets.append(jnp.stack(allowed))
+    h, w = own.free.shape
+    start = jnp.full((h, w), jnp.float32(1e9)).at[own.node(maze.goal_xy)].set(0.0)
+    sweeps = jax.jit(lambda a: geodesic._relax(start, a, geodesic.RESOLUTION, 4 * h * w))
+    scans = jax.jit(lambda a: geodesic._relax_scans(start, a, geodesic.RESOLUTION))
+    for allowed in allowed_sets:
+        a, b = np.asarray(sweeps(allowed)), np.asarray(scans(allowed))
+        assert (a < 1e8).sum() > 1000
+        np.testing.assert_array_equal(a, b)
+
+
 def test_a_filter_that_closes_every_way_leaves_the_reward_through_the_holes():
     closed = parse_maze(GAP.replace("1 0 0 0 0 0 1", "1 0 0 H 0 0 1"), source="closed")
     env = envs.PointMazeHoles(closed)
