@@ -162,6 +162,9 @@ class ShieldConfig:
            "step, left a 2048-env run on the default maze short of 0.9 success where 1 got there "
            "at 3.1M steps: results/speed)", ge=1)
     shield_refit_steps: int = _field(200, "--shield online: Adam steps per refit", ge=1)
+    shield_refit_idle_steps: int | None = _field(
+        None, "--shield online: Adam steps of a refit with no new fall since the one before "
+              "(the first of its --shield_refit_steps; default: all of them)", ge=1)
     shield_refit_batch: int = _field(256, "--shield online: records per refit step, half "
                                           "of them falls", ge=2)
     shield_refit_lr: float = _field(5e-3, "--shield online: the refits' Adam learning rate",

@@ -230,7 +230,8 @@ def build_online(env, cfg, shield) -> online_shield.OnlineShield:
     online = online_shield.OnlineShield(
         shield=shield, capacity=sc.shield_reservoir,
         refit_every=sc.shield_refit_every * p.steps_per_iteration // p.num_envs,
-        refit_steps=sc.shield_refit_steps, batch_size=sc.shield_refit_batch,
+        refit_steps=sc.shield_refit_steps, idle_steps=sc.shield_refit_idle_steps,
+        batch_size=sc.shield_refit_batch,
         learning_rate=sc.shield_refit_lr,
         threshold=(cfg.filter.filter_threshold if cfg.filter.safety_filter == "vae" else None),
         seed=cfg.run.seed, refit_idle=sc.shield_refit_idle, support=cfg.filter.filter_support,

@@ -104,6 +104,8 @@ class OnlineShield:
         PPO iterations): a check refits when D has a new fall since the last refit, or
         when ``refit_idle`` checks went by without one.
       refit_steps: Adam steps per refit.
+      idle_steps: Adam steps of a refit with no new fall since the one before (the first
+        ``idle_steps`` of a full refit's, same keys); None: ``refit_steps``.
       batch_size: records per Adam step, half of each class.
       learning_rate: Adam's rate.
       threshold: U = {b > threshold} for the safety filter; None: no field.
@@ -125,6 +127,7 @@ class OnlineShield:
     refit_idle: int = 1
     support: float = DEFAULTS.filter.filter_support
     route_width: float | None = None
+    idle_steps: int | None = None
 
     # -- host-side set-up ---------------------------------------------------------------
 
@@ -345,8 +348,15 @@ class OnlineShield:
             return (optax.apply_updates(params, updates), opt_state), None
 
         key = jax.random.fold_in(jax.random.fold_in(s.key, 1), s.refits)
-        (params, opt_state), _ = jax.lax.scan(one, (s.params, s.opt),
-                                              jax.random.split(key, self.refit_steps))
+        keys = jax.random.split(key, self.refit_steps)
+        idle = self.refit_steps if self.idle_steps is None else self.idle_steps
+        if idle >= self.refit_steps:
+            (params, opt_state), _ = jax.lax.scan(one, (s.params, s.opt), keys)
+        else:  # a refit after a new fall takes every step, an idle one the first few
+            carry, _ = jax.lax.scan(one, (s.params, s.opt), keys[:idle])
+            params, opt_state = jax.lax.cond(
+                s.n_unsafe != s.refit_unsafe,
+                lambda c: jax.lax.scan(one, c, keys[idle:])[0], lambda c: c, carry)
         s = s.replace(params=params, opt=opt_state,
                       logit_offset=-jnp.log(w).astype(jnp.float32), fitted=jnp.float32(1.0),
                       refits=s.refits + 1, refit_t=s.t, refit_unsafe=s.n_unsafe)
@@ -437,6 +447,8 @@ class OnlineShield:
                 **({"reward_route_m": self.route_from_start(s)} if self.routed else {}),
                 "refit_every_env_steps_per_env": self.refit_every,
                 "refit_idle": self.refit_idle, "refit_steps": self.refit_steps,
+                "refit_idle_steps": (self.refit_steps if self.idle_steps is None
+                                     else min(self.idle_steps, self.refit_steps)),
                 "reservoir": self.capacity}
 
     def falls(self, s: OnlineState) -> np.ndarray:

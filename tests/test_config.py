@@ -143,6 +143,7 @@ ALIASES = {
     "brax_safe.lagrangian": {"kp": "lagrangian_kp", "ki": "lagrangian_ki",
                              "kd": "lagrangian_kd", "ema": "lagrangian_ema"},
     "brax_safe.online_shield": {"refit_idle": "shield_refit_idle",
+                                "idle_steps": "shield_refit_idle_steps",
                                 "capacity": "shield_reservoir"},
     "brax_safe.policy": {"deterministic": "deterministic_eval"},
     "brax_safe.evaluate": {"deterministic": "deterministic_eval"},

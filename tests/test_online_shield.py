@@ -138,6 +138,34 @@ def test_a_new_fall_is_refit_at_the_next_check_and_no_fall_waits_the_idle_checks
         5, 25, 35]
 
 
+def test_an_idle_refit_takes_its_first_steps_and_one_after_a_fall_takes_all(default_maze):
+    """``--shield_refit_idle_steps k``: a refit with no new fall since the one before runs k
+    Adam steps, one after a new fall all of them, the same as without the setting."""
+    def shield(idle_steps):
+        return osh.OnlineShield(shield=sh.prior_shield(default_maze), capacity=64,
+                                refit_every=1, refit_steps=6, batch_size=4,
+                                learning_rate=1e-2, idle_steps=idle_steps)
+
+    def adam_steps(before, after):
+        count = [x for x in jax.tree_util.tree_leaves(after.opt) if x.dtype == jnp.int32]
+        start = [x for x in jax.tree_util.tree_leaves(before.opt) if x.dtype == jnp.int32]
+        return int(count[0]) - int(start[0])
+
+    rng = np.random.default_rng(0)
+    xy = jnp.asarray(rng.uniform(-2, 2, (16, 2)), jnp.float32)
+    fell = jnp.asarray(np.arange(16) < 4, jnp.float32)
+    full, two = shield(None), shield(2)
+    fallen = full.record(jax.tree_util.tree_map(jnp.asarray, full.template), xy, fell)
+    idle = fallen.replace(refit_unsafe=fallen.n_unsafe)  # refit before, no fall since
+    after_fall, want = jax.jit(two.refit)(fallen), jax.jit(full.refit)(fallen)
+    assert adam_steps(fallen, after_fall) == adam_steps(fallen, want) == 6
+    for a, b in zip(jax.tree_util.tree_leaves(after_fall.params),
+                    jax.tree_util.tree_leaves(want.params), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert adam_steps(idle, jax.jit(two.refit)(idle)) == 2
+    assert adam_steps(idle, jax.jit(full.refit)(idle)) == 6
+
+
 def test_a_fall_is_in_the_filters_unsafe_set_from_the_next_step_before_any_refit(
         default_maze):
     """The field the filter reads keeps out of the spot a robot just fell at from the next
