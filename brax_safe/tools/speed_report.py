@@ -87,6 +87,10 @@ def settings(s: dict) -> str:
         extra.append("plain PPO")
     elif c["shield"].get("shield_refit_steps", 200) != 200:
         extra.append(f"{c['shield']['shield_refit_steps']} Adam steps a refit")
+    idle_steps = c["shield"].get("shield_refit_idle_steps")
+    if c["shaping"]["shaping"] != "none" and idle_steps is not None and idle_steps < c[
+            "shield"].get("shield_refit_steps", 200):
+        extra.append(f"{idle_steps} Adam steps an idle refit")
     return (f"`{maze}`, {p['num_envs']} envs, {it:,} steps / iteration"
             + (f", {', '.join(extra)}" if extra else ""))
 
