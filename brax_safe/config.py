@@ -164,7 +164,8 @@ class ShieldConfig:
     shield_refit_steps: int = _field(200, "--shield online: Adam steps per refit", ge=1)
     shield_refit_idle_steps: int | None = _field(
         None, "--shield online: Adam steps of a refit with no new fall since the one before "
-              "(the first of its --shield_refit_steps; default: all of them)", ge=1)
+              "(the first of its --shield_refit_steps; default: 50 for a fleet of 1024 envs "
+              "or more, whose iterations are short, else all of them)", ge=1)
     shield_refit_batch: int = _field(256, "--shield online: records per refit step, half "
                                           "of them falls", ge=2)
     shield_refit_lr: float = _field(5e-3, "--shield online: the refits' Adam learning rate",
@@ -508,6 +509,11 @@ def check_range(f: dataclasses.Field, v) -> None:
 #: its first 90% (1.2M-3.7M on the CPU); one eval program of 256 episodes for the periodic
 #: and the final evals. Until then: batch 256 x 32 minibatches, 30M steps, 21 evals of 128
 #: episodes.
+#: A fleet's Adam steps of an idle refit (``--shield_refit_idle_steps``): a fleet's PPO
+#: iteration is short, and 200 steps after each were most of the safety layers' cost
+#: (results/speed, "Idle refits").
+FLEET_IDLE_REFIT_STEPS = 50
+
 _MACHINE = {
     "num_envs": (2048, 64),
     "num_timesteps": (6_144_000, 3_276_800),
@@ -590,10 +596,14 @@ def resolve(cfg: RunConfig, platform: str) -> RunConfig:
                                    if cfg.needs_shield else 0)
     if cfg.filter.safety_filter == "auto":
         fill["safety_filter"] = "vae" if cfg.shaping.shaping == "vae" else "none"
-    if cfg.env.stagger_episodes is None:
+    if cfg.env.stagger_episodes is None or cfg.shield.shield_refit_idle_steps is None:
         from brax_safe import curriculum
 
-        fill["stagger_episodes"] = curriculum.fleet(cfg.ppo.num_envs or fill["num_envs"])
+        fleet = curriculum.fleet(cfg.ppo.num_envs or fill["num_envs"])
+        if cfg.env.stagger_episodes is None:
+            fill["stagger_episodes"] = fleet
+        if cfg.shield.shield_refit_idle_steps is None and fleet:
+            fill["shield_refit_idle_steps"] = FLEET_IDLE_REFIT_STEPS
     cfg = cfg.replace(**fill)
     cfg.validate()
     return cfg

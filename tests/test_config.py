@@ -83,6 +83,18 @@ def test_machine_defaults_fill_only_what_is_not_given():
     assert cpu.ppo.num_timesteps == 3_276_800
 
 
+def test_a_fleets_idle_refits_take_50_adam_steps_and_cpu_modes_all_200():
+    """1024 envs or more on any machine: an idle refit takes 50 Adam steps, one after a
+    fall all 200; CPU mode's 64 envs keep all 200 in every refit; a given flag wins."""
+    for platform, envs, want in (("gpu", None, 50), ("cpu", 2048, 50), ("gpu", 512, None),
+                                 ("cpu", None, None)):
+        cfg = C.resolve(C.DEFAULTS.replace(num_envs=envs), platform)
+        assert cfg.shield.shield_refit_idle_steps == want, (platform, envs)
+        assert cfg.shield.shield_refit_steps == 200
+    given = C.resolve(C.DEFAULTS.replace(shield_refit_idle_steps=200), "gpu")
+    assert given.shield.shield_refit_idle_steps == 200
+
+
 def test_a_gpu_fleet_updates_its_policy_as_often_per_env_step_as_cpu_mode():
     """The GPU's PPO iteration is one unroll of 10 steps per env (20,480 steps at 2048
     envs, CPU mode's iteration), its periodic and final evals one program of 256 episodes,
