@@ -83,6 +83,7 @@ def test_a_failing_write_stops_with_one_line_and_exit_4(tmp_path, capsys, monkey
     (["--cost_limit", "0.1", "--lagrangian_ki", "-0.5"], "--lagrangian_ki must be >= 0"),
     (["--shaping", "none", "--cost_limit", "0.1"], "--cost_limit needs a cost to weigh"),
     (["--shield", "online", "--shield_refit_every", "0"], "--shield_refit_every must be >= 1"),
+    (["--shield_refit_idle_steps", "0"], "--shield_refit_idle_steps must be >= 1"),
     (["--shield", "online", "--shield_reservoir", "100"],
      "--shield_reservoir 100 is smaller than one batch (--shield_refit_batch 256)"),
     (["--shield", "pretrained", "--explore_samples", "0"], "--explore_samples 0 leaves D empty"),
