@@ -596,14 +596,13 @@ def resolve(cfg: RunConfig, platform: str) -> RunConfig:
                                    if cfg.needs_shield else 0)
     if cfg.filter.safety_filter == "auto":
         fill["safety_filter"] = "vae" if cfg.shaping.shaping == "vae" else "none"
-    if cfg.env.stagger_episodes is None or cfg.shield.shield_refit_idle_steps is None:
-        from brax_safe import curriculum
+    from brax_safe import curriculum
 
-        fleet = curriculum.fleet(cfg.ppo.num_envs or fill["num_envs"])
-        if cfg.env.stagger_episodes is None:
-            fill["stagger_episodes"] = fleet
-        if cfg.shield.shield_refit_idle_steps is None and fleet:
-            fill["shield_refit_idle_steps"] = FLEET_IDLE_REFIT_STEPS
+    fleet = curriculum.fleet(cfg.ppo.num_envs or fill["num_envs"])
+    if cfg.env.stagger_episodes is None:
+        fill["stagger_episodes"] = fleet
+    if cfg.shield.shield_refit_idle_steps is None and fleet:
+        fill["shield_refit_idle_steps"] = FLEET_IDLE_REFIT_STEPS
     cfg = cfg.replace(**fill)
     cfg.validate()
     return cfg

@@ -140,6 +140,11 @@ class OnlineShield:
         return optax.adam(self.learning_rate)
 
     @property
+    def idle_refit_steps(self) -> int:
+        """Adam steps of an idle refit (:attr:`idle_steps`, at most :attr:`refit_steps`)."""
+        return min(self.refit_steps, self.idle_steps or self.refit_steps)
+
+    @property
     def with_field(self) -> bool:
         return self.threshold is not None
 
@@ -349,8 +354,8 @@ class OnlineShield:
 
         key = jax.random.fold_in(jax.random.fold_in(s.key, 1), s.refits)
         keys = jax.random.split(key, self.refit_steps)
-        idle = self.refit_steps if self.idle_steps is None else self.idle_steps
-        if idle >= self.refit_steps:
+        idle = self.idle_refit_steps
+        if idle == self.refit_steps:
             (params, opt_state), _ = jax.lax.scan(one, (s.params, s.opt), keys)
         else:  # a refit after a new fall takes every step, an idle one the first few
             carry, _ = jax.lax.scan(one, (s.params, s.opt), keys[:idle])
@@ -447,8 +452,7 @@ class OnlineShield:
                 **({"reward_route_m": self.route_from_start(s)} if self.routed else {}),
                 "refit_every_env_steps_per_env": self.refit_every,
                 "refit_idle": self.refit_idle, "refit_steps": self.refit_steps,
-                "refit_idle_steps": (self.refit_steps if self.idle_steps is None
-                                     else min(self.idle_steps, self.refit_steps)),
+                "refit_idle_steps": self.idle_refit_steps,
                 "reservoir": self.capacity}
 
     def falls(self, s: OnlineState) -> np.ndarray:

@@ -402,13 +402,16 @@ def _relax_scans(d, allowed, resolution: float):
     return jax.lax.while_loop(lambda c: c[1], body, (d, jnp.bool_(True)))[0]
 
 
-def geodesic_values(free, goal_node: tuple[int, int], resolution: float = RESOLUTION):
+def geodesic_values(free, goal_node: tuple[int, int], resolution: float = RESOLUTION,
+                    scans: bool | None = None):
     """``(values [H, W], reached [H, W])``: :func:`compute`'s field, jittable. The shortest
     8-connected path to ``goal_node`` over the ``free`` [H, W] nodes (a diagonal move only
     where both orthogonal neighbours are free); a node off that set takes the value of its
     nearest reached node plus the way to it, both in 8-connected steps (:func:`compute`
     measures that way straight).
-    ``reached``: the nodes the path over ``free`` reaches.
+    ``reached``: the nodes the path over ``free`` reaches. ``scans``: relax by
+    :func:`_relax_scans` (True) or :func:`_relax`'s sweeps (False), the same values to the
+    bit; None: scans on a CPU, sweeps elsewhere.
 
     Where the free set changes during training (the online shield's U grows), the field
     is made again inside the compiled program (``brax_safe.online_shield``), as the
@@ -423,9 +426,11 @@ def geodesic_values(free, goal_node: tuple[int, int], resolution: float = RESOLU
             ok = ok & _shift(free, dr, 0, False) & _shift(free, 0, dc, False)
         allowed.append(ok)
     d = jnp.full((h, w), big).at[goal_node].set(0.0)
-    if jax.default_backend() == "cpu":
+    if scans is None:  # a GPU's sweeps run every node at once; its scans, one line at a time
+        scans = jax.default_backend() == "cpu"
+    if scans:
         d = _relax_scans(d, jnp.stack(allowed), resolution)
-    else:  # a GPU's sweeps run every node at once; its scans, one line at a time
+    else:
         d = _relax(d, jnp.stack(allowed), resolution, 4 * h * w)
     # The nodes the free set does not reach: the value of the nearest reached node (in
     # 8-connected steps) plus the way to it, as in :func:`compute`, never a cheaper reached

@@ -294,25 +294,16 @@ def test_the_cpus_scans_and_the_gpus_sweeps_give_the_route_to_the_bit():
     does not change with the order), on a maze with the nodes a growing U blocks."""
     maze = load_maze("zigzag")
     own = maze.distance_field(geodesic.RESOLUTION)
+    goal = own.node(maze.goal_xy)
     rng = np.random.default_rng(0)
-    allowed_sets = []
+    route = jax.jit(geodesic.geodesic_values, static_argnums=(1, 2, 3))
     for free in (own.free, own.free & (rng.random(own.free.shape) > 0.05)):
-        allowed = []
-        for dr, dc in geodesic._MOVES:
-            ok = free & geodesic._shift(jnp.asarray(free), dr, dc, False)
-            if dr and dc:
-                ok = (ok & geodesic._shift(jnp.asarray(free), dr, 0, False)
-                      & geodesic._shift(jnp.asarray(free), 0, dc, False))
-            allowed.append(ok)
-        allowed_sets.append(jnp.stack(allowed))
-    h, w = own.free.shape
-    start = jnp.full((h, w), jnp.float32(1e9)).at[own.node(maze.goal_xy)].set(0.0)
-    sweeps = jax.jit(lambda a: geodesic._relax(start, a, geodesic.RESOLUTION, 4 * h * w))
-    scans = jax.jit(lambda a: geodesic._relax_scans(start, a, geodesic.RESOLUTION))
-    for allowed in allowed_sets:
-        a, b = np.asarray(sweeps(allowed)), np.asarray(scans(allowed))
-        assert (a < 1e8).sum() > 1000
-        np.testing.assert_array_equal(a, b)
+        free = jnp.asarray(free)
+        (a, reached), (b, reached_b) = (route(free, goal, geodesic.RESOLUTION, scans)
+                                        for scans in (False, True))
+        assert np.asarray(reached).sum() > 1000
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        np.testing.assert_array_equal(np.asarray(reached), np.asarray(reached_b))
 
 
 def test_a_filter_that_closes_every_way_leaves_the_reward_through_the_holes():

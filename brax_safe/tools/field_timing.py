@@ -13,11 +13,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from brax_safe import config as C
-from brax_safe import layers, tools
-from brax_safe import shield as sh
-from brax_safe.pipeline import prepare
+from brax_safe import tools
 from envs import geodesic as g
+from envs.maze import load_maze
 
 
 def old_transform(mask):
@@ -46,35 +44,25 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("mazes", nargs="+", help="built-in mazes or gen:SEED")
     args = p.parse_args(argv)
     for maze in args.mazes:
-        cfg, env = prepare(C.DEFAULTS.replace(num_envs=64, maze=maze), "cpu")
-        prior = sh.prior_shield(env.maze, sh.VAEConfig.from_config(cfg.shield, 0))
-        online = layers.build_online(env, cfg, prior)
-        free = online.grid[3]
+        m = load_maze(maze)
+        own = m.distance_field(g.RESOLUTION)  # the filter's grid too
         rng = np.random.default_rng(0)
-        mask = jnp.asarray(rng.random(free.shape) < 0.001)
-        own = env.maze.distance_field(g.RESOLUTION)
-        goal = own.node(env.maze.goal_xy)
+        mask = jnp.asarray(rng.random(own.free.shape) < 0.001)
+        goal = own.node(m.goal_xy)
         route_free = jnp.asarray(own.free & (rng.random(own.free.shape) > 0.02))
-        row = {"maze": maze, "nodes": list(free.shape), "backend": jax.default_backend(),
+        row = {"maze": maze, "nodes": list(own.free.shape), "backend": jax.default_backend(),
                "device": str(jax.devices()[0].device_kind)}
-        row["transform_before_ms"] = median_ms(jax.jit(old_transform), mask)
-        row["transform_ms"] = median_ms(jax.jit(g.distance_transform), mask)
-        row["same_transform"] = bool(np.array_equal(np.asarray(jax.jit(old_transform)(mask)),
-                                                    np.asarray(jax.jit(g.distance_transform)(mask))))
+        before, now = jax.jit(old_transform), jax.jit(g.distance_transform)
+        row["transform_before_ms"] = median_ms(before, mask)
+        row["transform_ms"] = median_ms(now, mask)
+        row["same_transform"] = bool(np.array_equal(np.asarray(before(mask)),
+                                                    np.asarray(now(mask))))
         route = jax.jit(lambda f, goal=goal: g.geodesic_values(f, goal))
+        sweeps = jax.jit(lambda f, goal=goal: g.geodesic_values(f, goal, scans=False))
         row["route_ms"] = median_ms(route, route_free)
-        scans = g._relax_scans
-        g._relax_scans = None  # force the sweeps: the code before on every backend
-        backend = jax.default_backend
-        jax.default_backend = lambda: "gpu"
-        try:
-            sweeps = jax.jit(lambda f, goal=goal: g.geodesic_values(f, goal))
-            row["route_sweeps_ms"] = median_ms(sweeps, route_free)
-            before = np.asarray(sweeps(route_free)[0])
-        finally:
-            jax.default_backend, g._relax_scans = backend, scans
-        row["same_route"] = bool(np.array_equal(
-            before, np.asarray(route(route_free)[0])))
+        row["route_sweeps_ms"] = median_ms(sweeps, route_free)
+        row["same_route"] = bool(np.array_equal(np.asarray(sweeps(route_free)[0]),
+                                                np.asarray(route(route_free)[0])))
         print(json.dumps(row), flush=True)
     return 0
 
