@@ -36,5 +36,18 @@ def test_breakdown_splits_a_training_step_by_the_rows_rates():
     assert benchmark.breakdown(rows[:2]) == []  # incomplete rows: no breakdown
 
 
+def test_breakdown_without_appo_filter_takes_the_learner_from_plain_ppo():
+    """ppo's step is the env, the policy and wrappers, and the learner; the default's adds
+    the hook, the filter and the online shield."""
+    rows = [{"what": w, "num_envs": 8, "steps_per_s": 1e6 / us} for w, us in
+            [("env", 1.0), ("env_hook", 1.1), ("env_hook_filter", 1.3), ("rollout", 1.6),
+             ("ppo", 2.0), ("appo_online", 3.0)]]
+    (b,) = benchmark.breakdown(rows)
+    assert abs(b["learner"] - 0.7) < 1e-9 and b["total_us"] == 3.0
+    assert abs(b["online_shield"] - 0.7) < 1e-9  # 3.0 - (1.0 + 0.1 + 0.2 + 0.3 + 0.7)
+    assert b["safety_share"] == round(1 - 2.0 / 3.0, 3)
+    assert benchmark.breakdown(rows[:4] + rows[5:]) == []  # no learner row: none
+
+
 def test_a_bad_train_flag_is_refused_with_exit_2(capsys):
     assert benchmark.main(["--what", "env", "--timestep", "0.03"]) == 2

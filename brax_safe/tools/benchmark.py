@@ -8,6 +8,8 @@ neighbour:
 - ``env_hook_filter``: and the VAE safety filter before it;
 - ``rollout``: PPO's rollout, the whole training wrapper stack with the
   policy network's inference and sampling;
+- ``rollout_online``: the same with train.py's default layers, the online shield
+  learning (its records and refits) behind its filter;
 - ``ppo``, ``appo``, ``appo_filter``: Brax's PPO training with no shaping,
   with the VAE hook, and with the hook and the filter;
 - ``anchor``: stock Brax PPO on a minimal MJX point mass (``--anchor DIR``
@@ -131,7 +133,9 @@ def bench_env(what: str, num_envs: int, steps: int = 1000, maze: str = "default"
     - ``rollout``: what PPO's rollout runs, the whole training wrapper stack
       (filter, hook, episode, fresh-start auto-reset) with the policy
       network's inference and sampling (``brax.training.acting.actor_step``),
-      at freshly initialised parameters.
+      at freshly initialised parameters;
+    - ``rollout_online``: the same through train.py's default layers (``appo_online``'s:
+      the online shield recording every step and refitting at its checks).
     """
     import jax
     from brax.envs.wrappers import training as brax_training
@@ -142,10 +146,11 @@ def bench_env(what: str, num_envs: int, steps: int = 1000, maze: str = "default"
     from brax_safe import shaping
 
     cfg, env = _setup(maze, overrides, num_envs)
-    lay = _layers(what, cfg, env)
+    lay = _layers("appo_online" if what == "rollout_online" else what, cfg, env)
     key = jax.random.PRNGKey(0)
-    if what == "rollout":
-        wrapped = lay.wrap_env_fn()(env, episode_length=env.episode_length)
+    if what in ("rollout", "rollout_online"):
+        stagger = what == "rollout_online" and bool(cfg.env.stagger_episodes)
+        wrapped = lay.wrap_env_fn(stagger=stagger)(env, episode_length=env.episode_length)
         nets = cfg.ppo.network_factory()(env.observation_size, env.action_size,
                                          preprocess_observations_fn=running_statistics.normalize)
         k_pol, k_val = jax.random.split(key)
@@ -179,7 +184,7 @@ def bench_env(what: str, num_envs: int, steps: int = 1000, maze: str = "default"
         state, total = jax.lax.scan(body, state, jax.random.split(key, steps))
         return state, total.sum()
 
-    if what == "rollout":  # in Brax's pmap axis, one device: the curriculum sums over it
+    if what in ("rollout", "rollout_online"):  # in Brax's pmap axis, one device: the curriculum sums over it
         from brax_safe import brax_adapter
 
         scan, one_device = run, lambda tree: jax.tree_util.tree_map(lambda x: x[None], tree)
@@ -304,7 +309,7 @@ def _fmt_row(r: dict) -> str:
     return f"{r['what']:15} {r['num_envs']:>8} {comp:>9} {r['steps_per_s']:>14,.0f} {mem:>9}"
 
 
-ENV_ROWS = ["env", "env_hook", "env_hook_filter", "rollout"]
+ENV_ROWS = ["env", "env_hook", "env_hook_filter", "rollout", "rollout_online"]
 TRAIN_ROWS = ["ppo", "appo", "appo_filter", "appo_online"]
 WHAT = ENV_ROWS + TRAIN_ROWS + ["anchor"]
 
@@ -317,23 +322,32 @@ def breakdown(rows: list[dict]) -> list[dict]:
     inference and sampling, the episode and auto-reset wrappers: rollout -
     env_hook_filter), and the learner (everything in a training step that is
     not the rollout: appo_filter - rollout, which holds the SGD passes, the
-    shuffles and GAE).
+    shuffles and GAE; without an appo_filter row, plain PPO's step less its
+    rollout, ppo - env - the policy and wrappers); with appo_online, the online
+    shield (its records and refits: what train.py's default adds beyond the hook
+    and the filter) and the safety layers' share of the default's step.
     """
     out = []
     for n in sorted({r["num_envs"] for r in rows}):
         us = {r["what"]: 1e6 / r["steps_per_s"] for r in rows
               if r["num_envs"] == n and "steps_per_s" in r}
-        need = ["env", "env_hook", "env_hook_filter", "rollout", "appo_filter"]
-        if not all(k in us for k in need):
+        if not all(k in us for k in ["env", "env_hook", "env_hook_filter", "rollout"]):
+            continue
+        if "appo_filter" not in us and not {"ppo", "appo_online"} <= set(us):
             continue
         parts = {"physics": us["env"], "vae_hook": us["env_hook"] - us["env"],
                  "safety_filter": us["env_hook_filter"] - us["env_hook"],
-                 "policy_and_wrappers": us["rollout"] - us["env_hook_filter"],
-                 "learner": us["appo_filter"] - us["rollout"]}
-        row = {"num_envs": n, "total_us": us["appo_filter"],
-               **{k: round(v, 4) for k, v in parts.items()}}
+                 "policy_and_wrappers": us["rollout"] - us["env_hook_filter"]}
+        if "appo_filter" in us:
+            parts["learner"] = us["appo_filter"] - us["rollout"]
+            total = us["appo_filter"]
+        else:
+            parts["learner"] = us["ppo"] - us["env"] - parts["policy_and_wrappers"]
+            total = us["appo_online"]
+        row = {"num_envs": n, "total_us": total, **{k: round(v, 4) for k, v in parts.items()}}
         if "appo_online" in us:
-            row["online_shield"] = round(us["appo_online"] - us["appo_filter"], 4)
+            layers = sum(parts.values())
+            row["online_shield"] = round(us["appo_online"] - layers, 4)
             if "ppo" in us:
                 row["safety_share"] = round(1 - us["ppo"] / us["appo_online"], 3)
         out.append(row)
