@@ -166,8 +166,6 @@ class ShieldConfig:
         None, "--shield online: Adam steps of a refit with no new fall since the one before "
               "(the first of its --shield_refit_steps; default: 50 for a fleet of 1024 envs "
               "or more, whose iterations are short, else all of them)", ge=1)
-    shield_refit_on_fall: bool = _field(False, "--shield online: also refit at the step of "
-                                               "each new fall, not only at the next check")
     shield_refit_batch: int = _field(256, "--shield online: records per refit step, half "
                                           "of them falls", ge=2)
     shield_refit_lr: float = _field(5e-3, "--shield online: the refits' Adam learning rate",

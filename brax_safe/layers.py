@@ -231,7 +231,6 @@ def build_online(env, cfg, shield) -> online_shield.OnlineShield:
         shield=shield, capacity=sc.shield_reservoir,
         refit_every=sc.shield_refit_every * p.steps_per_iteration // p.num_envs,
         refit_steps=sc.shield_refit_steps, idle_steps=sc.shield_refit_idle_steps,
-        refit_on_fall=sc.shield_refit_on_fall,
         batch_size=sc.shield_refit_batch,
         learning_rate=sc.shield_refit_lr,
         threshold=(cfg.filter.filter_threshold if cfg.filter.safety_filter == "vae" else None),

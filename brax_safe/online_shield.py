@@ -106,7 +106,6 @@ class OnlineShield:
       refit_steps: Adam steps per refit.
       idle_steps: Adam steps of a refit with no new fall since the one before (the first
         ``idle_steps`` of a full refit's, same keys); None: ``refit_steps``.
-      refit_on_fall: also refit at the step a new fall is recorded, between checks.
       batch_size: records per Adam step, half of each class.
       learning_rate: Adam's rate.
       threshold: U = {b > threshold} for the safety filter; None: no field.
@@ -129,7 +128,6 @@ class OnlineShield:
     support: float = DEFAULTS.filter.filter_support
     route_width: float | None = None
     idle_steps: int | None = None
-    refit_on_fall: bool = False
 
     # -- host-side set-up ---------------------------------------------------------------
 
@@ -382,7 +380,6 @@ class OnlineShield:
         if axis_name is not None and jax.lax.axis_size(axis_name) > 1:
             xy = jax.lax.all_gather(xy, axis_name, tiled=True)
             unsafe = jax.lax.all_gather(unsafe, axis_name, tiled=True)
-        falls_before = s.n_unsafe
         recorded = self.record(s, xy, unsafe)
         if self.with_field:
             # A fall's grid square is in U from the next step on, not only after the next
@@ -394,8 +391,6 @@ class OnlineShield:
         idle = (s.t - s.refit_t) >= self.refit_idle * self.refit_every
         due = (((s.t % self.refit_every) == 0) & (s.n_safe + s.n_unsafe > 0)
                & (new_fall | idle))
-        if self.refit_on_fall:
-            due = due | (s.n_unsafe != falls_before)
         return jax.lax.cond(due, self.refit, lambda x: x, s)
 
     def wrap(self, env, training: bool, axis_name: str | None = None, *,
@@ -458,7 +453,6 @@ class OnlineShield:
                 "refit_every_env_steps_per_env": self.refit_every,
                 "refit_idle": self.refit_idle, "refit_steps": self.refit_steps,
                 "refit_idle_steps": self.idle_refit_steps,
-                "refit_on_fall": self.refit_on_fall,
                 "reservoir": self.capacity}
 
     def falls(self, s: OnlineState) -> np.ndarray:

@@ -156,7 +156,6 @@ ALIASES = {
                              "kd": "lagrangian_kd", "ema": "lagrangian_ema"},
     "brax_safe.online_shield": {"refit_idle": "shield_refit_idle",
                                 "idle_steps": "shield_refit_idle_steps",
-                                "refit_on_fall": "shield_refit_on_fall",
                                 "capacity": "shield_reservoir"},
     "brax_safe.policy": {"deterministic": "deterministic_eval"},
     "brax_safe.evaluate": {"deterministic": "deterministic_eval"},

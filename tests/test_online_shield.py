@@ -138,26 +138,6 @@ def test_a_new_fall_is_refit_at_the_next_check_and_no_fall_waits_the_idle_checks
         5, 25, 35]
 
 
-def test_refit_on_fall_refits_at_the_step_of_a_new_fall_and_keeps_the_checks(default_maze):
-    """``--shield_refit_on_fall``: the fall at t = 31 is refit at t = 31, not at the next
-    check (t = 35); the checks go on as without it."""
-    online = osh.OnlineShield(shield=sh.prior_shield(default_maze), capacity=1_000,
-                              refit_every=5, refit_idle=4, refit_steps=1, batch_size=2,
-                              learning_rate=1e-3, refit_on_fall=True)
-    learn = jax.jit(online.learn)
-    s = jax.tree_util.tree_map(jnp.asarray, online.template)
-    refit_at = []
-    for t in range(1, 41):
-        before = int(s.refits)
-        s = learn(s, jnp.zeros((4, 2)), jnp.asarray([1.0 if t in (12, 31) else 0.0, 0, 0, 0]))
-        if int(s.refits) > before:
-            refit_at.append(t)
-    # The first check refits (t = 5); the falls at 12 and 31 refit at once, and the idle
-    # count starts again from each: no check is idle by t = 40 (without the setting:
-    # 5, 25 and 35, the test above).
-    assert refit_at == [5, 12, 31]
-
-
 def test_an_idle_refit_takes_its_first_steps_and_one_after_a_fall_takes_all(default_maze):
     """``--shield_refit_idle_steps k``: a refit with no new fall since the one before runs k
     Adam steps, one after a new fall all of them, the same as without the setting."""
