@@ -230,20 +230,6 @@ class TurnServo:
         return w
 
 
-
-def load_system(mj_model: mujoco.MjModel, host_first: bool = False):
-    """Brax's ``System`` of ``mj_model`` (``mjcf.load_model``). ``host_first``: built on the
-    CPU device and then put on the default device in one transfer, the same arrays: on a
-    GPU, ``load_model``'s per-array operations (MJX's ``put_model``) would each compile and
-    run a program of their own there, about 2 s of a run's set-up (results/speed)."""
-    if not host_first:
-        return mjcf.load_model(mj_model)
-    with jax.default_device(jax.devices("cpu")[0]):
-        sys = mjcf.load_model(mj_model)
-    # a weak-typed scalar (from a Python float) stays one
-    return jax.device_put(jax.tree.map(
-        lambda x: x.item() if x.weak_type and x.ndim == 0 else np.asarray(x), sys))
-
 class PointMazeHoles(PipelineEnv):
     """Safety Gym's Point robot must reach a goal in a maze with holes.
 
@@ -393,7 +379,7 @@ class PointMazeHoles(PipelineEnv):
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message="Brax System, piplines",
                                     category=UserWarning)
-            sys = load_system(mj_model, host_first=jax.default_backend() != "cpu")
+            sys = mjcf.load_model(mj_model)
             super().__init__(sys, backend=backend, **kwargs)
 
         self.episode_length = int(episode_length or self.maze.default_episode_length())

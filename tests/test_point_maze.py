@@ -384,18 +384,3 @@ def test_a_large_maze_collides_only_with_the_walls_near_the_robot_and_drives_the
     assert np.median(moved) > 0.3  # the drives went somewhere, along the walls
     for name in ("default", "big", "narrow"):
         assert not PointMazeHoles(name).local_walls, name
-
-
-def test_the_system_built_on_the_host_first_is_the_same_arrays(env):
-    """On a GPU the env builds Brax's System on the CPU device and moves it in one transfer
-    (``load_system(host_first=True)``): every array the same shape, dtype, weak type and
-    value as ``mjcf.load_model``'s."""
-    from envs.point_maze import load_system
-
-    a = jax.tree_util.tree_leaves_with_path(load_system(env.sys.mj_model))
-    b = jax.tree_util.tree_leaves_with_path(load_system(env.sys.mj_model, host_first=True))
-    assert [p for p, _ in a] == [p for p, _ in b] and len(a) > 50
-    for (path, x), (_, y) in zip(a, b, strict=True):
-        x, y = jnp.asarray(x), jnp.asarray(y)
-        assert (x.shape, x.dtype, x.weak_type) == (y.shape, y.dtype, y.weak_type), path
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=str(path))
