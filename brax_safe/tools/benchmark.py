@@ -148,7 +148,7 @@ def bench_env(what: str, num_envs: int, steps: int = 1000, maze: str = "default"
     cfg, env = _setup(maze, overrides, num_envs)
     lay = _layers("appo_online" if what == "rollout_online" else what, cfg, env)
     key = jax.random.PRNGKey(0)
-    if what in ("rollout", "rollout_online"):
+    if what in ROLLOUT_ROWS:
         stagger = what == "rollout_online" and bool(cfg.env.stagger_episodes)
         wrapped = lay.wrap_env_fn(stagger=stagger)(env, episode_length=env.episode_length)
         nets = cfg.ppo.network_factory()(env.observation_size, env.action_size,
@@ -184,7 +184,7 @@ def bench_env(what: str, num_envs: int, steps: int = 1000, maze: str = "default"
         state, total = jax.lax.scan(body, state, jax.random.split(key, steps))
         return state, total.sum()
 
-    if what in ("rollout", "rollout_online"):  # in Brax's pmap axis, one device: the curriculum sums over it
+    if what in ROLLOUT_ROWS:  # in Brax's pmap axis, one device: the curriculum sums over it
         from brax_safe import brax_adapter
 
         scan, one_device = run, lambda tree: jax.tree_util.tree_map(lambda x: x[None], tree)
@@ -309,7 +309,8 @@ def _fmt_row(r: dict) -> str:
     return f"{r['what']:15} {r['num_envs']:>8} {comp:>9} {r['steps_per_s']:>14,.0f} {mem:>9}"
 
 
-ENV_ROWS = ["env", "env_hook", "env_hook_filter", "rollout", "rollout_online"]
+ROLLOUT_ROWS = ("rollout", "rollout_online")
+ENV_ROWS = ["env", "env_hook", "env_hook_filter", *ROLLOUT_ROWS]
 TRAIN_ROWS = ["ppo", "appo", "appo_filter", "appo_online"]
 WHAT = ENV_ROWS + TRAIN_ROWS + ["anchor"]
 
