@@ -184,15 +184,18 @@ def bench_env(what: str, num_envs: int, steps: int = 1000, maze: str = "default"
         state, total = jax.lax.scan(body, state, jax.random.split(key, steps))
         return state, total.sum()
 
-    if what in ROLLOUT_ROWS:  # in Brax's pmap axis, one device: the curriculum sums over it
+    if what in ROLLOUT_ROWS:
+        # In Brax's pmap axis on one device, as PPO's pmapped epoch runs it (the curriculum
+        # sums over the axis). Not a vmap of one: under a vmap the online shield's
+        # lax.conds (its refit, its field after a fall) become selects that run every step.
+        import numpy as np
+        from jax.sharding import Mesh, PartitionSpec
+
         from brax_safe import brax_adapter
 
-        scan, one_device = run, lambda tree: jax.tree_util.tree_map(lambda x: x[None], tree)
-
-        def run(state, key):
-            state, total = jax.vmap(scan, axis_name=brax_adapter.PMAP_AXIS)(one_device(state),
-                                                                       key[None])
-            return jax.tree_util.tree_map(lambda x: x[0], state), total[0]
+        mesh = Mesh(np.array(jax.devices()[:1]), (brax_adapter.PMAP_AXIS,))
+        run = jax.shard_map(run, mesh=mesh, in_specs=PartitionSpec(),
+                            out_specs=PartitionSpec(), check_vma=False)
 
     state = jax.jit(wrapped.reset)(jax.random.split(key, num_envs))
     compile_s, run_s = _timed(run, state, key, repeats)
