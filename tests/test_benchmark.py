@@ -51,3 +51,41 @@ def test_breakdown_without_appo_filter_takes_the_learner_from_plain_ppo():
 
 def test_a_bad_train_flag_is_refused_with_exit_2(capsys):
     assert benchmark.main(["--what", "env", "--timestep", "0.03"]) == 2
+
+
+def test_a_row_process_dies_with_the_benchmark():
+    """A ``timeout`` that kills the benchmark kills the row it is running too (else the row
+    keeps the GPU's memory and the next benchmark runs out of it)."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    code = ("import subprocess, time; from brax_safe.tools import benchmark as b; "
+            "p = subprocess.Popen(b.dying_with_parent(['sleep', '60'])); "
+            "print(p.pid, flush=True); time.sleep(60)")
+    parent = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    row = int(parent.stdout.readline())
+    deadline = time.time() + 30
+    while time.time() < deadline:  # the row's launcher has asked the kernel and run ``sleep``
+        with open(f"/proc/{row}/cmdline", "rb") as f:
+            if os.path.basename(f.read().split(b"\0")[0]) == b"sleep":
+                break
+        time.sleep(0.02)
+    parent.kill()
+    parent.wait()
+
+    def alive(pid):
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                return f.read().split(") ")[1][0] != "Z"  # a zombie has died
+        except FileNotFoundError:
+            return False
+
+    deadline = time.time() + 10
+    while alive(row) and time.time() < deadline:
+        time.sleep(0.05)
+    survived = alive(row)
+    if survived:  # the failing case: leave nothing behind
+        os.kill(row, 9)
+    assert not survived

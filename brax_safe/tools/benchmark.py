@@ -40,6 +40,7 @@ if __name__ == "__main__":  # a run's entry point: jax's switches before jax (br
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import time
 
@@ -251,11 +252,28 @@ def bench_train(what: str, num_envs: int, maze: str = "default", epochs: int = 3
             "peak_memory_bytes": _peak_memory_bytes()}
 
 
+#: The row's process asks the kernel to kill it when the benchmark dies (Linux's
+#: PR_SET_PDEATHSIG, which lasts through the exec), so that a ``timeout`` on the benchmark
+#: leaves no row running and holding the GPU's memory (call 24: one such row kept 129 GiB
+#: of an H200 and the next rows ran out of memory).
+_DIE_WITH_PARENT = ("import ctypes, os, sys; ctypes.CDLL(None).prctl(1, 9); "
+                    "os.execv(sys.argv[1], sys.argv[1:])")
+
+
+def dying_with_parent(cmd: list[str]) -> list[str]:
+    """``cmd`` run so that it dies with this process (on Linux; elsewhere ``cmd``)."""
+    if not sys.platform.startswith("linux"):
+        return cmd
+    exe = cmd[0] if os.path.isabs(cmd[0]) else shutil.which(cmd[0]) or cmd[0]
+    return [sys.executable, "-c", _DIE_WITH_PARENT, exe, *cmd[1:]]
+
+
 def bench_anchor(num_envs: int, anchor: str, steps: int, environ: dict | None = None) -> dict:
     """The stock Brax PPO anchor (``stock_point.py``), in its own process."""
     cmd = [sys.executable, os.path.join(anchor, "stock_point.py"), "--num_envs", str(num_envs),
            "--steps", str(steps), "--batch_size", "2048", "--minibatches", "8", "--evals", "6"]
-    out = subprocess.run(cmd, capture_output=True, text=True, cwd=anchor, env=environ)
+    out = subprocess.run(dying_with_parent(cmd), capture_output=True, text=True, cwd=anchor,
+                         env=environ)
     for line in out.stdout.splitlines():
         if line.startswith("env_steps_per_s"):
             return {"what": "anchor", "num_envs": num_envs, "steps_per_s": float(line.split()[1]),
@@ -275,7 +293,7 @@ def _in_subprocess(what: str, num_envs: int, args, train_flags: list[str],
            str(num_envs), "--maze", args.maze, "--steps", str(args.steps), "--iterations",
            str(args.iterations), *train_flags]
     t0 = time.time()
-    out = subprocess.run(cmd, capture_output=True, text=True, env=environ)
+    out = subprocess.run(dying_with_parent(cmd), capture_output=True, text=True, env=environ)
     for line in out.stdout.splitlines()[::-1]:
         if line.startswith("{"):
             row = json.loads(line)
