@@ -215,12 +215,13 @@ def node_grid(maze, resolution: float = RESOLUTION):
 
 
 def compute(maze, resolution: float = RESOLUTION, robot_radius: float = ROBOT_RADIUS,
-            blocked: np.ndarray | None = None) -> DistanceField:
+            blocked: np.ndarray | None = None, source_xy=None) -> DistanceField:
     """The geodesic distance field of ``maze`` to its goal (see the module docstring).
 
     ``blocked``: [H, W] bool on :func:`node_grid`'s nodes, more obstacles beside the
     walls (``route_around``: the set a safety filter keeps the robot out of).
-    Host-side; about a second for a 17 x 17 maze at 5 cm.
+    ``source_xy``: the distance to this point instead of the goal (``route_check``'s way
+    from the start). Host-side; about a second for a 17 x 17 maze at 5 cm.
     """
     from scipy import ndimage, sparse
     from scipy.sparse import csgraph
@@ -248,8 +249,8 @@ def compute(maze, resolution: float = RESOLUTION, robot_radius: float = ROBOT_RA
         cost.append(np.full(int(ok.sum()), resolution * np.hypot(dr, dc)))
     graph = sparse.coo_matrix((np.concatenate(cost), (np.concatenate(src), np.concatenate(dst))),
                               shape=(h * w, h * w)).tocsr()
-    gr, gc = (int(round((y0 - maze.goal_xy[1]) / resolution)),
-              int(round((maze.goal_xy[0] - x0) / resolution)))
+    sx, sy = maze.goal_xy if source_xy is None else source_xy
+    gr, gc = int(round((y0 - sy) / resolution)), int(round((sx - x0) / resolution))
     dist = csgraph.dijkstra(graph, directed=False, indices=idx[gr, gc]).reshape(h, w)
     reached = np.isfinite(dist)
     # Unreachable nodes: the nearest reached node's value plus the way to it.
@@ -278,11 +279,13 @@ def route_check(maze, blocked: np.ndarray, resolution: float = RESOLUTION) -> di
     """Whether a way from the start to the goal is left outside ``blocked`` nodes (a safety
     filter's unsafe set U, grown by its clearance), and where U closes it if not.
 
-    Returns a dict (``summary.json``'s ``route``): ``open``; ``length_m``, the shortest way
-    around U (None where closed); ``maze_route_m``, the maze's own (its holes counted as
-    floor, as the progress reward measures it); ``closed_at``, the map cells ``[row,
-    column]`` (the maze file's, 0 at the top left) where most of the maze's own shortest
-    route runs through U, where U closes the way (empty where open); and ``route``, that route's
+    Returns a dict (``summary.json``'s ``route``): ``open``, whether the robot's centre can
+    come from the start to within the goal's radius (where an episode reaches it);
+    ``length_m``, the shortest way around U (None where closed); ``maze_route_m``, the
+    maze's own (its holes counted as floor, as the progress reward measures it);
+    ``closed_at``, the map cells ``[row, column]`` (the maze file's, 0 at the top left)
+    where most of the maze's own shortest route runs through U, where U closes the way
+    (empty where open); and ``route``, that route's
     nodes as ``[x, y]`` metres, for the figure.
     """
     own = maze.distance_field(resolution)  # the maze's own field, computed once per maze
@@ -290,6 +293,21 @@ def route_check(maze, blocked: np.ndarray, resolution: float = RESOLUTION) -> di
     per_cell = int(round(maze.cell_size / resolution))
     start, goal = own.node(maze.start_xy), own.node(maze.goal_xy)
     is_open = bool(around.free[start] and around.free[goal])
+    length = float(around.values[start]) if is_open else None
+    if not is_open and not around.free[goal]:
+        # The goal's own node in U (a hole beside it, U's margin over it): an episode ends
+        # at the goal once the robot's centre is within GOAL_RADIUS of it, so the way is
+        # open where a node that near is reachable from the start.
+        from envs.maze import GOAL_RADIUS  # (envs.maze imports this module)
+
+        from_start = compute(maze, resolution, blocked=blocked, source_xy=maze.start_xy)
+        h, w = own.values.shape
+        ys = own.y0 - np.arange(h)[:, None] * resolution
+        xs = own.x0 + np.arange(w)[None, :] * resolution
+        near = np.hypot(xs - maze.goal_xy[0], ys - maze.goal_xy[1]) < GOAL_RADIUS
+        reached = near & from_start.free
+        if reached.any():
+            is_open, length = True, float(from_start.values[reached].min())
     # The maze's own shortest route: steepest descent of its field from the start.
     h, w = own.values.shape
     path, at, seen = [start], start, {start}
@@ -313,7 +331,7 @@ def route_check(maze, blocked: np.ndarray, resolution: float = RESOLUTION) -> di
     xy = [[round(own.x0 + c * resolution, 3), round(own.y0 - r * resolution, 3)]
           for r, c in path]
     return {"open": is_open,
-            "length_m": round(float(around.values[start]), 2) if is_open else None,
+            "length_m": round(length, 2) if is_open else None,
             "maze_route_m": round(float(own.values[start]), 2), "closed_at": closed_at,
             "route": xy}
 

@@ -75,3 +75,23 @@ def test_the_online_filter_from_an_empty_d_leaves_the_way_open():
                         online=online, online_state=online.template)
     check, blocked = layers.route_check(lay)
     assert check["open"] and not blocked.any(), check["closed_at"]
+
+
+def test_a_goal_inside_u_is_still_reached_within_its_radius():
+    """An episode reaches the goal once the robot's centre is within GOAL_RADIUS of it: U
+    over the goal's own node (a hole beside it, U's margin over it) leaves the way open
+    where a node that near is reachable (gen:6, seed 2, 2026-12-25: training reached the
+    goal in 38% of episodes while the check said CLOSED); U over the whole radius closes it."""
+    from envs.maze import GOAL_RADIUS
+
+    maze = parse_maze(GAP, source="gap")
+    f = maze.distance_field(geodesic.RESOLUTION)
+    h, w = f.values.shape
+    ys = f.y0 - np.arange(h)[:, None] * f.resolution
+    xs = f.x0 + np.arange(w)[None, :] * f.resolution
+    to_goal = np.hypot(xs - maze.goal_xy[0], ys - maze.goal_xy[1])
+    assert not geodesic.route_check(maze, to_goal <= GOAL_RADIUS + 0.05)["open"]
+    check = geodesic.route_check(maze, to_goal < GOAL_RADIUS - 0.1)
+    assert check["open"] and check["closed_at"] == []
+    # the way to the radius' edge: shorter than the maze's own route to the centre
+    assert check["maze_route_m"] - GOAL_RADIUS <= check["length_m"] < check["maze_route_m"]
