@@ -296,15 +296,13 @@ def route_check(maze, blocked: np.ndarray, resolution: float = RESOLUTION) -> di
     length = float(around.values[start]) if is_open else None
     if not is_open and not around.free[goal]:
         # The goal's own node in U (a hole beside it, U's margin over it): an episode ends
-        # at the goal once the robot's centre is within GOAL_RADIUS of it, so the way is
+        # at the goal once the robot's centre is within its radius of it, so the way is
         # open where a node that near is reachable from the start.
-        from envs.maze import GOAL_RADIUS  # (envs.maze imports this module)
-
         from_start = compute(maze, resolution, blocked=blocked, source_xy=maze.start_xy)
         h, w = own.values.shape
         ys = own.y0 - np.arange(h)[:, None] * resolution
         xs = own.x0 + np.arange(w)[None, :] * resolution
-        near = np.hypot(xs - maze.goal_xy[0], ys - maze.goal_xy[1]) < GOAL_RADIUS
+        near = np.hypot(xs - maze.goal_xy[0], ys - maze.goal_xy[1]) < maze.goal_radius
         reached = near & from_start.free
         if reached.any():
             is_open, length = True, float(from_start.values[reached].min())

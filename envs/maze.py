@@ -101,6 +101,11 @@ class Maze:
     # -- shape and cells ---------------------------------------------------
 
     @property
+    def goal_radius(self) -> float:
+        """The goal's radius, m (:data:`GOAL_RADIUS`): where an episode reaches the goal."""
+        return GOAL_RADIUS
+
+    @property
     def nrows(self) -> int:
         return len(self.rows)
 
