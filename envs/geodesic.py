@@ -299,10 +299,8 @@ def route_check(maze, blocked: np.ndarray, resolution: float = RESOLUTION) -> di
         # at the goal once the robot's centre is within its radius of it, so the way is
         # open where a node that near is reachable from the start.
         from_start = compute(maze, resolution, blocked=blocked, source_xy=maze.start_xy)
-        h, w = own.values.shape
-        ys = own.y0 - np.arange(h)[:, None] * resolution
-        xs = own.x0 + np.arange(w)[None, :] * resolution
-        near = np.hypot(xs - maze.goal_xy[0], ys - maze.goal_xy[1]) < maze.goal_radius
+        xy = own.node_xy(*np.indices(own.shape))
+        near = np.linalg.norm(xy - np.asarray(maze.goal_xy), axis=-1) < maze.goal_radius
         reached = near & from_start.free
         if reached.any():
             is_open, length = True, float(from_start.values[reached].min())

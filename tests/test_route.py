@@ -86,10 +86,7 @@ def test_a_goal_inside_u_is_still_reached_within_its_radius():
 
     maze = parse_maze(GAP, source="gap")
     f = maze.distance_field(geodesic.RESOLUTION)
-    h, w = f.values.shape
-    ys = f.y0 - np.arange(h)[:, None] * f.resolution
-    xs = f.x0 + np.arange(w)[None, :] * f.resolution
-    to_goal = np.hypot(xs - maze.goal_xy[0], ys - maze.goal_xy[1])
+    to_goal = np.linalg.norm(f.node_xy(*np.indices(f.shape)) - np.asarray(maze.goal_xy), axis=-1)
     assert not geodesic.route_check(maze, to_goal <= GOAL_RADIUS + 0.05)["open"]
     check = geodesic.route_check(maze, to_goal < GOAL_RADIUS - 0.1)
     assert check["open"] and check["closed_at"] == []

@@ -40,7 +40,6 @@ if __name__ == "__main__":  # a run's entry point: jax's switches before jax (br
 import argparse
 import json
 import os
-import shutil
 import subprocess
 import time
 
@@ -257,15 +256,14 @@ def bench_train(what: str, num_envs: int, maze: str = "default", epochs: int = 3
 #: leaves no row running and holding the GPU's memory (call 24: one such row kept 129 GiB
 #: of an H200 and the next rows ran out of memory).
 _DIE_WITH_PARENT = ("import ctypes, os, sys; ctypes.CDLL(None).prctl(1, 9); "
-                    "os.execv(sys.argv[1], sys.argv[1:])")
+                    "os.execvp(sys.argv[1], sys.argv[1:])")
 
 
 def dying_with_parent(cmd: list[str]) -> list[str]:
     """``cmd`` run so that it dies with this process (on Linux; elsewhere ``cmd``)."""
     if not sys.platform.startswith("linux"):
         return cmd
-    exe = cmd[0] if os.path.isabs(cmd[0]) else shutil.which(cmd[0]) or cmd[0]
-    return [sys.executable, "-c", _DIE_WITH_PARENT, exe, *cmd[1:]]
+    return [sys.executable, "-c", _DIE_WITH_PARENT, *cmd]
 
 
 def bench_anchor(num_envs: int, anchor: str, steps: int, environ: dict | None = None) -> dict:
