@@ -73,3 +73,14 @@ def test_the_fleets_tables_are_what_its_tool_makes_of_the_committed_runs(monkeyp
     lines = (ROOT / "results/speed/README.md").read_text().splitlines()
     missing = [line for line in printed if line not in lines]
     assert len(printed) > 8 and not missing, missing[:3]
+
+
+def test_the_fall_audit_table_is_what_its_tool_makes_of_the_committed_audits(monkeypatch,
+                                                                             capsys):
+    monkeypatch.chdir(ROOT)
+    assert safe_default.main(["--audit"]) == 0
+    printed = _printed(capsys)
+    assert len(printed) == 6  # the header, its rule, two mazes at 64 and 2048 envs
+    lines = (ROOT / "results/safe_default/README.md").read_text().splitlines()
+    missing = [line for line in printed if line not in lines]
+    assert not missing, missing[:3]

@@ -12,7 +12,8 @@ fewer holes to learn than plain PPO's training holes on that maze: its runs of t
 step count where there are any, else all of its runs. ``results/safe_default/README.md``
 holds what it prints (``tests/test_results_pages.py`` checks it). ``--fleet`` prints
 the table of holes to learn against the number of envs (issue 56) from
-``results/safe_default/fleet/runs`` and two GPU runs of ``results/speed/gpu/runs``.
+``results/safe_default/fleet/runs`` and the GPU runs of ``results/speed/gpu``;
+``--audit`` the fall audits' table (``results/safe_default/fleet/audit``).
 """
 
 from __future__ import annotations
@@ -123,7 +124,12 @@ FLEET_GPU_RUNS = {
     os.path.join(_GPU, "call10_gpu_default_warm_s*"): "GPU",
     os.path.join(_GPU, "call8_gpu_envs*"): "GPU",
     os.path.join(_GPU, "call9_gpu_envs*"): "GPU",
+    os.path.join("results", "speed", "gpu", "call27", "call26_default_s*"): "H100, today",
+    os.path.join("results", "speed", "gpu", "call28", "call27_corridor_s*"): "H100, today",
 }
+#: The fall audits (``brax_safe.tools.fall_audit``) of the fleet's runs: each folder a run's
+#: summary, metrics and config with the audit's ``fall_audit.json``.
+AUDIT_RUNS = (os.path.join("results", "safe_default", "fleet", "audit", "*"),)
 
 
 def fleet_table(runs: list[dict], gpu: list[dict] = ()) -> list[str]:
@@ -162,6 +168,61 @@ def fleet_table(runs: list[dict], gpu: list[dict] = ()) -> list[str]:
     return lines
 
 
+def audit_table(runs: list[dict]) -> list[str]:
+    """The fall audits by maze and number of envs: each run's falls as the holes' first,
+    the forced (no filter that knew the whole hole from its first fall could have stopped
+    them) and the avoidable, and holes to learn with and without the forced, over seeds."""
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for s in runs:
+        maze = os.path.splitext(os.path.basename(s["maze"]))[0]
+        groups[(maze, s["num_envs"])].append(s)
+    lines = ["| maze | envs | seeds | holes to learn, by seed | first falls | forced | "
+             "avoidable | holes to learn | x the 64 envs' mean | without the forced | "
+             "x the 64 envs' mean |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+
+    def mean(xs):
+        return sum(xs) / len(xs)
+
+    def ratio(xs, bs):
+        return f"{mean(xs) / mean(bs):.2f}" if bs else "-"
+
+    for key in sorted(groups, key=lambda k: (k[0] != "default", k[0], k[1])):
+        g = sorted(groups[key], key=lambda s: s["seed"])
+        a = [s["audit"] for s in g]
+        learn = [float(s["accounting"]["holes_to_learn"]) for s in g]
+        kept = [float(x["without_forced"]) for x in a]
+        base = groups.get((key[0], 64), [])
+        b_learn = [float(s["accounting"]["holes_to_learn"]) for s in base]
+        b_kept = [float(s["audit"]["without_forced"]) for s in base]
+        lines.append(
+            f"| `{key[0]}` | {key[1]:,} | {len(g)} | "
+            f"{', '.join(str(s['accounting']['holes_to_learn']) for s in g)} | "
+            f"{cell([float(x['first']) for x in a], '.1f')} | "
+            f"{cell([float(x['forced']) for x in a], '.1f')} | "
+            f"{cell([float(x['avoidable']) for x in a], '.1f')} | {cell(learn, '.1f')} | "
+            f"{ratio(learn, b_learn)} | {cell(kept, '.1f')} | {ratio(kept, b_kept)} |")
+    return lines
+
+
+def load_audits(patterns) -> list[dict]:
+    """The run folders with a ``fall_audit.json``: :func:`load`'s, each with ``audit``; a
+    run whose audit counts other falls than its summary is refused (ValueError)."""
+    out = []
+    for s in load(patterns):
+        folder = next(f for p in patterns for f in glob.glob(p)
+                      if os.path.basename(f) == s["name"])
+        path = os.path.join(folder, "fall_audit.json")
+        if not os.path.isfile(path):
+            continue
+        with open(path) as f:
+            audit = json.load(f)
+        if audit["falls"] != s["accounting"]["training_hole_entries"]:
+            raise ValueError(f"{path}: {audit['falls']} falls, the run's summary "
+                             f"{s['accounting']['training_hole_entries']}")
+        out.append({**s, "audit": audit})
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = tools.Parser("safe_default", description=__doc__.splitlines()[0])
     p.add_argument("runs", nargs="*", default=None,
@@ -170,7 +231,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--fleet", action="store_true",
                    help="the table of holes to learn against --num_envs (with "
                         + " ".join(FLEET_GPU_RUNS) + "' GPU runs)")
+    p.add_argument("--audit", action="store_true",
+                   help="the fall audits' table (default runs: " + " ".join(AUDIT_RUNS) + ")")
     args = p.parse_args(argv)
+    if args.audit:
+        runs = load_audits(args.runs or list(AUDIT_RUNS))
+        if not runs:
+            return tools.fail("safe_default", "no fall audits at "
+                              + " ".join(args.runs or AUDIT_RUNS))
+        print("\n".join(audit_table(runs)))
+        return 0
     args.runs = args.runs or list(FLEET_RUNS if args.fleet else RUNS)
     runs = load(args.runs)
     if not runs:

@@ -47,7 +47,8 @@ FINAL_AT_LEAST = 0.98
 
 
 def load(pattern: str) -> list[dict]:
-    """Each run folder's summary, with ``name`` and ``config`` (its config.json)."""
+    """Each run folder's summary, with ``name`` and ``config`` (its config.json; None for a
+    GPU run whose config did not come back, which only the timeline table can show)."""
     out = []
     def natural(folder):  # call2_... before call10_...
         return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", folder)]
@@ -58,9 +59,11 @@ def load(pattern: str) -> list[dict]:
             continue
         with open(path) as f:
             s = json.load(f)
-        with open(os.path.join(folder, "config.json")) as f:
-            config = json.load(f)
-        out.append({**s, "name": os.path.basename(folder), "config": config["config"]})
+        config = None
+        if os.path.isfile(os.path.join(folder, "config.json")):
+            with open(os.path.join(folder, "config.json")) as f:
+                config = json.load(f)["config"]
+        out.append({**s, "name": os.path.basename(folder), "config": config})
     return out
 
 
@@ -186,9 +189,11 @@ def readme_method(s: dict) -> str | None:
 
 def readme_gpu_table(runs: list[dict]) -> list[str]:
     """The README's GPU rows: the runs at :data:`README_GPU`'s settings by method, mean ±
-    sample sd [95% t interval] over seeds."""
+    sample sd [95% t interval] over seeds (a run without its config.json has no row)."""
     groups: dict[str, list[dict]] = defaultdict(list)
     for s in runs:
+        if s["config"] is None:
+            continue
         p = s["config"]["ppo"]
         maze = os.path.splitext(os.path.basename(s["maze"]))[0]
         it = p["batch_size"] * p["num_minibatches"] * p["unroll_length"]

@@ -1,0 +1,87 @@
+"""The fall audit's sorting of falls into first, forced and avoidable (no training)."""
+
+import numpy as np
+
+from brax_safe.tools import fall_audit
+
+
+def _stop(qpos, qvel):
+    """A robot that brakes in a straight line over half a second at its speed."""
+    v = np.asarray(qvel[:2], float)
+    speed = float(np.linalg.norm(v))
+    return qpos[:2], v / max(speed, 1e-9), 0.5 * speed, 0.0
+
+
+def _states(rows):
+    qpos = np.array([[x, y, 0.0] for x, y, _ in rows])
+    qvel = np.array([[vx, 0.0, 0.0] for _, _, vx in rows])
+    return qpos, qvel
+
+
+def test_a_robot_that_could_not_stop_is_forced_one_that_could_is_avoidable():
+    holes = np.array([[0.0, 0.0], [5.0, 0.0]])
+    # At step 11, the first step after hole 0's first fall: env 1 is 0.5 m short of the
+    # hole's centre at 1 m/s (it stops 0.5 m on, inside the 0.4 m disc), env 2 is 2 m
+    # short at 0.2 m/s (it stops 0.1 m on), env 3 is where env 1 is but falls two steps
+    # later 0.84 m away, farther than two steps reach: its episode began again in
+    # between.
+    states = {11: _states([(9.0, 9.0, 0.0), (-0.5, 0.0, 1.0), (-2.0, 0.0, 0.2),
+                           (-0.5, 0.0, 1.0), (9.0, 9.0, 0.0)])}
+    falls = [(10, 0, (-0.38, 0.05)), (10, 4, (-0.3, -0.2)), (12, 1, (-0.39, 0.0)),
+             (12, 3, (0.3, -0.26)), (30, 2, (-0.39, 0.01)), (31, 0, (4.61, 0.0))]
+    rows = fall_audit.classify(falls, states, holes, 0.4, _stop, step_reach=0.1)
+    assert [r["kind"] for r in rows] == ["first", "first", "forced", "avoidable",
+                                         "avoidable", "first"]
+    assert [r["hole"] for r in rows] == [0, 0, 0, 0, 0, 1]
+    assert [r["after_first"] for r in rows] == [0, 0, 2, 2, 20, 0]
+    assert fall_audit.tally(rows) == {"falls": 6, "first": 3, "forced": 1, "avoidable": 2,
+                                      "without_forced": 5}
+
+
+def test_a_robot_heading_past_the_hole_is_not_forced():
+    holes = np.array([[0.0, 0.0]])
+    # 1 m/s along x, 0.6 m to the side of the disc: its stop path misses it.
+    states = {6: _states([(0.0, 0.0, 0.0), (-0.5, 0.6, 1.0)])}
+    rows = fall_audit.classify([(5, 0, (0.0, 0.39)), (9, 1, (0.1, 0.39))], states, holes,
+                               0.4, _stop)
+    assert [r["kind"] for r in rows] == ["first", "avoidable"]
+
+
+def _run(folder, maze, envs, seed, falls, forced, first=2):
+    import json
+
+    folder.mkdir(parents=True)
+    summary = {"maze": maze, "num_envs": envs, "seed": seed, "final_step": 100,
+               "eval": {"num_episodes": 8, "success_rate": 1.0},
+               "accounting": {"holes_to_learn": falls, "training_hole_entries": falls}}
+    audit = {"falls": falls, "first": first, "forced": forced,
+             "avoidable": falls - first - forced, "without_forced": falls - forced}
+    (folder / "summary.json").write_text(json.dumps(summary))
+    (folder / "fall_audit.json").write_text(json.dumps(audit))
+
+
+def test_the_audit_table_gives_holes_to_learn_with_and_without_the_forced_falls(tmp_path,
+                                                                                capsys):
+    import pytest
+
+    from brax_safe.tools import safe_default
+
+    for seed, (falls, forced) in enumerate([(10, 0), (14, 0)]):
+        _run(tmp_path / f"a_64_s{seed}", "corridor", 64, seed, falls, forced)
+    for seed, (falls, forced) in enumerate([(30, 12), (26, 10)]):
+        _run(tmp_path / f"a_2048_s{seed}", "corridor", 2048, seed, falls, forced)
+    assert safe_default.main(["--audit", str(tmp_path / "*")]) == 0
+    rows = [r for r in capsys.readouterr().out.splitlines() if r.startswith("| `corridor`")]
+    assert len(rows) == 2
+    cells = [c.strip() for c in rows[1].split("|")[1:-1]]
+    # 2048 envs: 28 holes to learn, 2.33x the 64 envs' 12; without the forced 17, 1.42x
+    assert cells[1] == "2,048" and cells[3] == "30, 26"
+    assert cells[5].startswith("11.0 ± 1.4") and cells[7].startswith("28.0 ± 2.8")
+    assert cells[8] == "2.33" and cells[9].startswith("17.0 ± 1.4") and cells[10] == "1.42"
+    # An audit that counts other falls than its run is refused.
+    _run(tmp_path / "bad_s9", "corridor", 64, 9, 5, 0)
+    import json
+    bad = tmp_path / "bad_s9" / "fall_audit.json"
+    bad.write_text(json.dumps({**json.loads(bad.read_text()), "falls": 6}))
+    with pytest.raises(ValueError, match="6 falls"):
+        safe_default.load_audits([str(tmp_path / "*")])
