@@ -85,3 +85,16 @@ def test_the_audit_table_gives_holes_to_learn_with_and_without_the_forced_falls(
     bad.write_text(json.dumps({**json.loads(bad.read_text()), "falls": 6}))
     with pytest.raises(ValueError, match="6 falls"):
         safe_default.load_audits([str(tmp_path / "*")])
+
+
+def test_bad_audit_flags_get_one_line_and_exit_2_before_any_training(tmp_path, capsys):
+    done = tmp_path / "done.json"
+    done.write_text("{}")
+    for argv, says in [(["--json", str(done), "--", "--maze", "tiny"], "exists"),
+                       (["--json", str(tmp_path / "no" / "a.json")], "does not exist"),
+                       (["--json", str(tmp_path / "a.json"), "--steps", "0"], "at least 1")]:
+        assert fall_audit.main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith(
+            "python -m brax_safe.tools.fall_audit: error:") and says in err[0], err
+    assert done.read_text() == "{}"

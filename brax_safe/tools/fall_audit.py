@@ -22,9 +22,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 import numpy as np
+
+from brax_safe import tools
 
 #: Points along each backup's stop segment checked against the hole's disc.
 SEGMENT_POINTS = 33
@@ -76,14 +79,19 @@ def tally(rows) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m brax_safe.tools.fall_audit",
-                                description=__doc__.split("\n")[0])
+    p = tools.Parser("fall_audit", description=__doc__.split("\n")[0])
     p.add_argument("--steps", type=int, default=None,
                    help="audit only the first STEPS training steps per env (default: all)")
     p.add_argument("--json", required=True, help="where the falls and their kinds go")
     p.add_argument("train", nargs=argparse.REMAINDER, help="-- then train.py's flags")
     a = p.parse_args(argv)
     train_argv = a.train[1:] if a.train[:1] == ["--"] else a.train
+    if a.steps is not None and a.steps < 1:
+        return tools.fail("fall_audit", f"--steps must be at least 1, got {a.steps}")
+    if os.path.exists(a.json):  # an earlier audit is never written over
+        return tools.fail("fall_audit", f"--json {a.json} exists; give another path")
+    if not os.path.isdir(os.path.dirname(os.path.abspath(a.json))):
+        return tools.fail("fall_audit", f"--json {a.json}: its folder does not exist")
 
     from brax_safe import runtime
 
