@@ -98,3 +98,28 @@ def test_bad_audit_flags_get_one_line_and_exit_2_before_any_training(tmp_path, c
         assert len(err) == 1 and err[0].startswith(
             "python -m brax_safe.tools.fall_audit: error:") and says in err[0], err
     assert done.read_text() == "{}"
+
+
+def test_with_the_robots_own_backup_a_robot_at_speed_just_short_of_a_hole_is_forced():
+    """The audit judges with the filter's own path to rest (PointModel.stop_path, read from
+    the env's MuJoCo model): at 1 m/s heading at the hole 0.1 m short of its disc the
+    backup cannot stop it; at 0.3 m/s 1 m short it can."""
+    import jax
+    import jax.numpy as jnp
+
+    import envs
+    from brax_safe import safety_filter
+
+    env = envs.PointMazeHoles("tiny")
+    model = safety_filter.PointModel.from_mj_model(env.mj_model)
+    stop = jax.jit(model.stop_path)
+    hole = np.asarray(env.maze.hole_centers)[:1]
+    r = env.maze.hole_radius
+    at = hole[0] - [r + 0.1, 0.0]
+    far = hole[0] - [r + 1.0, 0.0]
+    states = {4: (np.array([[*at, 0.0], [*far, 0.0]]), np.array([[1.0, 0, 0], [0.3, 0, 0]]))}
+    falls = [(3, 9, tuple(hole[0] - [r, 0.0])), (6, 0, tuple(hole[0] - [r, 0.0])),
+             (30, 1, tuple(hole[0] - [r, 0.0]))]
+    rows = fall_audit.classify(falls, states, hole, r,
+                               lambda q, v: stop(jnp.asarray(q), jnp.asarray(v)))
+    assert [x["kind"] for x in rows] == ["first", "forced", "avoidable"]
