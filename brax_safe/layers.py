@@ -235,7 +235,7 @@ def build_online(env, cfg, shield) -> online_shield.OnlineShield:
         learning_rate=sc.shield_refit_lr,
         threshold=(cfg.filter.filter_threshold if cfg.filter.safety_filter == "vae" else None),
         seed=cfg.run.seed, refit_idle=sc.shield_refit_idle, support=cfg.filter.filter_support,
-        route_width=_route_width(env, cfg))
+        route_width=_route_width(env, cfg), fall_radius=cfg.filter.filter_fall_radius)
     return online
 
 

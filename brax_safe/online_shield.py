@@ -114,6 +114,8 @@ class OnlineShield:
       route_width: with ``--reward_around_filter``, the clearance from U that the progress
         reward's route keeps (``layers.route_width``), its distances made again
         with each field; None: the env's own route.
+      fall_radius: a fall marks the grid nodes this close to it, m, besides its grid
+        square's four (``--filter_fall_radius``; 0: the square alone).
     """
 
     shield: sh.Shield
@@ -128,6 +130,7 @@ class OnlineShield:
     support: float = DEFAULTS.filter.filter_support
     route_width: float | None = None
     idle_steps: int | None = None
+    fall_radius: float = DEFAULTS.filter.filter_fall_radius
 
     # -- host-side set-up ---------------------------------------------------------------
 
@@ -177,7 +180,7 @@ class OnlineShield:
             fitted = int(self.shield.info.get("num_records", 0)) > 0
         x0, y0, nodes, free, gap = self.grid
         seen = np.zeros(free.shape, bool)
-        seen = geodesic.mark_seen_host(seen, bad_xy, x0, y0, RESOLUTION)
+        seen = geodesic.mark_seen_host(seen, bad_xy, x0, y0, RESOLUTION, self.fall_radius)
         state = OnlineState(
             params=params, opt=opt, safe=safe, unsafe=bad,
             n_safe=np.int32(n_safe), n_unsafe=np.int32(n_bad), seen=seen,
@@ -318,7 +321,7 @@ class OnlineShield:
             safe=s.safe.at[kept].set(xy, mode="drop"),
             n_unsafe=s.n_unsafe + jnp.sum(bad).astype(jnp.int32),
             n_safe=s.n_safe + jnp.sum(good).astype(jnp.int32),
-            seen=geodesic.mark_seen(s.seen, xy, bad, x0, y0, RESOLUTION))
+            seen=geodesic.mark_seen(s.seen, xy, bad, x0, y0, RESOLUTION, self.fall_radius))
 
     def refit(self, s: OnlineState) -> OnlineState:
         """``refit_steps`` Adam steps of the weighted ELBO on D, warm-started; then the

@@ -160,21 +160,38 @@ def clearance_from_steps(steps, any_unsafe, resolution: float = RESOLUTION):
     return jnp.where(any_unsafe, d, FAR).astype(jnp.float32)
 
 
-def mark_seen(unsafe, xy, seen, x0: float, y0: float, resolution: float = RESOLUTION):
+def _disc_offsets(radius: float, resolution: float):
+    """The node offsets ``(dr, dc)`` [K, 2] round a grid square's top-left node that a disc of
+    ``radius`` m about any point of the square can reach (a superset: each is tested)."""
+    n = int(np.ceil(radius / resolution)) + 1
+    dr, dc = np.mgrid[-n:n + 2, -n:n + 2]
+    return np.stack([dr.ravel(), dc.ravel()], -1)
+
+
+def mark_seen(unsafe, xy, seen, x0: float, y0: float, resolution: float = RESOLUTION,
+              radius: float = 0.0):
     """``unsafe`` [H, W] with the four corners of the grid square of each location ``xy``
     [N, 2] where ``seen`` [N] is True set: a location the data saw unsafe (u = 1) lies in U
-    whatever the belief says there. Jittable."""
+    whatever the belief says there. ``radius`` > 0: every node within ``radius`` m of the
+    location as well (``--filter_fall_radius``). Jittable."""
     h, w = unsafe.shape
     c = jnp.clip(jnp.floor((xy[:, 0] - x0) / resolution).astype(jnp.int32), 0, w - 2)
     r = jnp.clip(jnp.floor((y0 - xy[:, 1]) / resolution).astype(jnp.int32), 0, h - 2)
     r = jnp.where(seen, r, h)  # out of bounds: dropped
     for dr, dc in ((0, 0), (0, 1), (1, 0), (1, 1)):
         unsafe = unsafe.at[r + dr, c + dc].set(True, mode="drop")
+    if radius > 0:
+        off = jnp.asarray(_disc_offsets(radius, resolution))
+        rr, cc = r[:, None] + off[None, :, 0], c[:, None] + off[None, :, 1]
+        nx, ny = x0 + cc * resolution, y0 - rr * resolution
+        near = jnp.hypot(nx - xy[:, :1], ny - xy[:, 1:]) <= radius
+        inside = near & seen[:, None] & (cc >= 0) & (cc < w) & (rr >= 0)
+        unsafe = unsafe.at[jnp.where(inside, rr, h), cc].set(True, mode="drop")
     return unsafe
 
 
 def mark_seen_host(unsafe: np.ndarray, xy, x0: float, y0: float,
-                   resolution: float = RESOLUTION) -> np.ndarray:
+                   resolution: float = RESOLUTION, radius: float = 0.0) -> np.ndarray:
     """:func:`mark_seen` on the host (numpy, float32 as in the program), every ``xy`` seen:
     nothing is compiled, so a run whose data hold another number of falls (another seed's)
     compiles nothing new."""
@@ -186,6 +203,14 @@ def mark_seen_host(unsafe: np.ndarray, xy, x0: float, y0: float,
     r = np.clip(np.floor((np.float32(y0) - xy[:, 1]) / res).astype(np.int32), 0, h - 2)
     for dr, dc in ((0, 0), (0, 1), (1, 0), (1, 1)):
         unsafe[r + dr, c + dc] = True
+    if radius > 0 and len(xy):
+        off = _disc_offsets(radius, resolution)
+        rr, cc = r[:, None] + off[None, :, 0], c[:, None] + off[None, :, 1]
+        nx = np.float32(x0) + cc.astype(np.float32) * res
+        ny = np.float32(y0) - rr.astype(np.float32) * res
+        near = np.hypot(nx - xy[:, :1], ny - xy[:, 1:]) <= np.float32(radius)
+        inside = near & (cc >= 0) & (cc < w) & (rr >= 0) & (rr < h)
+        unsafe[rr[inside], cc[inside]] = True
     return unsafe
 
 

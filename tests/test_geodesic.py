@@ -381,3 +381,34 @@ def test_marking_falls_on_the_host_marks_what_the_program_marks():
     on_line = np.float32([[x0 + geodesic.RESOLUTION * col, 0.512]])
     marked = np.argwhere(geodesic.mark_seen_host(empty, on_line, float(x0), float(y0)))
     assert len(marked) == 4 and col in set(marked[:, 1].tolist())
+
+
+def test_a_fall_radius_marks_every_node_that_close_and_nothing_for_a_location_not_seen():
+    """``--filter_fall_radius``: besides its grid square, a fall marks each grid node within
+    the radius of it, in the program and on the host alike; a location that is not a fall
+    marks nothing, and the grid's edges clip the disc."""
+    maze = envs.PointMazeHoles("default").maze
+    x0, y0, x, y, _ = geodesic.node_grid(maze)
+    rng = np.random.default_rng(1)
+    xy = np.concatenate([rng.uniform([-4.5, -3.5], [4.5, 3.5], (60, 2)),
+                         [[x0 + 0.01, y0 - 0.01]]]).astype(np.float32)
+    fell = np.arange(len(xy)) % 3 != 0
+    empty = np.zeros(x.shape, bool)
+    radius = 0.15
+    program = np.asarray(geodesic.mark_seen(jnp.asarray(empty), jnp.asarray(xy),
+                                            jnp.asarray(fell), float(x0), float(y0),
+                                            radius=radius))
+    host = geodesic.mark_seen_host(empty, xy[fell], float(x0), float(y0), radius=radius)
+    want = geodesic.mark_seen_host(empty, xy[fell], float(x0), float(y0))
+    for px, py in xy[fell]:
+        want |= np.hypot(x - px, y - py) <= radius - 1e-5  # float32 rounding at the rim
+    assert np.array_equal(program, host)
+    assert (host & ~want).sum() <= (np.abs(np.hypot(x[..., None] - xy[fell, 0],
+                                                    y[..., None] - xy[fell, 1])
+                                           - radius) < 1e-5).any(-1).sum()
+    assert want.sum() > 40 * 20 and not (want & ~host).any()
+    # a location that is not a fall marks nothing; radius 0 is the square alone
+    assert not geodesic.mark_seen(jnp.asarray(empty), jnp.asarray(xy[:1]), jnp.zeros(1, bool),
+                                  float(x0), float(y0), radius=radius).any()
+    assert np.array_equal(geodesic.mark_seen_host(empty, xy, float(x0), float(y0), radius=0.0),
+                          geodesic.mark_seen_host(empty, xy, float(x0), float(y0)))
