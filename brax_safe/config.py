@@ -233,8 +233,8 @@ class FilterConfig:
              "no robot fell the VAE's extrapolation may not close the way", gt=0)
     filter_fall_radius: float = _field(
         0.0, "m: a fall puts every grid node this close to it in U, besides its own 5 cm "
-             "grid square (0: the square alone; results/safe_default: a lead, not measured "
-             "on 3 seeds)", ge=0, le=1)
+             "grid square (0: the square alone; 0.15 gave fewer falls at 64 envs, not at "
+             "2048, on 3 seeds: results/safe_default)", ge=0, le=1)
     filter_margin: float = _field(0.05, "clearance, m, that the backup's path to rest keeps "
                                         "to the unsafe set, beyond the grid's own allowance: "
                                         "covers the robot model's error against MJX",

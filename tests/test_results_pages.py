@@ -78,9 +78,10 @@ def test_the_fleets_tables_are_what_its_tool_makes_of_the_committed_runs(monkeyp
 def test_the_fall_audit_table_is_what_its_tool_makes_of_the_committed_audits(monkeypatch,
                                                                              capsys):
     monkeypatch.chdir(ROOT)
-    assert safe_default.main(["--audit"]) == 0
-    printed = _printed(capsys)
-    assert len(printed) == 6  # the header, its rule, two mazes at 64 and 2048 envs
     lines = (ROOT / "results/safe_default/README.md").read_text().splitlines()
-    missing = [line for line in printed if line not in lines]
-    assert not missing, missing[:3]
+    for runs in ([], ["results/safe_default/fleet/audit_fall_radius/*"]):
+        assert safe_default.main(["--audit", *runs]) == 0
+        printed = _printed(capsys)
+        assert len(printed) == 6  # the header, its rule, two mazes at 64 and 2048 envs
+        missing = [line for line in printed if line not in lines]
+        assert not missing, (runs, missing[:3])
