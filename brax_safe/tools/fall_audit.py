@@ -9,8 +9,8 @@ they entered (the maze's hole map, read here only to sort and judge, never by th
   that learns from falls knew of the hole yet;
 - **forced**: at the step after the hole's first fall, the first step any env's filter
   could know of it, the robot's backup (``PointModel.stop_path``: align, then brake at
-  full force) already ran into the hole's disc: no action, even with the whole hole
-  known at once, kept it out;
+  full force; the filter's own way to rest) already ran into the hole's disc: the filter
+  could not have kept it out, even had it known the whole hole at once;
 - **avoidable**: the rest, which a memory that knew the whole hole from its first fall
   would have kept out.
 
@@ -130,6 +130,9 @@ def main(argv=None) -> int:
     if rc:
         return rc
     env = log["env"]
+    if env is None:  # plain PPO or a frozen shield: no online shield's training steps
+        return tools.fail("fall_audit", "the run trained no online shield (--shield online "
+                                        "with --shaping vae): it has no falls to audit")
     model = safety_filter.PointModel.from_mj_model(env.mj_model)
     stop = jax.jit(model.stop_path)
     top_speed = model.thrust / model.damping_slide  # where the damping equals full thrust
