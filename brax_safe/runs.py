@@ -455,7 +455,14 @@ def _default(o):
 
 
 def command_line() -> str:
+    """The command this process runs, as a user would type it again: ``python train.py ...``,
+    or ``python -m <module> ...`` for a module run with ``-m`` (``python -m brax_safe``, a
+    tool), whose ``sys.argv[0]`` is only the file's path."""
     import shlex
 
-    words = [os.path.basename(sys.argv[0])] + sys.argv[1:]
-    return "python " + " ".join(shlex.quote(a) for a in words)
+    spec = getattr(sys.modules.get("__main__"), "__spec__", None)
+    if spec is not None and spec.name:
+        head = ["-m", spec.name.removesuffix(".__main__")]
+    else:
+        head = [os.path.basename(sys.argv[0])]
+    return "python " + " ".join(shlex.quote(a) for a in head + sys.argv[1:])

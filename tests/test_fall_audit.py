@@ -123,3 +123,17 @@ def test_with_the_robots_own_backup_a_robot_at_speed_just_short_of_a_hole_is_for
     rows = fall_audit.classify(falls, states, hole, r,
                                lambda q, v: stop(jnp.asarray(q), jnp.asarray(v)))
     assert [x["kind"] for x in rows] == ["first", "forced", "avoidable"]
+
+
+def test_the_audits_json_says_the_command_device_and_versions_that_made_it(tmp_path):
+    import json
+
+    rows = fall_audit.classify([(3, 0, (0.0, 0.39))], {}, np.zeros((1, 2)), 0.4, _stop)
+    argv = ["--json", str(tmp_path / "a.json"), "--", "--maze", "tiny", "--seed", "3"]
+    counts = fall_audit.write(str(tmp_path / "a.json"), argv, argv[3:], None, rows)
+    doc = json.loads((tmp_path / "a.json").read_text())
+    assert doc["command"] == ("python -m brax_safe.tools.fall_audit --json "
+                              f"{tmp_path / 'a.json'} -- --maze tiny --seed 3")
+    assert {"jax", "brax", "mujoco"} <= set(doc["versions"]) and doc["device"]
+    assert doc["train"] == ["--maze", "tiny", "--seed", "3"] and counts["first"] == 1
+    assert doc["falls"] == 1 and doc["rows"][0]["kind"] == "first"

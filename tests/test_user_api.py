@@ -26,6 +26,26 @@ def test_python_m_brax_safe_is_train_py_and_names_itself():
     assert scripts["brax-safe-train"] == "brax_safe.__main__:main"
 
 
+def test_a_run_records_the_command_that_runs_it_again(monkeypatch):
+    """``summary.json``'s command (``runs.command_line``): ``python train.py ...`` for the
+    script, ``python -m <module> ...`` for a module run with ``-m``, not its file's name."""
+    import importlib.util
+    import types
+
+    from brax_safe import runs
+
+    main = types.ModuleType("__main__")
+    main.__spec__ = importlib.util.find_spec("brax_safe.__main__")  # python -m brax_safe
+    monkeypatch.setitem(sys.modules, "__main__", main)
+    monkeypatch.setattr(sys, "argv", [str(ROOT / "brax_safe" / "__main__.py"), "--seed", "2"])
+    assert runs.command_line() == "python -m brax_safe --seed 2"
+    main.__spec__ = importlib.util.find_spec("brax_safe.tools.fall_audit")
+    assert runs.command_line() == "python -m brax_safe.tools.fall_audit --seed 2"
+    main.__spec__ = None  # python train.py
+    monkeypatch.setattr(sys, "argv", [str(ROOT / "train.py"), "--maze", "my maze.txt"])
+    assert runs.command_line() == "python train.py --maze 'my maze.txt'"
+
+
 def test_a_visible_gpu_with_cpu_only_jax_gets_one_line_and_the_run_goes_on(
         tmp_path, monkeypatch, capsys):
     gpus = tmp_path / "gpus"

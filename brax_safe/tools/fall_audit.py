@@ -21,8 +21,8 @@ Holes to learn less the forced falls is what the memory of falls can be judged b
 from __future__ import annotations
 
 import argparse
-import json
 import os
+import shlex
 import sys
 
 import numpy as np
@@ -76,6 +76,22 @@ def tally(rows) -> dict:
     kinds = [r["kind"] for r in rows]
     n = {k: kinds.count(k) for k in ("first", "forced", "avoidable")}
     return {"falls": len(rows), **n, "without_forced": len(rows) - n["forced"]}
+
+
+def write(path: str, argv: list[str], train_argv: list[str], steps: int | None,
+          rows: list[dict]) -> dict:
+    """Writes the audit's JSON (its command, device and versions, :func:`tally`'s counts and
+    each fall's row) to ``path``; returns the counts."""
+    import jax
+
+    from brax_safe import runs
+
+    counts = tally(rows)
+    runs.write_json(path, {
+        "command": " ".join([tools.prog("fall_audit"), *(shlex.quote(w) for w in argv)]),
+        "device": str(jax.devices()[0]), "versions": runs.versions(), "train": train_argv,
+        "steps_audited": steps, **counts, "rows": rows})
+    return counts
 
 
 def main(argv=None) -> int:
@@ -139,10 +155,7 @@ def main(argv=None) -> int:
     rows = classify(sorted(log["falls"]), log["states"], env.maze.hole_centers,
                     env.maze.hole_radius, lambda q, v: stop(jnp.asarray(q), jnp.asarray(v)),
                     step_reach=1.5 * top_speed * model.dt)
-    result = {"train": train_argv, "steps_audited": a.steps, **tally(rows), "rows": rows}
-    with open(a.json, "w") as f:
-        json.dump(result, f, indent=1)
-    t = tally(rows)
+    t = write(a.json, sys.argv[1:] if argv is None else argv, train_argv, a.steps, rows)
     span = "the whole run" if a.steps is None else f"the first {a.steps} steps"
     print(f"falls in {span}: {t['falls']} = {t['first']} first + "
           f"{t['forced']} forced + {t['avoidable']} avoidable; without the forced: "
