@@ -85,6 +85,10 @@ def test_the_audit_table_gives_holes_to_learn_with_and_without_the_forced_falls(
     bad.write_text(json.dumps({**json.loads(bad.read_text()), "falls": 6}))
     with pytest.raises(ValueError, match="6 falls"):
         safe_default.load_audits([str(tmp_path / "*")])
+    capsys.readouterr()
+    assert safe_default.main(["--audit", str(tmp_path / "*")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "6 falls, the run's summary 5" in err[0], err
 
 
 def test_bad_audit_flags_get_one_line_and_exit_2_before_any_training(tmp_path, capsys):

@@ -49,7 +49,8 @@ def load(patterns) -> list[dict]:
                     with open(extra) as f:
                         evals.append(json.load(f))
                 final = max(evals, key=lambda e: e["num_episodes"])  # the first of a tie
-                out.append({**s, "name": os.path.basename(folder), "final": final})
+                out.append({**s, "name": os.path.basename(folder), "folder": folder,
+                            "final": final})
     return out
 
 
@@ -180,11 +181,8 @@ def audit_table(runs: list[dict]) -> list[str]:
              "avoidable | holes to learn | x the 64 envs' mean | without the forced | "
              "x the 64 envs' mean |", "|---|---|---|---|---|---|---|---|---|---|---|"]
 
-    def mean(xs):
-        return sum(xs) / len(xs)
-
     def ratio(xs, bs):
-        return f"{mean(xs) / mean(bs):.2f}" if bs else "-"
+        return f"{stats(xs)[0] / stats(bs)[0]:.2f}" if bs else "-"
 
     for key in sorted(groups, key=lambda k: (k[0] != "default", k[0], k[1])):
         g = sorted(groups[key], key=lambda s: s["seed"])
@@ -209,9 +207,7 @@ def load_audits(patterns) -> list[dict]:
     run whose audit counts other falls than its summary is refused (ValueError)."""
     out = []
     for s in load(patterns):
-        folder = next(f for p in patterns for f in glob.glob(p)
-                      if os.path.basename(f) == s["name"])
-        path = os.path.join(folder, "fall_audit.json")
+        path = os.path.join(s["folder"], "fall_audit.json")
         if not os.path.isfile(path):
             continue
         with open(path) as f:
@@ -235,7 +231,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="the fall audits' table (default runs: " + " ".join(AUDIT_RUNS) + ")")
     args = p.parse_args(argv)
     if args.audit:
-        runs = load_audits(args.runs or list(AUDIT_RUNS))
+        try:
+            runs = load_audits(args.runs or list(AUDIT_RUNS))
+        except ValueError as e:  # an audit that is not of its run
+            return tools.fail("safe_default", str(e))
         if not runs:
             return tools.fail("safe_default", "no fall audits at "
                               + " ".join(args.runs or AUDIT_RUNS))
