@@ -261,6 +261,7 @@ def main(argv: list[str] | None = None) -> int:
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _on_sigterm)
     try:
+        runtime.mark("imports")
         cfg, ns = _config(argv)
         _init_distributed(cfg)
         runtime.setup()
@@ -268,6 +269,7 @@ def main(argv: list[str] | None = None) -> int:
         if note:
             print(f"{prog_name()}: {note}", file=sys.stderr)
         enable_compilation_cache()
+        runtime.mark("flags")
         cfg, env = pipeline.prepare(cfg)
         if not (ns.resume or ns.eval_only):
             cfg = whole_epochs(cfg, "num_timesteps" in parse_flags(argv)[0])

@@ -43,7 +43,9 @@ def prepare(cfg: RunConfig, platform: str | None = None):
     machine's defaults, then the maze's (time limit, budget); checks the devices."""
     given = cfg.ppo.num_timesteps is not None
     cfg = resolve(cfg, platform or jax.default_backend())
+    runtime.mark("devices")
     env = build_env(cfg)
+    runtime.mark("env")
     cfg = budget_for_maze(cfg.replace(maze=env.maze.source, episode_length=env.episode_length),
                           env.maze, given)
     check_devices(cfg, jax.local_device_count(), jax.process_count())
@@ -132,6 +134,7 @@ def _run(cfg: RunConfig, env, folder: runs.RunDir, resume: bool, command: str):
     rep = Reporter(folder, restored.step if restored else None, figures=cfg.run.figures)
     rep.started()
     marks = {"setup": since_start()}
+    marks["setup_parts"] = runtime.setup_parts(marks["setup"])
     try:
         if cfg.run.stage == "shield":
             shield_stage(env, cfg, folder, rep)

@@ -56,6 +56,8 @@ def frames(maze, paths: list[np.ndarray], hole_hits: list[np.ndarray] | None = N
            max_frames: int = MAX_FRAMES) -> list[np.ndarray]:
     """The animation's frames, ``[H, W, 3]`` uint8 each: every robot's place at each
     shown step, its trail so far and its hole entries so far."""
+    from matplotlib.collections import LineCollection
+
     from brax_safe import plots
 
     plt = plots.plt
@@ -86,31 +88,52 @@ def frames(maze, paths: list[np.ndarray], hole_hits: list[np.ndarray] | None = N
     fig.legend(*ax.get_legend_handles_labels(), loc="lower center", ncol=5, fontsize=9,
                frameon=False)
     colors = plt.get_cmap("viridis")(np.linspace(0, 1, max(len(paths), 1)))
-    trails = [ax.plot([], [], "-", color=c, lw=1.2, alpha=0.8, zorder=7)[0] for c in colors]
-    dots = [ax.plot([], [], "o", color=c, ms=7, mec="black", zorder=9)[0] for c in colors]
+    # Two artists for every robot's trail and place (not two a robot): a frame's draw then
+    # costs about the same for 8 episodes as for 256.
+    trails = LineCollection([], colors=colors, linewidths=1.2, alpha=0.8, zorder=7)
+    ax.add_collection(trails)
+    dots = ax.scatter(np.zeros(len(paths)), np.zeros(len(paths)), s=49, c=colors,
+                      edgecolors="black", zorder=9)
     crosses = ax.plot([], [], "x", color="red", ms=9, mew=2.5, zorder=8)[0]
+    # A trail keeps every ``thin``-th place (and its last): a step moves the robot less
+    # than a pixel, and each frame's drawing is the trails' vertices.
+    thin = max(1, stride // 4)
     hit_at = [(_hit_steps(p, h), np.reshape(h, (-1, 2)))
               for p, h in zip(paths, hole_hits, strict=True)]
+    # A hole sends the robot back to its start: the trail starts again after each jump.
+    jumps = [np.where(np.linalg.norm(np.diff(p, axis=0), axis=1) > 0.2)[0] + 1
+             for p in paths]
     title = textwrap.fill(title, 90)
     # Laid out with the frame's own line under the title, so that neither is cut off.
     label = ax.set_title(f"{title}\nepisode step {length - 1} of {length - 1}", fontsize=10)
     fig.tight_layout(rect=(0, 0.05, 1, 1))
+    # The maze, its belief, the axes and the legend are drawn once; each frame draws only
+    # what moves (matplotlib's blitting) over a copy of them.
+    moving = (trails, crosses, dots, label)
+    for a in moving:
+        a.set_animated(True)
+    fig.canvas.draw()
+    still = fig.canvas.copy_from_bbox(fig.bbox)
     out = []
     for t in steps:
-        hits = []
+        hits, segments, places = [], [], []
         for i, p in enumerate(paths):
-            upto = p[:min(t, len(p) - 1) + 1]
-            # A hole sends the robot back to its start: break the trail at the jump.
-            jump = np.where(np.linalg.norm(np.diff(upto, axis=0), axis=1) > 0.2)[0]
-            shown = upto[jump[-1] + 1:] if len(jump) else upto
-            trails[i].set_data(shown[:, 0], shown[:, 1])
-            dots[i].set_data([upto[-1, 0]], [upto[-1, 1]])
+            last = min(t, len(p) - 1)
+            before = jumps[i][jumps[i] <= last]
+            first = before[-1] if len(before) else 0
+            segments.append(np.concatenate([p[first:last:thin], p[last:last + 1]]))
+            places.append(p[last])
             hits += [h for s, h in zip(*hit_at[i], strict=True) if s <= t]
+        trails.set_segments(segments)
+        dots.set_offsets(np.reshape(np.asarray(places, np.float32), (-1, 2)))
         hits = np.reshape(np.asarray(hits, np.float32), (-1, 2))
         crosses.set_data(hits[:, 0], hits[:, 1])
         when = f"episode step {t} of {length - 1}"
         label.set_text(f"{title}\n{when}" if title else when)
-        out.append(plots._to_rgb(fig))
+        fig.canvas.restore_region(still)
+        for a in moving:
+            fig.draw_artist(a)
+        out.append(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy())
     plt.close(fig)
     return out
 

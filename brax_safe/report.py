@@ -302,15 +302,19 @@ def first_success(history: list[dict], threshold: float = 0.9) -> dict | None:
 def timeline(marks: dict, history: list[dict]) -> dict:
     """Seconds since the process imported brax-safe, at the end of each stage.
 
-    ``setup`` (imports, config, env, run folder), ``shield`` (exploration
+    ``setup`` (imports, config, env, run folder; by step in ``setup_parts`` where
+    train.py ran), ``shield`` (exploration
     and the VAE, or loading one), ``train`` (compilation, training and the
     periodic evals), ``final_eval``; and the first periodic eval at or above
     90% and 95% success, on the same clock: what a user waits for a solved
     maze, from a cold or a warm compilation cache.
     """
     start = marks.get("train_start")
-    out = {f"{k}_done_s": v for k, v in marks.items() if k != "train_start"}
+    out = {f"{k}_done_s": v for k, v in marks.items()
+           if k not in ("train_start", "setup_parts")}
     out["train_start_s"] = start
+    if marks.get("setup_parts"):  # imports, flags, devices, env, run_folder
+        out["setup_parts"] = marks["setup_parts"]
     for level in (0.9, 0.95):
         first = first_success(history, level)
         out[f"first_{round(level * 100)}pct_s"] = (

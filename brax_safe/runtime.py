@@ -26,8 +26,23 @@ from __future__ import annotations
 import os
 import time
 
-#: When the run started (:func:`before_jax`, else this module's import): the origin of
-#: summary.json's timeline.
+def process_start() -> float:
+    """When this process started (Linux's ``/proc``, to 10 ms), else now: the interpreter's
+    own start-up and first imports count on the timeline too."""
+    now = time.time()
+    try:
+        with open("/proc/self/stat") as f:
+            ticks = int(f.read().rsplit(")", 1)[1].split()[19])  # field 22, starttime
+        with open("/proc/uptime") as f:
+            uptime = float(f.read().split()[0])
+        age = uptime - ticks / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return now
+    return now - age if 0 <= age < 60 else now
+
+
+#: When the run started (the process's start in :func:`before_jax`, else this module's
+#: import): the origin of summary.json's timeline.
 START = time.time()
 _DONE = False
 HOIST = {"JAX_USE_SIMPLIFIED_JAXPR_CONSTANTS": "True", "JAX_EMBEDDED_CONSTANTS_MAX_BYTES": "0"}
@@ -60,7 +75,7 @@ def before_jax(argv: list[str]) -> None:
     global START
     import sys
 
-    START = time.time()
+    START = process_start()
     if "jax" not in sys.modules and visible_devices(argv) == 1:
         added = {k: v for k, v in HOIST.items() if k not in os.environ}
         os.environ.update(added)
@@ -109,3 +124,28 @@ def setup() -> None:
 def since_start() -> float:
     """Seconds since the run started, rounded (the timeline's clock)."""
     return round(time.time() - START, 2)
+
+
+#: The set-up's steps, each at its end on the timeline's clock (:func:`mark`): where the
+#: seconds before the shield stage go (summary.json's ``timeline.setup_parts``).
+MARKS: dict[str, float] = {}
+
+
+def mark(name: str) -> None:
+    """Notes that the set-up step ``name`` ended now (``imports`` starts them again)."""
+    if name == "imports":
+        MARKS.clear()
+    MARKS[name] = since_start()
+
+
+def setup_parts(setup_done: float) -> dict | None:
+    """The set-up's seconds by step, the run folder's last (up to ``setup_done``), and the
+    marks taken out; None where the entry point marked no ``imports`` (a library call)."""
+    if "imports" not in MARKS:
+        return None
+    out, before = {}, 0.0
+    for name, at in MARKS.items():
+        out[f"{name}_s"], before = round(at - before, 2), at
+    out["run_folder_s"] = round(setup_done - before, 2)
+    MARKS.clear()
+    return out
