@@ -125,6 +125,11 @@ def test_the_timeline_says_where_the_time_went(run1):
     by = compile_["train_by_program"]
     assert by["epoch"] <= parts["epochs_s"] + parts["brax_setup_s"]
     assert by["eval"] <= parts["evals_s"]
+    # The set-up's steps, from the process's start, add up to the set-up's end.
+    setup = summary["timeline"]["setup_parts"]
+    assert list(setup) == ["imports_s", "flags_s", "devices_s", "env_s", "run_folder_s"]
+    assert min(setup.values()) >= 0 and setup["imports_s"] > 0.3  # jax and MJX at least
+    assert sum(setup.values()) == pytest.approx(summary["timeline"]["setup_done_s"], abs=0.06)
 
 
 def test_a_second_run_with_another_seed_compiles_nothing_new(run1, tmp_path):
