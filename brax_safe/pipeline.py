@@ -101,8 +101,11 @@ def evaluate_stage(evaluator, params, cfg: RunConfig, rep: Reporter, maze, step:
     background. Its seed is none of the periodic evals'."""
     t0 = time.time()
     res = evaluator(params, cfg.run.seed + 12345, state)
+    t1 = time.time()
     res = rep.evaluated(cfg, maze, res, step, tag, background)
-    res["eval_seconds"] = round(time.time() - t0, 2)
+    # The figures' share: the trajectories, the animation and TensorBoard's copies of them.
+    res["eval_seconds"], res["figures_seconds"] = round(time.time() - t0, 2), round(
+        time.time() - t1, 2)
     return res
 
 

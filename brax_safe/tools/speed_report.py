@@ -29,8 +29,10 @@ GPU_RUNS = os.path.join(ROOT, "gpu", "runs", "*")
 #: CPU mode's own runs (64 envs), each alone on the VM: its speed against plain PPO's.
 CPU_MODE_RUNS = os.path.join(ROOT, "cpu_mode", "*")
 #: The README's other GPU rows (plain PPO, PPO-Lagrangian, the paper's setting), run 8 side
-#: by side on one GPU: what they learnt counts, not their wall times.
-GPU_ROWS = os.path.join(ROOT, "gpu", "rows", "*")
+#: by side on one GPU: what they learnt counts, not their wall times; and the default's
+#: runs at today's defaults, one at a time (calls 21 and 30).
+GPU_ROWS = [os.path.join(ROOT, "gpu", "rows", "*"), os.path.join(ROOT, "gpu", "call21", "*"),
+            os.path.join(ROOT, "gpu", "call30", "*")]
 #: Pairs of runs of one command and seed (``<name>_a_s<seed>``, ``<name>_b_s<seed>``): does
 #: a GPU run repeat to the bit?
 GPU_REPEAT = os.path.join(ROOT, "gpu", "repeat", "*")
@@ -46,14 +48,16 @@ FIRST_90_BY = 4_000_000
 FINAL_AT_LEAST = 0.98
 
 
-def load(pattern: str) -> list[dict]:
-    """Each run folder's summary, with ``name`` and ``config`` (its config.json; None for a
-    GPU run whose config did not come back, which only the timeline table can show)."""
+def load(pattern: str | list[str]) -> list[dict]:
+    """Each run folder's summary (of a glob, or of several), with ``name`` and ``config``
+    (its config.json; None for a GPU run whose config did not come back, which only the
+    timeline table can show)."""
     out = []
     def natural(folder):  # call2_... before call10_...
         return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", folder)]
 
-    for folder in sorted(glob.glob(pattern), key=natural):
+    patterns = [pattern] if isinstance(pattern, str) else pattern
+    for folder in sorted({f for p in patterns for f in glob.glob(p)}, key=natural):
         path = os.path.join(folder, "summary.json")
         if not os.path.isfile(path):
             continue
@@ -180,6 +184,11 @@ def readme_method(s: dict) -> str | None:
         return "plain PPO"
     if shaping == "cost" and c["shaping"].get("cost_limit") is not None and filt == "none":
         return f"PPO-Lagrangian, d = {c['shaping']['cost_limit']:g}"
+    if shaping == "vae" and filt == "vae" and shield == "online" and c["ppo"]["num_envs"] >= 1024:
+        # A fleet's idle refits took every one of their 200 Adam steps until 2026-12-25.
+        if c["shield"].get("shield_refit_idle_steps") is None:
+            return ("APPO + online shield + filter, every refit of 200 Adam steps (the "
+                    "fleet's default until 2026-12-25)")
     if shaping == "vae" and filt == "vae":
         return {"online": "**APPO + online shield + filter**",
                 "pretrained": "the paper's setting: a VAE pretrained on placed "
@@ -259,8 +268,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--gpu", default=GPU_RUNS, help=f"glob of the GPU runs ({GPU_RUNS})")
     p.add_argument("--cpu_mode", default=CPU_MODE_RUNS,
                    help=f"glob of CPU mode's runs ({CPU_MODE_RUNS})")
-    p.add_argument("--gpu_rows", default=GPU_ROWS,
-                   help=f"glob of the README's other GPU rows' runs ({GPU_ROWS})")
+    p.add_argument("--gpu_rows", default=GPU_ROWS, nargs="+",
+                   help=f"globs of the README's other GPU rows' runs ({' '.join(GPU_ROWS)})")
     args = p.parse_args(argv)
     cpu, gpu, mode = load(args.cpu), load(args.gpu), load(args.cpu_mode)
     rows = load(args.gpu_rows)
