@@ -142,7 +142,9 @@ def gif_bytes(images: list[np.ndarray], fps: int = FPS) -> bytes:
     """``images`` as one looping GIF."""
     from PIL import Image
 
-    pil = [Image.fromarray(f) for f in images]
+    # Each frame's palette by fast octree (PIL's default for RGB, median cut, took 20 ms a
+    # frame: half of a 256-episode animation's time).
+    pil = [Image.fromarray(f).quantize(256, method=Image.Quantize.FASTOCTREE) for f in images]
     buf = io.BytesIO()
     pil[0].save(buf, format="GIF", save_all=True, append_images=pil[1:],
                 duration=round(1000 / fps), loop=0)
