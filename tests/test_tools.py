@@ -76,7 +76,7 @@ def test_the_gym_speed_table_has_a_row_for_each_env_and_writes_its_json(tmp_path
                                   "gym_speed", "jobs", "layer_costs", "maze_budgets",
                                   "maze_gen", "maze_speed", "render", "safe_default",
                                   "safety_report",
-                                  "segment", "speed_report"])
+                                  "segment", "speed_report", "startup_timing"])
 def test_every_tool_words_a_bad_flag_as_train_py_does(name, capsys):
     """One line, ``python -m brax_safe.tools.<name>: error: ...``, exit 2: no usage block."""
     import importlib
@@ -110,3 +110,22 @@ def test_the_maze_speed_table_has_both_wall_models_for_each_generated_size(tmp_p
                 if line.startswith("| `")]) == 3
     assert maze_speed.main(["--sizes", "2x2", "--steps", "1", "--repeats", "1"]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_the_startup_timing_names_each_import_the_devices_and_the_figures(capsys):
+    """The table a user reads to see where a run's fixed seconds go: every step once, in
+    train.py's order, each a non-negative number of seconds; the child's whole time holds
+    its imports."""
+    from brax_safe.tools import startup_timing
+
+    assert startup_timing.main(["--episodes", "4", "--steps", "20"]) == 0
+    rows = [r.split(" | ") for r in capsys.readouterr().out.strip().splitlines()[2:]]
+    got = {name.strip("| "): float(s.strip("| ")) for name, s in rows}
+    names = list(got)
+    assert names[:5] == ["import jax", "jax's devices (the backend's start)",
+                         "import mujoco.mjx", "import brax's PPO",
+                         "import brax_safe.cli (the rest)"]
+    assert "the GIF" in names and any(n.startswith("the animation's") for n in names)
+    assert min(got.values()) >= 0
+    whole = got["the whole child, its interpreter's start included"]
+    assert whole >= sum(got[n] for n in names[:5]) - 0.05
