@@ -26,6 +26,7 @@ from __future__ import annotations
 import os
 import time
 
+
 def process_start() -> float:
     """When this process started (Linux's ``/proc``, to 10 ms), else now: the interpreter's
     own start-up and first imports count on the timeline too."""
