@@ -157,21 +157,22 @@ def test_a_video_frame_shows_floor_walls_holes_and_the_belief_and_an_mp4_needs_o
 def test_the_animation_breaks_a_trail_where_its_robot_fell():
     """A fall sends the robot back to its start: the animation's trail starts again there,
     so a path that fell ends the same frame as one that stood at the start until then; in
-    an earlier frame the trail before the fall is drawn (1,000 steps: the trails thinned)."""
+    an earlier frame the trail before the fall is drawn (1,008 steps in 20 frames: the
+    trails thinned to every 12th place)."""
     import numpy as np
 
     import envs
     from brax_safe import render
 
     maze = envs.PointMazeHoles("default").maze
-    n = 498
+    n = 504  # the fall at a multiple of the thinning
     before = np.stack([np.linspace(-2.5, 0.0, n), np.full(n, 1.5)], -1)
     after = np.stack([np.full(n, -2.5), np.linspace(1.5, -1.5, n)], -1)
     fell = np.concatenate([before, after])
     stood = np.concatenate([np.repeat(after[:1], n, 0), after])
-    a = render.frames(maze, [fell, fell[::-1] * 0.5])
-    b = render.frames(maze, [stood, fell[::-1] * 0.5])
-    assert len(a) == len(b) > 60
+    a = render.frames(maze, [fell, fell[::-1] * 0.5], max_frames=20)
+    b = render.frames(maze, [stood, fell[::-1] * 0.5], max_frames=20)
+    assert len(a) == len(b) > 15
     differ = [float(np.mean(np.any(x != y, -1))) for x, y in zip(a, b, strict=True)]
     assert differ[-1] < 1e-4, differ[-1]
     assert differ[len(a) // 3] > 1e-3  # the trail along y = 1.5 before the fall
