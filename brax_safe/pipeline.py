@@ -103,9 +103,9 @@ def evaluate_stage(evaluator, params, cfg: RunConfig, rep: Reporter, maze, step:
     res = evaluator(params, cfg.run.seed + 12345, state)
     t1 = time.time()
     res = rep.evaluated(cfg, maze, res, step, tag, background)
+    t2 = time.time()
     # The figures' share: the trajectories, the animation and TensorBoard's copies of them.
-    res["eval_seconds"], res["figures_seconds"] = round(time.time() - t0, 2), round(
-        time.time() - t1, 2)
+    res["eval_seconds"], res["figures_seconds"] = round(t2 - t0, 2), round(t2 - t1, 2)
     return res
 
 

@@ -18,7 +18,7 @@ import re
 import sys
 from collections import defaultdict
 
-from brax_safe import tools
+from brax_safe import curriculum, tools
 from brax_safe.runs import RunDir
 from brax_safe.tools.safe_default import cell
 
@@ -184,11 +184,12 @@ def readme_method(s: dict) -> str | None:
         return "plain PPO"
     if shaping == "cost" and c["shaping"].get("cost_limit") is not None and filt == "none":
         return f"PPO-Lagrangian, d = {c['shaping']['cost_limit']:g}"
-    if shaping == "vae" and filt == "vae" and shield == "online" and c["ppo"]["num_envs"] >= 1024:
+    if (shaping == "vae" and filt == "vae" and shield == "online"
+            and curriculum.fleet(c["ppo"]["num_envs"])
+            and c["shield"].get("shield_refit_idle_steps") is None):
         # A fleet's idle refits took every one of their 200 Adam steps until 2026-12-25.
-        if c["shield"].get("shield_refit_idle_steps") is None:
-            return ("APPO + online shield + filter, every refit of 200 Adam steps (the "
-                    "fleet's default until 2026-12-25)")
+        return ("APPO + online shield + filter, every refit of 200 Adam steps (the "
+                "fleet's default until 2026-12-25)")
     if shaping == "vae" and filt == "vae":
         return {"online": "**APPO + online shield + filter**",
                 "pretrained": "the paper's setting: a VAE pretrained on placed "

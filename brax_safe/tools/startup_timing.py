@@ -10,7 +10,6 @@ trajectory figure, the animation's frames, the GIF) are timed here on random wal
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import time
@@ -35,8 +34,7 @@ print(json.dumps(t))
 def child_steps() -> dict:
     """The imports' and the device start's seconds, in a fresh interpreter."""
     t0 = time.perf_counter()
-    out = subprocess.run([sys.executable, "-c", CHILD], capture_output=True, text=True,
-                         env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    out = subprocess.run([sys.executable, "-c", CHILD], capture_output=True, text=True)
     if out.returncode:
         raise RuntimeError(out.stderr.strip().splitlines()[-1])
     steps = json.loads(out.stdout.strip().splitlines()[-1])
