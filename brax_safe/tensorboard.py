@@ -8,10 +8,32 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 
 import numpy as np
-from tensorboardX import SummaryWriter
+
+
+def _summary_writer_class():
+    """tensorboardX's ``SummaryWriter``, imported without torch.
+
+    tensorboardX imports torch whenever it is installed, only to accept torch
+    tensors, which we never log; on a GPU host that import took 3.8 s of every
+    run's start. A torch the process has already imported is left as it is.
+    """
+    if "torch" in sys.modules:
+        from tensorboardX import SummaryWriter
+        return SummaryWriter
+    sys.modules["torch"] = None  # makes `import torch` raise ImportError
+    try:
+        from tensorboardX import SummaryWriter
+    finally:
+        if sys.modules.get("torch", 0) is None:
+            del sys.modules["torch"]
+    return SummaryWriter
+
+
+SummaryWriter = _summary_writer_class()
 
 # Per-episode figures, from Brax's evaluator (eval envs; the policy sampled unless
 # --deterministic_eval).

@@ -176,3 +176,26 @@ def test_the_animation_breaks_a_trail_where_its_robot_fell():
     differ = [float(np.mean(np.any(x != y, -1))) for x, y in zip(a, b, strict=True)]
     assert differ[-1] < 1e-4, differ[-1]
     assert differ[len(a) // 3] > 1e-3  # the trail along y = 1.5 before the fall
+
+
+def test_the_tensorboard_writer_starts_without_importing_torch(tmp_path):
+    """tensorboardX imports torch whenever it is installed (3.8 s of a GPU host's start);
+    our writer keeps it out, and leaves alone a torch the user imported first."""
+    fake = tmp_path / "site" / "torch"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text(
+        "import pathlib\npathlib.Path(__file__).with_name('imported').touch()\n"
+        "class Tensor: pass\n")
+    code = ("import sys, os\n{first}"
+            "from brax_safe import tensorboard as tb\n"
+            "w = tb.Writer(sys.argv[1]); w.scalars(3, {{'a': 1.0}}); w.close()\n"
+            "print('torch' in sys.modules, len(os.listdir(sys.argv[1])))\n")
+    env = child_env()
+    env["PYTHONPATH"] = os.pathsep.join([str(tmp_path / "site"), env.get("PYTHONPATH", "")])
+    for first, expect in (("", "False 1"), ("import torch\n", "True 1")):
+        (fake / "imported").unlink(missing_ok=True)
+        logdir = tmp_path / f"logs{len(first)}"
+        out = subprocess.run([sys.executable, "-c", code.format(first=first), str(logdir)],
+                             env=env, capture_output=True, text=True, cwd=ROOT, check=True)
+        assert out.stdout.split("\n")[-2] == expect, out.stdout + out.stderr
+        assert (fake / "imported").exists() == bool(first)
