@@ -12,6 +12,8 @@ neighbour:
   learning (its records and refits) behind its filter;
 - ``ppo``, ``appo``, ``appo_filter``: Brax's PPO training with no shaping,
   with the VAE hook, and with the hook and the filter;
+- ``eval``: one periodic eval of train.py's default (its 256 episodes at the
+  GPU's settings), untrained, so that every episode runs to its time limit;
 - ``anchor``: stock Brax PPO on a minimal MJX point mass (``--anchor DIR``
   holding ``stock_point.py``), the ceiling of Brax + MJX on this kind of
   robot.
@@ -251,6 +253,43 @@ def bench_train(what: str, num_envs: int, maze: str = "default", epochs: int = 3
             "peak_memory_bytes": _peak_memory_bytes()}
 
 
+def bench_eval(num_envs: int, maze: str = "default", overrides: dict | None = None,
+               repeats: int = 3) -> dict:
+    """One periodic eval of train.py's default (the online shield behind its filter): its
+    ``num_eval_envs`` episodes from freshly initialised parameters, which reach no goal and
+    so run the whole episode: what each eval costs before the policy solves the maze.
+    ``num_envs`` is the training fleet's (its settings); ``steps_per_s`` counts eval steps."""
+    import jax
+    from brax.training.acme import running_statistics
+
+    from brax_safe import appo
+
+    cfg, env = _setup(maze, overrides, num_envs)
+    lay = _layers("appo_online", cfg, env)
+    evaluator = lay.evaluator(appo.make_inference(cfg.ppo, env.observation_size,
+                                                  env.action_size),
+                              cfg.ppo.num_eval_envs, cfg.ppo.deterministic_eval)
+    nets = cfg.ppo.network_factory()(env.observation_size, env.action_size,
+                                     preprocess_observations_fn=running_statistics.normalize)
+    normalizer = running_statistics.init_state(
+        jax.ShapeDtypeStruct((env.observation_size,), jax.numpy.float32))
+    params = (normalizer, nets.policy_network.init(jax.random.PRNGKey(0)))
+    state = lay.carried().online
+    t0 = time.time()
+    res = evaluator(params, 0, state)  # compiles
+    compile_s = time.time() - t0
+    times = []
+    for i in range(repeats):
+        t0 = time.time()
+        res = evaluator(params, i + 1, state)
+        times.append(time.time() - t0)
+    sec = sorted(times)[len(times) // 2]
+    episodes, steps = res["num_episodes"], res["steps_run"]
+    return {"what": "eval", "num_envs": num_envs, "episodes": episodes, "steps_run": steps,
+            "seconds_per_eval": round(sec, 4), "compile_s": round(compile_s - sec, 2),
+            "steps_per_s": episodes * steps / sec, "peak_memory_bytes": _peak_memory_bytes()}
+
+
 #: The row's process asks the kernel to kill it when the benchmark dies (Linux's
 #: PR_SET_PDEATHSIG, which lasts through the exec), so that a ``timeout`` on the benchmark
 #: leaves no row running and holding the GPU's memory (call 24: one such row kept 129 GiB
@@ -331,7 +370,7 @@ def _fmt_row(r: dict) -> str:
 ROLLOUT_ROWS = ("rollout", "rollout_online")
 ENV_ROWS = ["env", "env_hook", "env_hook_filter", *ROLLOUT_ROWS]
 TRAIN_ROWS = ["ppo", "appo", "appo_filter", "appo_online"]
-WHAT = ENV_ROWS + TRAIN_ROWS + ["anchor"]
+WHAT = ENV_ROWS + TRAIN_ROWS + ["eval", "anchor"]
 
 
 def breakdown(rows: list[dict]) -> list[dict]:
@@ -427,6 +466,8 @@ def main(argv=None) -> int:
         n = args.num_envs[0]
         if args.one in ENV_ROWS:
             r = bench_env(args.one, n, args.steps, args.maze, overrides)
+        elif args.one == "eval":
+            r = bench_eval(n, args.maze, overrides)
         else:
             r = bench_train(args.one, n, args.maze, iterations_per_epoch=args.iterations,
                             overrides=overrides)
