@@ -39,15 +39,21 @@ class Evaluator:
       deterministic: the policy's mode (True) or its samples (``--deterministic_eval``).
       record: how many episodes' paths to return for the trajectory figures.
       online: ``--shield online``: its ``OnlineShield``; every call then takes its state.
+      steps_per_loop: env steps in each pass of the loop (a divisor of the episode
+        length); more trade a longer compile for fewer of the loop's checks, each of which
+        waits on the device.
     """
 
     def __init__(self, env, make_policy, hook, alpha: float, num_episodes: int, *,
                  act_filter=None, deterministic: bool, record: int = 8,
-                 episode_length: int | None = None, online=None):
+                 episode_length: int | None = None, online=None, steps_per_loop: int = 1):
         self.env, self.num_episodes = env, int(num_episodes)
         self.has_filter, self.online = act_filter is not None, online
         self.seconds = 0.0  # all calls so far
         T = int(episode_length or env.episode_length)
+        k = int(steps_per_loop)
+        if k < 1 or T % k:
+            raise ValueError(f"steps_per_loop {k} does not divide the episode's {T} steps")
         R = min(record, self.num_episodes)
         n = self.num_episodes
         reset, step = jax.vmap(env.reset), jax.vmap(env.step)
@@ -65,7 +71,7 @@ class Evaluator:
             keys = jax.random.split(k_act, T)
             rec = (jnp.zeros((T, R, 2)), jnp.zeros((T, R)), jnp.zeros((T, R)))
 
-            def body(carry):
+            def step_once(carry):
                 t, state, alive, acc, rec = carry
                 action, _ = policy(state.obs, keys[t])
                 hit = jnp.zeros(n)
@@ -92,6 +98,11 @@ class Evaluator:
                 rec = tuple(b.at[t].set(x) for b, x in zip(rec, new, strict=True))
                 return t + 1, nstate, alive * (1.0 - nstate.done), acc, rec
 
+            def body(carry):
+                for _ in range(k):
+                    carry = step_once(carry)
+                return carry
+
             def running(carry):  # until every episode has ended (goal or time limit)
                 t, _, alive, _, _ = carry
                 return (t < T) & jnp.any(alive > 0)
@@ -111,7 +122,7 @@ class Evaluator:
           ``cost_per_episode``, ``task_return``, ``shaped_return``, ``shaping_penalty``,
           ``episode_length``, ``steps_to_goal`` (mean over the episodes that reached it,
           else None), ``num_episodes``, ``steps_run`` (the steps the loop ran: the longest
-          episode's), ``filter_rate`` (interventions per step, None
+          episode's, up to a whole pass of the loop), ``filter_rate`` (interventions per step, None
           without a filter), plus ``paths`` and ``hole_hits`` (lists of arrays) for the
           first ``record`` episodes.
         """

@@ -72,13 +72,15 @@ class Layers:
                             else self.start_curriculum.first_reach)
 
     def evaluator(self, make_policy, num_episodes: int, deterministic: bool,
-                  filtered: bool = True, record: int = 8) -> evaluate.Evaluator:
+                  filtered: bool = True, record: int = 8,
+                  steps_per_loop: int = 1) -> evaluate.Evaluator:
         """An evaluator of ``num_episodes`` episodes through the hook, the filter (unless
         ``filtered`` is False) and the shield; ``record`` episodes' paths come back."""
         act_filter = self.filter.filter if self.filter is not None and filtered else None
         return evaluate.Evaluator(self.env, make_policy, self.hook, self.alpha, num_episodes,
                                   act_filter=act_filter, deterministic=deterministic,
-                                  online=self.online, record=record)
+                                  online=self.online, record=record,
+                                  steps_per_loop=steps_per_loop)
 
     def evaluator_for(self, cfg: RunConfig, num_episodes: int, filtered: bool = True,
                       record: int = 8) -> evaluate.Evaluator:

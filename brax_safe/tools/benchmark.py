@@ -254,11 +254,12 @@ def bench_train(what: str, num_envs: int, maze: str = "default", epochs: int = 3
 
 
 def bench_eval(num_envs: int, maze: str = "default", overrides: dict | None = None,
-               repeats: int = 3) -> dict:
+               repeats: int = 3, steps_per_loop: int = 1) -> dict:
     """One periodic eval of train.py's default (the online shield behind its filter): its
     ``num_eval_envs`` episodes from freshly initialised parameters, which reach no goal and
     so run the whole episode: what each eval costs before the policy solves the maze.
-    ``num_envs`` is the training fleet's (its settings); ``steps_per_s`` counts eval steps."""
+    ``num_envs`` is the training fleet's (its settings); ``steps_per_s`` counts eval steps;
+    ``steps_per_loop``: the eval loop's steps a pass (``evaluate.Evaluator``)."""
     import jax
     from brax.training.acme import running_statistics
 
@@ -268,7 +269,8 @@ def bench_eval(num_envs: int, maze: str = "default", overrides: dict | None = No
     lay = _layers("appo_online", cfg, env)
     evaluator = lay.evaluator(appo.make_inference(cfg.ppo, env.observation_size,
                                                   env.action_size),
-                              cfg.ppo.num_eval_envs, cfg.ppo.deterministic_eval)
+                              cfg.ppo.num_eval_envs, cfg.ppo.deterministic_eval,
+                              steps_per_loop=steps_per_loop)
     nets = cfg.ppo.network_factory()(env.observation_size, env.action_size,
                                      preprocess_observations_fn=running_statistics.normalize)
     normalizer = running_statistics.init_state(
@@ -286,6 +288,7 @@ def bench_eval(num_envs: int, maze: str = "default", overrides: dict | None = No
     sec = sorted(times)[len(times) // 2]
     episodes, steps = res["num_episodes"], res["steps_run"]
     return {"what": "eval", "num_envs": num_envs, "episodes": episodes, "steps_run": steps,
+            "steps_per_loop": steps_per_loop,
             "seconds_per_eval": round(sec, 4), "compile_s": round(compile_s - sec, 2),
             "steps_per_s": episodes * steps / sec, "peak_memory_bytes": _peak_memory_bytes()}
 
@@ -328,7 +331,8 @@ def _in_subprocess(what: str, num_envs: int, args, train_flags: list[str],
         return bench_anchor(num_envs, args.anchor, args.anchor_steps, environ)
     cmd = [sys.executable, "-m", "brax_safe.tools.benchmark", "--one", what, "--num_envs",
            str(num_envs), "--maze", args.maze, "--steps", str(args.steps), "--iterations",
-           str(args.iterations), *train_flags]
+           str(args.iterations), "--eval_steps_per_loop", str(args.eval_steps_per_loop),
+           *train_flags]
     t0 = time.time()
     out = subprocess.run(dying_with_parent(cmd), capture_output=True, text=True, env=environ)
     for line in out.stdout.splitlines()[::-1]:
@@ -440,6 +444,8 @@ def main(argv=None) -> int:
                    help="PPO iterations per timed training epoch (3 epochs are run)")
     p.add_argument("--steps", type=int, default=1000, help="env steps of the env rows")
     p.add_argument("--maze", default="default")
+    p.add_argument("--eval_steps_per_loop", type=int, default=1,
+                   help="the eval row's env steps in each pass of its loop")
     p.add_argument("--anchor", default=None,
                    help="folder of stock_point.py (the stock Brax anchor; its row needs it)")
     p.add_argument("--anchor_steps", type=int, default=30_000_000)
@@ -467,7 +473,7 @@ def main(argv=None) -> int:
         if args.one in ENV_ROWS:
             r = bench_env(args.one, n, args.steps, args.maze, overrides)
         elif args.one == "eval":
-            r = bench_eval(n, args.maze, overrides)
+            r = bench_eval(n, args.maze, overrides, steps_per_loop=args.eval_steps_per_loop)
         else:
             r = bench_train(args.one, n, args.maze, iterations_per_epoch=args.iterations,
                             overrides=overrides)
