@@ -89,3 +89,16 @@ def test_a_row_process_dies_with_the_benchmark():
     if survived:  # the failing case: leave nothing behind
         os.kill(row, 9)
     assert not survived
+
+
+def test_a_failed_row_names_what_its_process_died_of():
+    """jax's note on the frames it hid comes after the exception: the row says the
+    exception, not the note (call 36's eval rows on a GPU said only the note)."""
+    err = ("Traceback (most recent call last):\n  File \"x.py\", line 1, in <module>\n"
+           "jax.errors.JaxRuntimeError: INTERNAL: the reason\n"
+           "--------------------\nFor simplicity, JAX has removed its internal frames from "
+           "the traceback of the following exception. Set JAX_TRACEBACK_FILTERING=off to "
+           "include these.\n")
+    assert benchmark.error_line(err) == "jax.errors.JaxRuntimeError: INTERNAL: the reason"
+    assert benchmark.error_line("killed\n") == "killed"
+    assert benchmark.error_line("") == "no output"

@@ -42,6 +42,7 @@ if __name__ == "__main__":  # a run's entry point: jax's switches before jax (br
 import argparse
 import json
 import os
+import re
 import subprocess
 import time
 
@@ -319,8 +320,18 @@ def bench_anchor(num_envs: int, anchor: str, steps: int, environ: dict | None = 
             return {"what": "anchor", "num_envs": num_envs, "steps_per_s": float(line.split()[1]),
                     "compile_s": None, "peak_memory_bytes": None,
                     "command": " ".join(["python stock_point.py"] + cmd[2:])}
-    tail = (out.stderr.strip().splitlines() or ["no output"])[-1]
-    return {"what": "anchor", "num_envs": num_envs, "error": tail[:200]}
+    return {"what": "anchor", "num_envs": num_envs, "error": error_line(out.stderr)}
+
+
+_EXCEPTION = re.compile(r"^[A-Za-z_][\w.]*(Error|Exception|Interrupt|Exit)\b.*")
+
+
+def error_line(stderr: str) -> str:
+    """What a row's process died of: its traceback's last exception line (jax's note on
+    the frames it hid comes after it, and says nothing), else its last line."""
+    lines = [line.strip() for line in stderr.strip().splitlines() if line.strip()]
+    found = [line for line in lines if _EXCEPTION.match(line)]
+    return (found or lines or ["no output"])[-1][:300]
 
 
 def _in_subprocess(what: str, num_envs: int, args, train_flags: list[str],
@@ -340,8 +351,7 @@ def _in_subprocess(what: str, num_envs: int, args, train_flags: list[str],
             row = json.loads(line)
             row["process_s"] = round(time.time() - t0, 1)
             return row
-    tail = (out.stderr.strip().splitlines() or ["no output"])[-1]
-    return {"what": what, "num_envs": num_envs, "error": tail[:200]}
+    return {"what": what, "num_envs": num_envs, "error": error_line(out.stderr)}
 
 
 def _warm_up(todo: list[tuple[str, int]], args, train_flags: list[str], cache: str) -> dict:
