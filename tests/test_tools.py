@@ -129,3 +129,19 @@ def test_the_startup_timing_names_each_import_the_devices_and_the_figures(capsys
     assert min(got.values()) >= 0
     whole = got["the whole child, its interpreter's start included"]
     assert whole >= sum(got[n] for n in names[:5]) - 0.05
+
+
+def test_layer_costs_times_a_refit_alone_for_each_batch(tmp_path, capsys):
+    """``--refit_batch``: a refit's own row per batch size (what CPU mode's refit costs is
+    read off it), beside no stack row when ``--what`` names none."""
+    import json
+
+    from brax_safe.tools import layer_costs
+
+    out = tmp_path / "costs.json"
+    assert layer_costs.main(["--what", "--refit_batch", "8", "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert [(r["what"], r["batch"]) for r in rows] == [("refit", 8)]
+    assert rows[0]["ms_per_refit"] > 0 and rows[0]["refit_steps"] == 200
+    printed = capsys.readouterr().out.splitlines()
+    assert printed[-1].split()[0] == "8" and float(printed[-1].split()[-1]) > 0

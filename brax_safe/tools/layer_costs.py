@@ -6,7 +6,9 @@ falls (a fall remakes the online shield's field, which a trained run does a few 
 and a random policy at most steps). Rows: ``ppo`` (plain PPO's stack), ``frozen`` (the hook
 and the filter reading the online shield's state, which does not learn), ``online``
 (train.py's default: it learns, records and refits) and ``online_norefit`` (the same with
-its refits taken out). Printed as a table, and with ``--json`` written to a file.
+its refits taken out). ``--refit_batch N ...`` adds one row per N: a refit alone (its
+Adam steps and the field after them) with N records a step. Printed as a table, and with
+``--json`` written to a file.
 """
 
 from __future__ import annotations
@@ -98,15 +100,54 @@ def measure(what: str, num_envs: int, steps: int, maze: str = "default") -> dict
             "us_per_env_step": round(1e6 * t / (num_envs * steps), 2)}
 
 
+def measure_refit(batch: int, maze: str = "default", records: int = 5000) -> dict:
+    """``{what: refit, batch, compile_s, ms_per_refit}``: one refit of CPU mode's online
+    shield (``--shield_refit_steps`` Adam steps of ``batch`` records, then the field) on a D
+    of ``records`` random records (its cost does not depend on what they say), the median
+    of 7 after the first."""
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from brax_safe import config as C
+    from brax_safe import layers
+    from brax_safe import shield as sh
+    from brax_safe.pipeline import prepare
+
+    cfg, env = prepare(C.DEFAULTS.replace(maze=maze), "cpu")
+    prior = sh.prior_shield(env.maze, sh.VAEConfig.from_config(cfg.shield, 0))
+    online = dataclasses.replace(layers.build_online(env, cfg, prior), batch_size=batch)
+    rng = np.random.default_rng(0)
+    xmin, xmax, ymin, ymax = env.maze.extents
+    xy = rng.uniform([xmin, ymin], [xmax, ymax], (records, 2)).astype(np.float32)
+    state = jax.tree_util.tree_map(jnp.asarray, online.initial_state(
+        xy, rng.random(records) < 0.05, fitted=True))
+    refit = jax.jit(online.refit)
+    t0 = time.time()
+    state = jax.block_until_ready(refit(state))
+    compile_s = time.time() - t0
+    times = []
+    for _ in range(7):
+        t0 = time.time()
+        state = jax.block_until_ready(refit(state))
+        times.append(time.time() - t0)
+    return {"what": "refit", "batch": batch, "refit_steps": online.refit_steps,
+            "compile_s": round(compile_s, 1), "ms_per_refit": round(1e3 * sorted(times)[3], 1)}
+
+
 def main(argv: list[str] | None = None) -> int:
     from brax_safe import runtime
 
     runtime.setup()
     p = tools.Parser("layer_costs", description=__doc__.splitlines()[0])
-    p.add_argument("--what", nargs="+", choices=ROWS, default=list(ROWS))
+    p.add_argument("--what", nargs="*", choices=ROWS, default=list(ROWS))
     p.add_argument("--num_envs", type=int, default=64)
     p.add_argument("--steps", type=int, default=320, help="env steps per timed run")
     p.add_argument("--maze", default="default")
+    p.add_argument("--refit_batch", type=int, nargs="*", default=[],
+                   help="also time a refit alone with each of these records per Adam step")
     p.add_argument("--json", default=None, help="also write the rows to this JSON file")
     args = p.parse_args(argv)
     import jax
@@ -120,6 +161,12 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(r)
         print(f"{what:15} {r['num_envs']:>8} {r['compile_s']:>9.1f} {r['us_per_env_step']:>14.2f}",
               flush=True)
+    if args.refit_batch:
+        print(f"{'refit, records a step':22} {'compile s':>9} {'ms a refit':>11}")
+    for batch in args.refit_batch:
+        r = measure_refit(batch, args.maze)
+        rows.append(r)
+        print(f"{batch:>22} {r['compile_s']:>9.1f} {r['ms_per_refit']:>11.1f}", flush=True)
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"device": jax.devices()[0].device_kind, "versions": runs.versions(),
