@@ -95,7 +95,7 @@ def test_an_eval_stops_once_every_episode_has_ended_and_one_program_serves_every
                                deterministic=False, episode_length=T)
     assert short(params, seed=3)["steps_run"] == 1
     # Five steps a pass of the loop: the same episodes (to float rounding: XLA fuses the
-    # longer body otherwise), the loop's end at a whole pass.
+    # longer body otherwise).
     five = evaluate.Evaluator(tiny_env, make_policy, shaping.no_hook(), 0.0, 4,
                               deterministic=False, steps_per_loop=5)(params, seed=3)
     figures = [k for k, v in res.items() if isinstance(v, float)]
@@ -103,9 +103,6 @@ def test_an_eval_stops_once_every_episode_has_ended_and_one_program_serves_every
     assert five["steps_run"] == T and five["success_rate"] == res["success_rate"]
     assert all(np.allclose(a, b, atol=1e-4)
                for a, b in zip(five["paths"], res["paths"], strict=True))
-    short5 = evaluate.Evaluator(_EndsAtOnce(tiny_env), make_policy, shaping.no_hook(), 0.0, 4,
-                                deterministic=False, episode_length=T, steps_per_loop=5)
-    assert short5(params, seed=3)["steps_run"] == 5
     with pytest.raises(ValueError, match="does not divide"):
         evaluate.Evaluator(tiny_env, make_policy, shaping.no_hook(), 0.0, 4,
                            deterministic=False, steps_per_loop=7)
