@@ -21,14 +21,13 @@ def _summary_writer_class():
     tensors, which we never log; on a GPU host that import took 3.8 s of every
     run's start. A torch the process has already imported is left as it is.
     """
-    if "torch" in sys.modules:
-        from tensorboardX import SummaryWriter
-        return SummaryWriter
-    sys.modules["torch"] = None  # makes `import torch` raise ImportError
+    blocked = "torch" not in sys.modules
+    if blocked:
+        sys.modules["torch"] = None  # makes `import torch` raise ImportError
     try:
         from tensorboardX import SummaryWriter
     finally:
-        if sys.modules.get("torch", 0) is None:
+        if blocked:
             del sys.modules["torch"]
     return SummaryWriter
 

@@ -110,6 +110,19 @@ def _layers(what: str, cfg, env):
     return layers.build(cfg, env, shield)
 
 
+def _untrained_policy(cfg, env, key):
+    """``(PPO's networks, (normalizer, policy parameters))`` of ``cfg`` at their freshly
+    initialised values: the parameters an inference function or an evaluator takes."""
+    import jax
+    from brax.training.acme import running_statistics
+
+    nets = cfg.ppo.network_factory()(env.observation_size, env.action_size,
+                                     preprocess_observations_fn=running_statistics.normalize)
+    normalizer = running_statistics.init_state(
+        jax.ShapeDtypeStruct((env.observation_size,), jax.numpy.float32))
+    return nets, (normalizer, nets.policy_network.init(key))
+
+
 def _timed(fn, state, key, repeats: int):
     """(compile_s, median run s) of the jitted ``fn(state, key)``, after a warm-up."""
     import jax
@@ -143,7 +156,6 @@ def bench_env(what: str, num_envs: int, steps: int = 1000, maze: str = "default"
     import jax
     from brax.envs.wrappers import training as brax_training
     from brax.training import acting
-    from brax.training.acme import running_statistics
     from brax.training.agents.ppo import networks as ppo_networks
 
     from brax_safe import shaping
@@ -154,12 +166,8 @@ def bench_env(what: str, num_envs: int, steps: int = 1000, maze: str = "default"
     if what in ROLLOUT_ROWS:
         stagger = what == "rollout_online" and bool(cfg.env.stagger_episodes)
         wrapped = lay.wrap_env_fn(stagger=stagger)(env, episode_length=env.episode_length)
-        nets = cfg.ppo.network_factory()(env.observation_size, env.action_size,
-                                         preprocess_observations_fn=running_statistics.normalize)
         k_pol, k_val = jax.random.split(key)
-        normalizer = running_statistics.init_state(
-            jax.ShapeDtypeStruct((env.observation_size,), jax.numpy.float32))
-        params = (normalizer, nets.policy_network.init(k_pol))
+        nets, params = _untrained_policy(cfg, env, k_pol)
         policy = ppo_networks.make_inference_fn(nets)(params, deterministic=False)
 
         def one(state, k):
@@ -262,7 +270,6 @@ def bench_eval(num_envs: int, maze: str = "default", overrides: dict | None = No
     ``num_envs`` is the training fleet's (its settings); ``steps_per_s`` counts eval steps;
     ``steps_per_loop``: the eval loop's steps a pass (``evaluate.Evaluator``)."""
     import jax
-    from brax.training.acme import running_statistics
 
     from brax_safe import appo
 
@@ -272,11 +279,7 @@ def bench_eval(num_envs: int, maze: str = "default", overrides: dict | None = No
                                                   env.action_size),
                               cfg.ppo.num_eval_envs, cfg.ppo.deterministic_eval,
                               steps_per_loop=steps_per_loop)
-    nets = cfg.ppo.network_factory()(env.observation_size, env.action_size,
-                                     preprocess_observations_fn=running_statistics.normalize)
-    normalizer = running_statistics.init_state(
-        jax.ShapeDtypeStruct((env.observation_size,), jax.numpy.float32))
-    params = (normalizer, nets.policy_network.init(jax.random.PRNGKey(0)))
+    _, params = _untrained_policy(cfg, env, jax.random.PRNGKey(0))
     state = lay.carried().online
     t0 = time.time()
     res = evaluator(params, 0, state)  # compiles

@@ -32,7 +32,6 @@ def _stack(what: str, num_envs: int, maze: str):
     """``(the wrapped training env, its unwrapped env)`` of a row, CPU mode's settings."""
     from brax_safe import config as C
     from brax_safe import layers, online_shield
-    from brax_safe import shield as sh
     from brax_safe.pipeline import prepare
 
     base = C.DEFAULTS.replace(num_envs=num_envs, maze=maze)
@@ -40,8 +39,7 @@ def _stack(what: str, num_envs: int, maze: str):
     if what == "ppo":
         lay = layers.build(cfg, env)
     else:
-        prior = sh.prior_shield(env.maze, sh.VAEConfig.from_config(cfg.shield, 0))
-        online = layers.build_online(env, cfg, prior)
+        prior, online = _online(cfg, env)
         if what == "online_norefit":
             online = _without_refits(online)
         lay = layers.build(cfg, env, prior, online)
@@ -52,6 +50,15 @@ def _stack(what: str, num_envs: int, maze: str):
             inner = inner.env
         inner.training = False
     return wrapped, env
+
+
+def _online(cfg, env):
+    """``(the prior shield, CPU mode's OnlineShield over it)`` of ``cfg``'s maze."""
+    from brax_safe import layers
+    from brax_safe import shield as sh
+
+    prior = sh.prior_shield(env.maze, sh.VAEConfig.from_config(cfg.shield, 0))
+    return prior, layers.build_online(env, cfg, prior)
 
 
 def _without_refits(online):
@@ -112,13 +119,10 @@ def measure_refit(batch: int, maze: str = "default", records: int = 5000) -> dic
     import numpy as np
 
     from brax_safe import config as C
-    from brax_safe import layers
-    from brax_safe import shield as sh
     from brax_safe.pipeline import prepare
 
     cfg, env = prepare(C.DEFAULTS.replace(maze=maze), "cpu")
-    prior = sh.prior_shield(env.maze, sh.VAEConfig.from_config(cfg.shield, 0))
-    online = dataclasses.replace(layers.build_online(env, cfg, prior), batch_size=batch)
+    online = dataclasses.replace(_online(cfg, env)[1], batch_size=batch)
     rng = np.random.default_rng(0)
     xmin, xmax, ymin, ymax = env.maze.extents
     xy = rng.uniform([xmin, ymin], [xmax, ymax], (records, 2)).astype(np.float32)
